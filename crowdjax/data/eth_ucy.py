@@ -1,0 +1,165 @@
+"""ETH/UCY in the Social-GAN text format: parsing, windows, leave-one-out splits.
+
+Host side only (NumPy). A file holds one observation per line, ``frame ped_id x y`` separated by
+any whitespace, metres, 0.4 s between consecutive frames.
+
+Windows follow Social-GAN's loader exactly: per file, over the sorted unique frame ids, every
+start index ``s`` gives the ``obs_len + pred_len`` consecutive unique frames ``s .. s + 19``
+(stride 1); a pedestrian belongs to the window only if it has a row in every one of those frames;
+the window is kept only if at least ``min_pedestrians`` (2) pedestrians belong to it. A window is
+an array ``(20, n, 2)``: time first, pedestrians in increasing id order.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+SPLITS = ("train", "val", "test")
+OBS_LEN = 8
+PRED_LEN = 12
+FRAME_SECONDS = 0.4
+
+
+class DataError(ValueError):
+    """Bad or missing trajectory data; the message names the file (and line)."""
+
+
+@dataclass(frozen=True)
+class WindowSet:
+    """The windows of one split.
+
+    ``windows[i]``: ``(obs_len + pred_len, n_i, 2)`` float64 metres; ``sources[i]``: the file it
+    came from; ``start_frames[i]``: the frame id of its first frame.
+    """
+
+    windows: list[np.ndarray]
+    sources: list[str]
+    start_frames: list[float]
+
+    def __len__(self) -> int:
+        return len(self.windows)
+
+    @property
+    def num_trajectories(self) -> int:
+        return int(sum(w.shape[1] for w in self.windows))
+
+
+def resolve_data_dir(data_dir: str | os.PathLike | None = None) -> Path:
+    """The ETH/UCY root: ``data_dir`` if given, else ``$CROWDJAX_DATA``; checked to exist."""
+    chosen = data_dir if data_dir is not None else os.environ.get("CROWDJAX_DATA")
+    if not chosen:
+        raise DataError(
+            "no ETH/UCY directory given: pass --data DIR or set CROWDJAX_DATA "
+            "(the folder holding eth/ hotel/ univ/ zara1/ zara2/)"
+        )
+    path = Path(chosen).expanduser()
+    if not path.is_dir():
+        raise DataError(f"ETH/UCY directory not found: {path}")
+    return path
+
+
+def read_file(path: str | os.PathLike) -> np.ndarray:
+    """Parse one file into an ``(L, 4)`` float64 array of ``frame, ped, x, y`` rows.
+
+    Raises :class:`DataError` naming the file and line for a line without exactly four numbers,
+    a non-finite value, a repeated (frame, ped) pair, or a file with no rows.
+    """
+    path = Path(path)
+    rows = []
+    with open(path) as handle:
+        for line_number, line in enumerate(handle, start=1):
+            fields = line.split()
+            if not fields:
+                continue
+            if len(fields) != 4:
+                raise DataError(
+                    f"{path}:{line_number}: expected 4 numbers 'frame ped x y', got {len(fields)}"
+                )
+            try:
+                values = [float(field) for field in fields]
+            except ValueError:
+                raise DataError(f"{path}:{line_number}: not a number in {line.strip()!r}") from None
+            if not all(math.isfinite(value) for value in values):
+                raise DataError(f"{path}:{line_number}: non-finite value in {line.strip()!r}")
+            rows.append(values)
+    if not rows:
+        raise DataError(f"{path}: no observations")
+    data = np.asarray(rows, dtype=np.float64)
+    keys = data[:, :2]
+    unique, first_index, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    if len(unique) != len(keys):
+        repeated = unique[counts > 1][0]
+        line = int(np.flatnonzero((keys == repeated).all(axis=1))[1]) + 1
+        raise DataError(
+            f"{path}:{line}: repeated observation of pedestrian {repeated[1]:g} "
+            f"in frame {repeated[0]:g}"
+        )
+    return data
+
+
+def windows_from_array(
+    data: np.ndarray,
+    obs_len: int = OBS_LEN,
+    pred_len: int = PRED_LEN,
+    min_pedestrians: int = 2,
+) -> tuple[list[np.ndarray], list[float]]:
+    """Social-GAN windows of one file's ``(L, 4)`` rows; returns ``(windows, start_frames)``."""
+    seq_len = obs_len + pred_len
+    frames, frame_index = np.unique(data[:, 0], return_inverse=True)
+    peds, ped_index = np.unique(data[:, 1], return_inverse=True)
+    positions = np.zeros((len(frames), len(peds), 2))
+    present = np.zeros((len(frames), len(peds)), dtype=bool)
+    positions[frame_index, ped_index] = data[:, 2:4]
+    present[frame_index, ped_index] = True
+    windows, starts = [], []
+    if len(frames) < seq_len:
+        return windows, starts
+    # count[s, p] = number of frames s..s+seq_len-1 in which p is present.
+    cumulative = np.concatenate([np.zeros((1, len(peds)), int), np.cumsum(present, axis=0)])
+    count = cumulative[seq_len:] - cumulative[:-seq_len]
+    for start in range(len(frames) - seq_len + 1):
+        members = np.flatnonzero(count[start] == seq_len)
+        if len(members) >= min_pedestrians:
+            windows.append(positions[start : start + seq_len, members])
+            starts.append(float(frames[start]))
+    return windows, starts
+
+
+def split_files(data_dir: str | os.PathLike | None, scene: str, split: str) -> list[Path]:
+    """The files of ``scene/split`` (leave-one-scene-out layout), sorted."""
+    if scene not in SCENES:
+        raise DataError(f"unknown scene {scene!r}; expected one of {', '.join(SCENES)}")
+    if split not in SPLITS:
+        raise DataError(f"unknown split {split!r}; expected one of {', '.join(SPLITS)}")
+    folder = resolve_data_dir(data_dir) / scene / split
+    if not folder.is_dir():
+        raise DataError(f"split folder not found: {folder}")
+    files = sorted(p for p in folder.iterdir() if p.suffix == ".txt")
+    if not files:
+        raise DataError(f"no .txt files in {folder}")
+    return files
+
+
+def load_split(
+    data_dir: str | os.PathLike | None,
+    scene: str,
+    split: str,
+    obs_len: int = OBS_LEN,
+    pred_len: int = PRED_LEN,
+) -> WindowSet:
+    """All windows of one leave-one-out split; an error if the split yields no window."""
+    windows, sources, starts = [], [], []
+    for path in split_files(data_dir, scene, split):
+        file_windows, file_starts = windows_from_array(read_file(path), obs_len, pred_len)
+        windows += file_windows
+        starts += file_starts
+        sources += [path.name] * len(file_windows)
+    if not windows:
+        raise DataError(f"{scene}/{split}: no window of {obs_len + pred_len} frames with 2+ people")
+    return WindowSet(windows, sources, starts)

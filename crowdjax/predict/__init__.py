@@ -1,0 +1,6 @@
+"""Motion predictors: the interface, the registry and the built-in models."""
+
+from crowdjax.predict import constant_velocity  # noqa: F401  (registers cv, cvn)
+from crowdjax.predict.base import Predictor, available, get_predictor, register
+
+__all__ = ["Predictor", "available", "get_predictor", "register"]

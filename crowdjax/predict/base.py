@@ -1,0 +1,61 @@
+"""The Predictor interface: a pair of pure functions, found by name in a registry.
+
+A predictor maps an observed history of every agent in one scene to ``num_samples`` sampled
+futures of every agent::
+
+    params = predictor.init(key)
+    futures = predictor.predict(params, key, history, valid)
+
+Shapes (time-first, one scene; add batch axes with ``vmap``):
+
+* ``history``: ``(obs_len, N, 2)`` metres, absolute positions on the predictor's time grid
+  (0.4 s for ETH/UCY and the predictors of the study), oldest first.
+* ``valid``: ``(N,)`` bool; padded agents are ignored and never change real agents' results.
+* ``futures``: ``(num_samples, pred_len, N, 2)`` metres, absolute positions at the
+  ``pred_len`` steps after the last observation.
+
+``num_samples`` and ``pred_len`` are static and fixed when the predictor is built, so every
+predictor is jit- and vmap-able. ``params`` is a pytree (empty for constant-velocity models,
+network weights for S-GAN); it is passed, never closed over.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+
+
+class Predictor(NamedTuple):
+    """A motion predictor: ``init(key) -> params``; ``predict(params, key, history, valid)``."""
+
+    name: str
+    num_samples: int
+    pred_len: int
+    init: Callable[[jax.Array], Any]
+    predict: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
+
+
+_REGISTRY: dict[str, Callable[..., Predictor]] = {}
+
+
+def register(name: str):
+    """Decorator: register a factory ``factory(**options) -> Predictor`` under ``name``."""
+
+    def decorator(factory):
+        _REGISTRY[name] = factory
+        return factory
+
+    return decorator
+
+
+def available() -> list[str]:
+    """Names of the registered predictors."""
+    return sorted(_REGISTRY)
+
+
+def get_predictor(name: str, **options) -> Predictor:
+    """Build the predictor registered as ``name`` (e.g. ``cv``, ``cvn``, ``sgan-20``)."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
+    return _REGISTRY[name](**options)
