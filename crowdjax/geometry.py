@@ -54,7 +54,8 @@ def masked_max(values: jax.Array, mask: jax.Array, axis=None, empty: float = -jn
 
 
 def rotate(vector: jax.Array, angle: jax.Array) -> jax.Array:
-    """Rotate ``(..., 2)`` vectors counter-clockwise by ``angle`` radians (broadcast)."""
+    """Rotate ``(..., 2)`` vectors counter-clockwise by ``angle (...)`` radians (broadcast
+    against ``vector[..., 0]``)."""
     cos, sin = jnp.cos(angle), jnp.sin(angle)
     x, y = vector[..., 0], vector[..., 1]
     return jnp.stack([cos * x - sin * y, sin * x + cos * y], axis=-1)

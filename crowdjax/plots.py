@@ -24,7 +24,7 @@ def offline_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
     """
     scenes = list(dict.fromkeys(frame["scene"]))
     predictors = list(dict.fromkeys(frame["predictor"]))
-    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.2), sharey=True,
+    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.2), sharey=False,
                                 squeeze=False)
     for axis, scene in zip(axes[0], scenes):
         for index, name in enumerate(predictors):

@@ -57,6 +57,6 @@ def constant_velocity_noisy(
         del params
         velocity = last_velocity(history, valid)
         angles = angle_std * jax.random.normal(key, (num_samples, velocity.shape[0]))
-        return extrapolate(history, rotate(velocity, angles[..., None]), pred_len)
+        return extrapolate(history, rotate(velocity, angles), pred_len)
 
     return Predictor("cvn", num_samples, pred_len, _no_params, predict)

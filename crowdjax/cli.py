@@ -1,0 +1,88 @@
+"""The ``crowdjax`` command: parses arguments, builds configs, calls one library function."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from crowdjax.data import SCENES, DataError
+
+
+def _csv_list(text: str) -> list[str]:
+    return [item.strip() for item in text.split(",") if item.strip()]
+
+
+def _progress_bar(total: int, description: str):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=description, unit="win", leave=False, file=sys.stderr)
+
+
+def offline(args) -> None:
+    from crowdjax import plots, tables
+    from crowdjax.offline import run_offline
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bars = {}
+
+    def progress(label, done, total):
+        if label not in bars:
+            for bar in bars.values():
+                bar.close()
+            bars[label] = _progress_bar(total, label)
+        bar = bars[label]
+        bar.update(done - bar.n)
+
+    results = run_offline(
+        args.data, args.predictors, args.scenes, seed=args.seed,
+        checkpoint_root=args.checkpoints, batch_size=args.batch_size, progress=progress,
+    )
+    for bar in bars.values():
+        bar.close()
+    table = tables.offline_table(results)
+    tables.write_csv_and_markdown(
+        table, out / "offline",
+        "Offline ADE/FDE on ETH/UCY test splits (metres; 8 observed, 12 predicted steps)",
+        markdown_frame=tables.offline_wide(table),
+    )
+    multistep = tables.offline_multistep_table(results)
+    multistep.to_csv(out / "offline_multistep.csv", index=False)
+    plots.offline_multistep(multistep, out / "offline_multistep.png")
+    print(tables.to_markdown(tables.offline_wide(table)))
+    print(f"wrote {out / 'offline.csv'}, {out / 'offline.md'}, {out / 'offline_multistep.png'}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="crowdjax", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+
+    command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
+    command.add_argument("--predictors", type=_csv_list, default=["cv", "cvn"],
+                         help="comma-separated predictor names (default: cv,cvn)")
+    command.add_argument("--scenes", type=_csv_list, default=list(SCENES),
+                         help="comma-separated scenes (default: all five)")
+    command.add_argument("--data", default=None,
+                         help="ETH/UCY root (default: $CROWDJAX_DATA)")
+    command.add_argument("--out", default="out/offline", help="output folder")
+    command.add_argument("--checkpoints", default="checkpoints",
+                         help="folder holding sgan_<scene> checkpoints")
+    command.add_argument("--seed", type=int, default=0)
+    command.add_argument("--batch-size", type=int, default=128, help="windows per jitted call")
+    command.set_defaults(run=offline)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        args.run(args)
+    except (DataError, ValueError, FileNotFoundError) as error:
+        print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
