@@ -1,0 +1,104 @@
+"""One MPC decision: score every candidate rollout under every prediction sample, pick the best.
+
+``plan`` evaluates ``J[k] = a_g J_g[k] + mean_m (a_d J_d[k, m] + a_p J_p[k, m] + a_c J_c[k, m])``
+(:mod:`crowdjax.mpc.costs`) with a double ``vmap`` over candidates ``k`` and samples ``m``, and
+returns the velocity of ``argmin_k J`` for one control step (receding horizon).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from crowdjax.config import CostParams, MpcConfig, MpcWeights
+from crowdjax.mpc import costs
+from crowdjax.mpc.candidates import Candidates, candidate_rollouts
+
+
+class CostTerms(NamedTuple):
+    """Per-candidate cost terms ``(K,)``: ``goal``, and the sample means of the others."""
+
+    goal: jax.Array
+    danger: jax.Array
+    personal_space: jax.Array
+    consistency: jax.Array
+
+
+class Plan(NamedTuple):
+    """``velocity (2,)`` m/s to apply now; ``choice`` the candidate index; ``total (K,)``."""
+
+    velocity: jax.Array
+    choice: jax.Array
+    total: jax.Array
+    terms: CostTerms
+    candidates: Candidates
+
+
+def expected_costs(
+    rollouts: jax.Array,
+    goal: jax.Array,
+    human_samples: jax.Array,
+    human_start: jax.Array,
+    ego_samples: jax.Array,
+    valid: jax.Array,
+    config: MpcConfig,
+    params: CostParams,
+) -> CostTerms:
+    """Cost terms of ``rollouts (K, H, 2)`` under ``human_samples (M, H, N, 2)`` and
+    ``ego_samples (M, H, 2)``; ``human_start (N, 2)`` the humans' current positions."""
+    rollout_length = config.speed * config.horizon * config.dt
+    headings = jax.vmap(costs.predicted_headings, in_axes=(None, 0))(human_start, human_samples)
+
+    def per_sample(rollout, humans, heading, ego):
+        return (
+            costs.danger_cost(rollout, humans, valid, params),
+            costs.personal_space_cost(rollout, humans, heading, valid, params),
+            costs.consistency_cost(rollout, ego),
+        )
+
+    def per_candidate(rollout):
+        danger, personal, consistency = jax.vmap(per_sample, in_axes=(None, 0, 0, 0))(
+            rollout, human_samples, headings, ego_samples
+        )
+        return CostTerms(
+            costs.goal_cost(rollout, goal, rollout_length),
+            danger.mean(),
+            personal.mean(),
+            consistency.mean(),
+        )
+
+    return jax.vmap(per_candidate)(rollouts)
+
+
+def total_cost(terms: CostTerms, weights: MpcWeights) -> jax.Array:
+    """``a_g J_g + a_d E[J_d] + a_p E[J_p] + a_c E[J_c]`` per candidate (the mean is linear)."""
+    return (
+        weights.goal * terms.goal
+        + weights.danger * terms.danger
+        + weights.personal_space * terms.personal_space
+        + weights.consistency * terms.consistency
+    )
+
+
+@jax.named_scope("mpc_plan")
+def plan(
+    position: jax.Array,
+    goal: jax.Array,
+    human_samples: jax.Array,
+    human_start: jax.Array,
+    ego_samples: jax.Array,
+    valid: jax.Array,
+    weights: MpcWeights,
+    config: MpcConfig,
+    params: CostParams,
+) -> Plan:
+    """Choose the robot's velocity for the next control step (shapes as in
+    :func:`expected_costs`; predictions on the control grid ``t + dt .. t + H dt``)."""
+    candidates = candidate_rollouts(position, goal, config)
+    terms = expected_costs(candidates.rollouts, goal, human_samples, human_start, ego_samples,
+                           valid, config, params)
+    total = total_cost(terms, weights)
+    choice = jnp.argmin(total)
+    return Plan(candidates.velocities[choice], choice, total, terms, candidates)

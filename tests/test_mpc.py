@@ -1,0 +1,104 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crowdjax.config import CostParams, MpcConfig, MpcWeights
+from crowdjax.mpc import candidate_rollouts, costs, plan
+from crowdjax.predict.resample import resample_future
+
+CONFIG = MpcConfig()
+PARAMS = CostParams()
+GOAL = jnp.array([3.6, 4.5])
+
+
+def test_candidates_fan_out_from_the_goal_heading():
+    candidates = candidate_rollouts(jnp.zeros(2), GOAL, CONFIG)
+    assert candidates.rollouts.shape == (10, 10, 2)
+    speeds = jnp.linalg.norm(candidates.velocities, axis=-1)
+    np.testing.assert_allclose(speeds, 0.8, rtol=1e-6)
+    direction = GOAL / jnp.linalg.norm(GOAL)
+    np.testing.assert_allclose(candidates.velocities[0] / 0.8, direction, rtol=1e-6)
+    np.testing.assert_allclose(candidates.rollouts[0, -1], 0.8 * direction, rtol=1e-5)
+    # Candidate 5 points away from the goal (heading + pi).
+    np.testing.assert_allclose(candidates.velocities[5] / 0.8, -direction, atol=1e-6)
+
+
+def test_hand_computed_cost_terms():
+    rollout = jnp.stack([jnp.array([0.1 * h, 0.0]) for h in range(1, 11)])  # (H, 2)
+    human = jnp.broadcast_to(jnp.array([1.0, 0.6]), (10, 1, 2))  # standing still
+    valid = jnp.array([True])
+    # Closest approach at (1.0, 0): distance 0.6 -> exp(0) = 1.
+    np.testing.assert_allclose(costs.danger_cost(rollout, human, valid, PARAMS), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(costs.danger_cost(rollout, human, ~valid, PARAMS), 0.0)
+    np.testing.assert_allclose(costs.goal_cost(rollout, jnp.array([2.0, 0.0]), 1.0), 1.0)
+    ego = rollout + jnp.array([0.0, 0.3])
+    np.testing.assert_allclose(costs.consistency_cost(rollout, ego), 0.09, rtol=1e-5)
+    # Personal space: human heading +x; the robot at (x, 0) relative to a human at the origin.
+    one = jnp.zeros((1, 1, 2))
+    heading = jnp.zeros((1, 1))
+    ahead = costs.personal_space_cost(jnp.array([[0.5, 0.0]]), one, heading, valid, PARAMS)
+    behind = costs.personal_space_cost(jnp.array([[-0.5, 0.0]]), one, heading, valid, PARAMS)
+    side = costs.personal_space_cost(jnp.array([[0.0, 0.5]]), one, heading, valid, PARAMS)
+    np.testing.assert_allclose(ahead, np.exp(-0.25 / 2), rtol=1e-5)
+    np.testing.assert_allclose(behind, np.exp(-0.25 / (2 * 0.33**2)), rtol=1e-5)
+    np.testing.assert_allclose(side, np.exp(-0.25 / (2 * 0.66**2)), rtol=1e-5)
+
+
+def _plan(humans, valid, weights=MpcWeights()):
+    """humans: (M, H, N, 2) predicted; ego-prediction = straight at the goal."""
+    straight = candidate_rollouts(jnp.zeros(2), GOAL, CONFIG).rollouts[0]
+    ego = jnp.broadcast_to(straight, (humans.shape[0], *straight.shape))
+    return plan(jnp.zeros(2), GOAL, humans, humans[0, 0], ego, valid, weights, CONFIG, PARAMS)
+
+
+def test_free_path_goes_straight_to_the_goal():
+    far = jnp.broadcast_to(jnp.array([-3.0, 4.0]), (1, 10, 1, 2))
+    result = _plan(far, jnp.array([True]))
+    assert int(result.choice) == 0
+    np.testing.assert_allclose(result.velocity, 0.8 * GOAL / jnp.linalg.norm(GOAL), rtol=1e-5)
+    # An invalid (padded) human standing on the straight line changes nothing.
+    blocker = jnp.broadcast_to(0.5 * GOAL / jnp.linalg.norm(GOAL), (1, 10, 1, 2))
+    assert int(_plan(blocker, jnp.array([False])).choice) == 0
+
+
+def test_human_blocking_the_straight_line_makes_it_turn():
+    blocker = jnp.broadcast_to(0.7 * GOAL / jnp.linalg.norm(GOAL), (1, 10, 1, 2))
+    result = _plan(blocker, jnp.array([True]))
+    # Headings +-36 deg pass 0.7 sin(36) = 0.41 m from it (< 0.6 m): the nearest clear heading
+    # on either side is +-72 deg.
+    assert int(result.choice) in (2, 8)
+    assert float(result.terms.danger[0]) > 1.0
+
+
+def test_expectation_over_samples_is_the_mean():
+    blocker = jnp.broadcast_to(0.7 * GOAL / jnp.linalg.norm(GOAL), (10, 1, 2))
+    far = jnp.broadcast_to(jnp.array([-3.0, 4.0]), (10, 1, 2))
+    both = _plan(jnp.stack([blocker, far]), jnp.array([True]))
+    one = _plan(blocker[None], jnp.array([True]))
+    other = _plan(far[None], jnp.array([True]))
+    np.testing.assert_allclose(both.terms.danger, (one.terms.danger + other.terms.danger) / 2,
+                               rtol=1e-5)
+
+
+def test_new_weights_do_not_retrace():
+    traces = []
+
+    @jax.jit
+    def decide(weights):
+        traces.append(1)
+        blocker = jnp.broadcast_to(0.7 * GOAL / jnp.linalg.norm(GOAL), (1, 10, 1, 2))
+        return _plan(blocker, jnp.array([True]), weights).choice
+
+    decide(MpcWeights(1.0, 1.0, 0.1, 0.1))
+    decide(MpcWeights(2.0, 0.0, 0.0, 3.0))
+    assert len(traces) == 1
+    # With no danger weight the straight line wins again.
+    assert int(decide(MpcWeights(1.0, 0.0, 0.0, 0.0))) == 0
+
+
+def test_resample_future_interpolates_and_clamps():
+    origin = jnp.zeros((1, 2))
+    future = jnp.stack([jnp.array([[0.4 * j, 0.0]]) for j in range(1, 13)])  # 1 m/s along x
+    times = jnp.array([0.0, 0.1, 0.4, 1.3, 4.8, 6.0])
+    resampled = resample_future(origin, future, 0.4, times)
+    np.testing.assert_allclose(resampled[:, 0, 0], [0.0, 0.1, 0.4, 1.3, 4.8, 4.8], atol=1e-6)
