@@ -1,0 +1,494 @@
+"""ORCA for agents, computed as the RVO2 library computes it, in pure JAX.
+
+Reference: J. van den Berg, S. J. Guy, M. Lin, D. Manocha, "Reciprocal n-body collision
+avoidance", Robotics Research (ISRR 2009), Springer 2011; the RVO2 library 2.0
+(https://gamma.cs.unc.edu/RVO2/), ``Agent::computeNewVelocity`` without obstacles. This module
+is written from the algorithm, not from the RVO2 source.
+
+Notation (one agent ``i`` and a neighbour ``j``; vectors are 2-D, float32):
+
+* ``p``, ``v``: position (m) and velocity (m/s); ``r``: radius (m); ``R = r_i + r_j``;
+  ``tau``: time horizon (s); ``dt``: the simulation step (s); ``v_max``: maximum speed (m/s);
+  ``v_pref``: preferred velocity (m/s).
+* ``x = p_j - p_i`` relative position, ``u_rel = v_i - v_j`` relative velocity.
+* ``det(a, b) = a_x b_y - a_y b_x``; ``a . b`` the dot product; ``eps = 1e-5`` (``RVO_EPSILON``).
+* A line (half-plane) ``(q, d)``: point ``q``, unit direction ``d``; the permitted side is the
+  left of ``d``: ``{v : det(d, q - v) <= 0}``.
+
+Neighbours. Agent ``i`` sees the valid agents ``j != i`` with ``|p_i - p_j|^2 < neighbor_dist^2``,
+keeps the ``max_neighbors`` nearest, and processes them in increasing squared distance (RVO2's
+sorted insertion). Ties in distance are broken by agent index here, by k-d tree order in RVO2.
+
+ORCA half-plane of neighbour ``j`` (velocity obstacle truncated at ``tau``). With
+``w = u_rel - x / tau``:
+
+* no collision (``|x|^2 > R^2``):
+
+  - if ``w . x < 0`` and ``(w . x)^2 > R^2 |w|^2`` the closest boundary point of the velocity
+    obstacle is on the cut-off circle (centre ``x / tau``, radius ``R / tau``):
+    ``d = (w_hat_y, -w_hat_x)``, ``u = (R / tau - |w|) w_hat``;
+  - otherwise it is on a leg, ``l = sqrt(|x|^2 - R^2)``; left leg when ``det(x, w) > 0``:
+    ``d = (x_x l - x_y R, x_x R + x_y l) / |x|^2``, right leg otherwise:
+    ``d = -(x_x l + x_y R, -x_x R + x_y l) / |x|^2``; then ``u = (u_rel . d) d - u_rel``;
+
+* collision (``|x|^2 <= R^2``): the obstacle of one step, ``w = u_rel - x / dt``,
+  ``d = (w_hat_y, -w_hat_x)``, ``u = (R / dt - |w|) w_hat``;
+
+and the line is ``q = v_i + u / 2``, ``d`` (each agent takes half of the responsibility).
+
+New velocity. The 2-D program ``v* = argmin_{|v| <= v_max, v on every permitted side} |v - v_pref|``
+is solved incrementally over the lines (``linear_program_2``, Seidel style: when line ``k`` is
+violated by the current optimum, the optimum moves onto line ``k``, ``linear_program_1``, which
+clips the line to the speed disc and to the earlier lines). If line ``k`` cannot be satisfied the
+program is infeasible, and the 3-D program (``linear_program_3``) minimises the largest violation
+``max_k det(d_k, q_k - v)`` over the speed disc, by solving, for each line in turn that is violated
+by more than the current maximum, a 2-D program on the bisector lines of that line with every
+earlier one, optimising in the direction ``(-d_y, d_x)``. Then ``p <- p + v* dt``.
+
+Parity with RVO2 (``pyrvo`` 0.4.3, RVO2 2.0, float): every expression is evaluated with RVO2's
+operand order in float32 (``a / s`` for vectors is ``a * (1 / s)``, as in RVO2's ``Vector2``).
+``tests/test_orca.py`` steps both 100 times on random scenes of 2 to 12 agents (crossing,
+head-on, jittered circle, overlapping, at rest) and finds positions equal within 1e-3 m (in
+practice float32 rounding, ~1e-6 m). Two causes of larger gaps remain and are bounded in that test:
+(1) exact distance ties, resolved by index here and by k-d tree order in RVO2, change the order of
+the lines; the 2-D optimum does not depend on that order, but its rounding and the 3-D fallback do;
+(2) float32 rounding differences (XLA may fuse ``a * b + c``) are amplified in symmetric dead-locks
+such as a perfect antipodal circle, where the way the symmetry breaks depends on the last bit.
+
+Deliberate departures, where RVO2 returns NaN: two agents at the same position with the same
+velocity (``w = 0`` in the collision case) push apart along ``+x`` / ``-x`` by agent index.
+Padded agents (``valid`` false) are neither seen nor moved; their velocity is returned unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+RVO_EPSILON = 1e-5
+
+
+@struct.dataclass
+class OrcaParams:
+    """ORCA parameters of the agents: each a scalar or a per-agent ``(N,)`` array."""
+
+    neighbor_dist: jax.Array | float = 10.0  # () or (N,) metres: neighbour search radius
+    time_horizon: jax.Array | float = 5.0  # () or (N,) seconds: truncation of the obstacles
+    radius: jax.Array | float = 0.3  # () or (N,) metres
+    max_speed: jax.Array | float = 1.2  # () or (N,) m/s
+    max_neighbors: int = struct.field(pytree_node=False, default=10)  # static: lines per agent
+
+
+class OrcaInfo(NamedTuple):
+    """Per-agent diagnostics of one ORCA step, all ``(N,)``."""
+
+    num_neighbors: jax.Array  # (N,) int32: ORCA lines used
+    infeasible: jax.Array  # (N,) bool: the 2-D program failed, the 3-D fallback was used
+
+
+class Lines(NamedTuple):
+    """A fixed-size set of half-planes; ``active`` marks the lines that exist."""
+
+    point: jax.Array  # (L, 2) m/s
+    direction: jax.Array  # (L, 2) unit
+    active: jax.Array  # (L,) bool
+
+
+# --- float helpers with RVO2's operand order -------------------------------------------------
+
+
+def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def _det(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _scale(vector: jax.Array, scalar: jax.Array) -> jax.Array:
+    return vector * jnp.asarray(scalar)[..., None]
+
+
+def _divide(vector: jax.Array, scalar: jax.Array) -> jax.Array:
+    """``vector / scalar`` as RVO2 computes it (multiply by the reciprocal); finite at 0."""
+    scalar = jnp.asarray(scalar)
+    safe = jnp.where(scalar != 0, scalar, 1.0)
+    return _scale(vector, 1.0 / safe)
+
+
+def _safe_sqrt(value: jax.Array) -> jax.Array:
+    return jnp.sqrt(jnp.maximum(value, 0.0))
+
+
+# --- the half-planes ---------------------------------------------------------------------------
+
+
+def orca_lines(
+    position: jax.Array,
+    velocity: jax.Array,
+    radius: jax.Array,
+    neighbor_position: jax.Array,
+    neighbor_velocity: jax.Array,
+    neighbor_radius: jax.Array,
+    inv_time_horizon: jax.Array,
+    inv_time_step: jax.Array,
+    tie_sign: jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """ORCA line ``(q, d)`` of one agent against ``L`` neighbours (module docstring formulas).
+
+    ``position, velocity (2,)``, ``radius ()``; ``neighbor_* (L, 2)`` / ``(L,)``;
+    ``tie_sign (L,)`` is +1 or -1, the push direction along x for coincident agents.
+    Returns ``point (L, 2)``, ``direction (L, 2)``.
+    """
+    relative_position = neighbor_position - position
+    relative_velocity = velocity - neighbor_velocity
+    dist_sq = _dot(relative_position, relative_position)
+    combined_radius = radius + neighbor_radius
+    combined_radius_sq = combined_radius * combined_radius
+
+    # No collision: truncated velocity obstacle.
+    w = relative_velocity - _scale(relative_position, inv_time_horizon)
+    w_length_sq = _dot(w, w)
+    dot_product_1 = _dot(w, relative_position)
+    on_cutoff = (dot_product_1 < 0.0) & (
+        dot_product_1 * dot_product_1 > combined_radius_sq * w_length_sq
+    )
+    w_length = jnp.sqrt(w_length_sq)
+    unit_w = _divide(w, w_length)
+    cutoff_direction = jnp.stack([unit_w[:, 1], -unit_w[:, 0]], axis=-1)
+    cutoff_u = _scale(unit_w, combined_radius * inv_time_horizon - w_length)
+
+    leg = _safe_sqrt(dist_sq - combined_radius_sq)
+    rx, ry = relative_position[:, 0], relative_position[:, 1]
+    left = jnp.stack([rx * leg - ry * combined_radius, rx * combined_radius + ry * leg], axis=-1)
+    right = -jnp.stack([rx * leg + ry * combined_radius, -rx * combined_radius + ry * leg], axis=-1)
+    leg_direction = _divide(
+        jnp.where((_det(relative_position, w) > 0.0)[:, None], left, right), dist_sq
+    )
+    dot_product_2 = _dot(relative_velocity, leg_direction)
+    leg_u = _scale(leg_direction, dot_product_2) - relative_velocity
+
+    # Collision: velocity obstacle of one time step.
+    w_c = relative_velocity - _scale(relative_position, inv_time_step)
+    w_c_length_sq = _dot(w_c, w_c)
+    degenerate = w_c_length_sq <= 1e-20
+    w_c_length = jnp.sqrt(w_c_length_sq)
+    unit_w_c = _divide(w_c, w_c_length)
+    fallback = jnp.stack([-tie_sign, jnp.zeros_like(tie_sign)], axis=-1)
+    unit_w_c = jnp.where(degenerate[:, None], fallback, unit_w_c)
+    w_c_length = jnp.where(degenerate, 0.0, w_c_length)
+    collision_direction = jnp.stack([unit_w_c[:, 1], -unit_w_c[:, 0]], axis=-1)
+    collision_u = _scale(unit_w_c, combined_radius * inv_time_step - w_c_length)
+
+    apart = (dist_sq > combined_radius_sq)[:, None]
+    on_cutoff = on_cutoff[:, None]
+    direction = jnp.where(
+        apart, jnp.where(on_cutoff, cutoff_direction, leg_direction), collision_direction
+    )
+    u = jnp.where(apart, jnp.where(on_cutoff, cutoff_u, leg_u), collision_u)
+    point = velocity + 0.5 * u
+    return point, direction
+
+
+# --- the linear programs -----------------------------------------------------------------------
+
+
+def linear_program_1(
+    lines: Lines,
+    line_index: jax.Array,
+    radius: jax.Array,
+    opt_velocity: jax.Array,
+    direction_opt: bool,
+) -> tuple[jax.Array, jax.Array]:
+    """Optimum on line ``line_index`` within the disc and the active lines before it.
+
+    The line ``q + t d`` meets the disc ``|v| <= radius`` for ``t`` in
+    ``[-q.d - s, -q.d + s]``, ``s^2 = (q.d)^2 + radius^2 - |q|^2``; each earlier line ``k`` cuts
+    it at ``t = det(d_k, q - q_k) / det(d, d_k)``, bounding ``t`` above when
+    ``det(d, d_k) >= 0`` and below otherwise; a parallel earlier line (``|det| <= eps``) makes
+    the program infeasible when ``q`` is on its forbidden side. With ``direction_opt`` the
+    optimum is the end of the interval in the direction ``opt_velocity``, otherwise the
+    projection of ``opt_velocity`` clipped to the interval. Returns ``(result (2,), ok ())``;
+    the interval bounds are a min/max over all earlier lines at once, which gives RVO2's
+    sequential answer exactly (the bounds only tighten).
+    """
+    point = lines.point[line_index]
+    direction = lines.direction[line_index]
+    earlier = lines.active & (jnp.arange(lines.active.shape[0]) < line_index)
+
+    dot_product = _dot(point, direction)
+    discriminant = dot_product * dot_product + radius * radius - _dot(point, point)
+    sqrt_discriminant = _safe_sqrt(discriminant)
+    t_left = -dot_product - sqrt_discriminant
+    t_right = -dot_product + sqrt_discriminant
+
+    denominator = _det(direction, lines.direction)
+    numerator = _det(lines.direction, point - lines.point)
+    parallel = jnp.abs(denominator) <= RVO_EPSILON
+    t = numerator / jnp.where(parallel, 1.0, denominator)
+    bounds_right = earlier & ~parallel & (denominator >= 0.0)
+    bounds_left = earlier & ~parallel & (denominator < 0.0)
+    t_right = jnp.minimum(t_right, jnp.min(jnp.where(bounds_right, t, jnp.inf)))
+    t_left = jnp.maximum(t_left, jnp.max(jnp.where(bounds_left, t, -jnp.inf)))
+    ok = (
+        (discriminant >= 0.0)
+        & ~jnp.any(earlier & parallel & (numerator < 0.0))
+        & (t_left <= t_right)
+    )
+
+    if direction_opt:
+        t_opt = jnp.where(_dot(opt_velocity, direction) > 0.0, t_right, t_left)
+    else:
+        t_proj = _dot(direction, opt_velocity - point)
+        t_opt = jnp.where(t_proj < t_left, t_left, jnp.where(t_proj > t_right, t_right, t_proj))
+    return point + t_opt * direction, ok
+
+
+def linear_program_2(
+    lines: Lines, radius: jax.Array, opt_velocity: jax.Array, direction_opt: bool
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Incremental 2-D program over the active lines and the disc ``|v| <= radius``.
+
+    Starts from ``opt_velocity`` (scaled onto the circle when ``direction_opt`` or when it is
+    outside the disc) and visits the lines in order; a line with ``det(d, q - v) > 0`` moves the
+    optimum onto it (``linear_program_1``). Returns ``(result (2,), failed (), fail_index ())``:
+    on failure at line ``k`` the result is the optimum before ``k`` (RVO2's ``lineFail``).
+    """
+    num_lines = lines.active.shape[0]
+    if direction_opt:
+        result = opt_velocity * radius
+    else:
+        opt_sq = _dot(opt_velocity, opt_velocity)
+        scaled = _divide(opt_velocity, jnp.sqrt(opt_sq)) * radius
+        result = jnp.where(opt_sq > radius * radius, scaled, opt_velocity)
+
+    def visit(k, carry):
+        result, failed, fail_index = carry
+        violated = (
+            lines.active[k]
+            & ~failed
+            & (_det(lines.direction[k], lines.point[k] - result) > 0.0)
+        )
+        candidate, ok = linear_program_1(lines, k, radius, opt_velocity, direction_opt)
+        result = jnp.where(violated & ok, candidate, result)
+        fail_now = violated & ~ok
+        fail_index = jnp.where(fail_now, k, fail_index)
+        return result, failed | fail_now, fail_index
+
+    carry = (result, jnp.asarray(False), jnp.asarray(num_lines, jnp.int32))
+    return jax.lax.fori_loop(0, num_lines, visit, carry)
+
+
+def linear_program_3(
+    lines: Lines, begin_line: jax.Array, radius: jax.Array, result: jax.Array
+) -> jax.Array:
+    """3-D fallback: minimise the largest violation ``max_k det(d_k, q_k - v)`` in the disc.
+
+    For each active line ``i >= begin_line`` violated by more than the current ``distance``,
+    solve a 2-D program on the lines ``j < i`` projected onto line ``i``: their bisector with
+    line ``i`` (point ``q_i + det(d_j, q_i - q_j) / det(d_i, d_j) d_i``, or ``(q_i + q_j) / 2``
+    when anti-parallel; skipped when parallel), direction ``normalise(d_j - d_i)``, optimising in
+    the direction ``(-d_i_y, d_i_x)``; keep the previous result if that program fails (rounding),
+    then ``distance = det(d_i, q_i - v)``. Returns ``result (2,)``.
+    """
+    num_lines = lines.active.shape[0]
+    indices = jnp.arange(num_lines)
+
+    def visit(i, carry):
+        result, distance = carry
+        point_i = lines.point[i]
+        direction_i = lines.direction[i]
+        violation = _det(direction_i, point_i - result)
+        consider = lines.active[i] & (i >= begin_line) & (violation > distance)
+
+        determinant = _det(direction_i, lines.direction)
+        parallel = jnp.abs(determinant) <= RVO_EPSILON
+        same_direction = parallel & (_dot(direction_i, lines.direction) > 0.0)
+        crossing = point_i + _scale(
+            direction_i,
+            _det(lines.direction, point_i - lines.point) / jnp.where(parallel, 1.0, determinant),
+        )
+        midpoint = 0.5 * (point_i + lines.point)
+        projected_point = jnp.where(parallel[:, None], midpoint, crossing)
+        difference = lines.direction - direction_i
+        projected_direction = _divide(difference, jnp.sqrt(_dot(difference, difference)))
+        projected = Lines(
+            point=projected_point,
+            direction=projected_direction,
+            active=lines.active & (indices < i) & ~same_direction,
+        )
+        optimise = jnp.stack([-direction_i[1], direction_i[0]])
+        candidate, failed, _ = linear_program_2(projected, radius, optimise, True)
+        result = jnp.where(consider & ~failed, candidate, result)
+        distance = jnp.where(consider, _det(direction_i, point_i - result), distance)
+        return result, distance
+
+    result, _ = jax.lax.fori_loop(0, num_lines, visit, (result, jnp.asarray(0.0, result.dtype)))
+    return result
+
+
+# --- one agent, all agents -----------------------------------------------------------------------
+
+
+def nearest_neighbors(
+    index: jax.Array,
+    positions: jax.Array,
+    valid: jax.Array,
+    neighbor_dist: jax.Array,
+    max_neighbors: int,
+) -> tuple[jax.Array, jax.Array]:
+    """The ``max_neighbors`` nearest valid agents ``j != index`` with ``|p_i - p_j|^2 < range^2``.
+
+    ``positions (M, 2)``, ``valid (M,)``; ``max_neighbors <= M - 1``. Returns ``order (K,)`` int,
+    agent indices by increasing squared distance (ties by index), and ``active (K,)`` bool, false
+    for the slots past the last neighbour found (they come last).
+    """
+    offset = positions[index] - positions
+    dist_sq = _dot(offset, offset)
+    others = jnp.arange(positions.shape[0])
+    candidate = valid & (others != index) & (dist_sq < neighbor_dist * neighbor_dist)
+    order = jnp.argsort(jnp.where(candidate, dist_sq, jnp.inf), stable=True)[:max_neighbors]
+    return order, candidate[order]
+
+
+def agent_velocity(
+    index: jax.Array,
+    positions: jax.Array,
+    velocities: jax.Array,
+    radii: jax.Array,
+    valid: jax.Array,
+    preferred_velocity: jax.Array,
+    neighbor_dist: jax.Array,
+    time_horizon: jax.Array,
+    max_speed: jax.Array,
+    time_step: jax.Array,
+    max_neighbors: int,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """ORCA velocity of agent ``index`` among ``M`` agents (RVO2's ``computeNewVelocity``).
+
+    ``positions, velocities (M, 2)``, ``radii (M,)``, ``valid (M,)``; the other arguments are the
+    agent's own scalars, ``preferred_velocity (2,)``. Returns ``(velocity (2,), num_lines (),
+    infeasible ())``.
+    """
+    num_agents = positions.shape[0]
+    num_lines = min(max_neighbors, num_agents - 1)
+    position = positions[index]
+    velocity = velocities[index]
+    radius = radii[index]
+    if num_lines <= 0:
+        empty = Lines(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,), bool))
+        result, _, _ = linear_program_2(empty, max_speed, preferred_velocity, False)
+        return result, jnp.asarray(0, jnp.int32), jnp.asarray(False)
+
+    order, active = nearest_neighbors(index, positions, valid, neighbor_dist, num_lines)
+
+    tie_sign = jnp.where(order > index, 1.0, -1.0)
+    point, direction = orca_lines(
+        position,
+        velocity,
+        radius,
+        positions[order],
+        velocities[order],
+        radii[order],
+        1.0 / time_horizon,
+        1.0 / time_step,
+        tie_sign,
+    )
+    lines = Lines(point, direction, active)
+    result, failed, fail_index = linear_program_2(lines, max_speed, preferred_velocity, False)
+    result = jax.lax.cond(
+        failed,
+        lambda: linear_program_3(lines, fail_index, max_speed, result),
+        lambda: result,
+    )
+    return result, jnp.sum(active).astype(jnp.int32), failed
+
+
+def _per_agent(value, num_agents: int) -> jax.Array:
+    return jnp.broadcast_to(jnp.asarray(value, jnp.float32), (num_agents,))
+
+
+def orca_velocities(
+    positions: jax.Array,
+    velocities: jax.Array,
+    preferred_velocities: jax.Array,
+    valid: jax.Array,
+    params: OrcaParams,
+    dt: float | jax.Array,
+    num_deciding: int | None = None,
+) -> tuple[jax.Array, OrcaInfo]:
+    """New ORCA velocities of the first ``num_deciding`` agents (default: all ``M``).
+
+    Every valid agent is seen as a neighbour with its current velocity; agents past
+    ``num_deciding`` (a robot, say) are seen but do not run ORCA. ``params`` fields are scalars
+    or ``(M,)``. Returns ``(velocities (num_deciding, 2), info)``; padded agents keep their
+    velocity.
+    """
+    num_agents = positions.shape[0]
+    num_deciding = num_agents if num_deciding is None else num_deciding
+    positions = jnp.asarray(positions, jnp.float32)
+    velocities = jnp.asarray(velocities, jnp.float32)
+    preferred_velocities = jnp.asarray(preferred_velocities, jnp.float32)
+    valid = jnp.asarray(valid, bool)
+    radii = _per_agent(params.radius, num_agents)
+    neighbor_dist = _per_agent(params.neighbor_dist, num_agents)[:num_deciding]
+    time_horizon = _per_agent(params.time_horizon, num_agents)[:num_deciding]
+    max_speed = _per_agent(params.max_speed, num_agents)[:num_deciding]
+    time_step = jnp.asarray(dt, jnp.float32)
+
+    def one(index, preferred, dist, horizon, speed):
+        return agent_velocity(
+            index,
+            positions,
+            velocities,
+            radii,
+            valid,
+            preferred,
+            dist,
+            horizon,
+            speed,
+            time_step,
+            params.max_neighbors,
+        )
+
+    with jax.named_scope("orca_velocities"):
+        new, count, infeasible = jax.vmap(one)(
+            jnp.arange(num_deciding),
+            preferred_velocities[:num_deciding],
+            neighbor_dist,
+            time_horizon,
+            max_speed,
+        )
+    deciding_valid = valid[:num_deciding]
+    new = jnp.where(deciding_valid[:, None], new, velocities[:num_deciding])
+    info = OrcaInfo(
+        num_neighbors=jnp.where(deciding_valid, count, 0),
+        infeasible=deciding_valid & infeasible,
+    )
+    return new, info
+
+
+def orca_step(
+    positions: jax.Array,
+    velocities: jax.Array,
+    preferred_velocities: jax.Array,
+    valid: jax.Array,
+    params: OrcaParams,
+    dt: float | jax.Array,
+) -> tuple[jax.Array, jax.Array]:
+    """One RVO2 ``doStep``: every valid agent solves ORCA, then moves ``p <- p + v dt``.
+
+    ``positions, velocities, preferred_velocities (N, 2)`` float32 (m, m/s), ``valid (N,)``
+    bool, ``params`` an ``OrcaParams``, ``dt`` seconds. Returns ``(new_positions,
+    new_velocities)``, both ``(N, 2)``; padded agents are returned unchanged.
+    """
+    new_velocities, _ = orca_velocities(
+        positions, velocities, preferred_velocities, valid, params, dt
+    )
+    positions = jnp.asarray(positions, jnp.float32)
+    moved = positions + new_velocities * jnp.asarray(dt, jnp.float32)
+    new_positions = jnp.where(jnp.asarray(valid, bool)[:, None], moved, positions)
+    return new_positions, new_velocities
