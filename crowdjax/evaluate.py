@@ -1,0 +1,126 @@
+"""The batch: trials x conditions x MPC weight settings in one jitted call per predictor.
+
+``evaluate`` builds, for one predictor, ``f(params, trial_indices (B,), conditions (C,),
+weights (W,), ...) -> TrialMetrics`` with axes ``(C, W, B)``: a ``vmap`` over trials inside a
+``vmap`` over weight settings inside a ``vmap`` over conditions, jitted once. Trial ``b`` uses
+``key_b = fold_in(key(seed), b)``, split into a scene key and a predictor key, the same for every
+predictor, condition and weight setting, so every comparison is paired on the same scenes and
+the same predictor noise. Trials run in chunks of a fixed size (the last one padded), sized so
+that one chunk's intermediate arrays stay under ``memory_budget_bytes``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from crowdjax.config import CostParams, MpcWeights
+from crowdjax.metrics import TrialMetrics, trial_metrics
+from crowdjax.predict import Predictor
+from crowdjax.rollout import TrialConfig, run_trial
+from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, make_scene
+from crowdjax.sim.world import SimParams
+
+
+@struct.dataclass
+class StudyParams:
+    """Everything of a study that is not a shape (a pytree, passed as an argument)."""
+
+    scenario: ScenarioParams = struct.field(default_factory=ScenarioParams)
+    sim: SimParams = struct.field(default_factory=SimParams)
+    cost: CostParams = struct.field(default_factory=CostParams)
+
+
+def trial_key(seed: int, trial_index: jax.Array) -> jax.Array:
+    """The key of trial ``trial_index``: ``fold_in(key(seed), trial_index)``."""
+    return jax.random.fold_in(jax.random.key(seed), trial_index)
+
+
+def one_trial(predictor: Predictor, config: TrialConfig, params: Any, key: jax.Array,
+              condition: jax.Array, weights: MpcWeights, study: StudyParams) -> TrialMetrics:
+    """Scene, closed loop and metrics of one trial."""
+    scene_key, predictor_key = jax.random.split(key)
+    scene = make_scene(scene_key, condition, study.scenario, config.world)
+    record = run_trial(predictor_key, scene, study.sim, weights, study.cost, params,
+                       predictor=predictor, config=config)
+    return trial_metrics(record, scene, study.sim.robot_radius, study.sim.orca.radius,
+                         config.world.dt)
+
+
+def make_batch(predictor: Predictor, config: TrialConfig, seed: int) -> Callable:
+    """Jitted ``f(params, trial_indices (B,), conditions (C,), weights (W,), study)``
+    returning :class:`TrialMetrics` with axes ``(C, W, B)``."""
+
+    def batch(params, trial_indices, conditions, weights, study):
+        keys = jax.vmap(lambda i: trial_key(seed, i))(trial_indices)
+
+        def per_trial(key, condition, weight):
+            return one_trial(predictor, config, params, key, condition, weight, study)
+
+        over_trials = jax.vmap(per_trial, in_axes=(0, None, None))
+        over_weights = jax.vmap(over_trials, in_axes=(None, None, 0))
+        over_conditions = jax.vmap(over_weights, in_axes=(None, 0, None))
+        with jax.named_scope(f"evaluate_{predictor.name}"):
+            return over_conditions(keys, conditions, weights)
+
+    return jax.jit(batch)
+
+
+def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
+    """A generous estimate of one trial's live intermediate arrays (float32)."""
+    agents = config.world.max_humans + 1
+    samples = config.num_ticks * predictor.num_samples * predictor.pred_len * agents
+    control = config.world.num_steps * predictor.num_samples * config.mpc.horizon * agents
+    return 4 * (4 * samples * 2 + 2 * control * 2)
+
+
+def condition_ids(names: Sequence[str]) -> jnp.ndarray:
+    unknown = [n for n in names if n not in CONDITIONS]
+    if unknown:
+        raise ValueError(f"unknown condition {unknown[0]!r}; expected some of "
+                         f"{', '.join(CONDITIONS)}")
+    return jnp.asarray([CONDITIONS.index(n) for n in names], jnp.int32)
+
+
+def stack_weights(settings: Sequence[MpcWeights]) -> MpcWeights:
+    """A list of weight settings as one ``MpcWeights`` with a leading ``(W,)`` axis."""
+    return jax.tree.map(lambda *v: jnp.asarray(v, jnp.float32), *settings)
+
+
+def evaluate(
+    predictor: Predictor,
+    params: Any,
+    num_trials: int,
+    conditions: Sequence[str],
+    weights: MpcWeights,
+    config: TrialConfig = TrialConfig(),
+    study: StudyParams | None = None,
+    seed: int = 0,
+    memory_budget_bytes: int = 2 * 2**30,
+    progress: Callable[[int], None] | None = None,
+) -> TrialMetrics:
+    """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
+
+    ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
+    is called after every chunk.
+    """
+    if num_trials < 1:
+        raise ValueError(f"num_trials must be at least 1, got {num_trials}")
+    study = StudyParams() if study is None else study
+    condition_array = condition_ids(conditions)
+    settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
+    per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
+    chunk = min(num_trials, per_chunk)
+    batch = make_batch(predictor, config, seed)
+    parts = []
+    for begin in range(0, num_trials, chunk):
+        indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
+        result = batch(params, indices, condition_array, weights, study)
+        keep = min(chunk, num_trials - begin)
+        parts.append(jax.tree.map(lambda x: x[:, :, :keep], result))
+        if progress is not None:
+            progress(keep)
+    return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)
