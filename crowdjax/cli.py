@@ -54,6 +54,64 @@ def offline(args) -> None:
     print(f"wrote {out / 'offline.csv'}, {out / 'offline.md'}, {out / 'offline_multistep.png'}")
 
 
+def _study_progress():
+    bars = {}
+
+    def progress(name, done, total):
+        if name not in bars:
+            bars[name] = _progress_bar(total, f"{name} trials")
+            bars[name].unit = "trial"
+        bars[name].update(done - bars[name].n)
+        if done >= total:
+            bars[name].close()
+
+    return progress
+
+
+def run(args) -> None:
+    from crowdjax.study import run_study
+
+    out = Path(args.out)
+    run_study(out, args.conditions, args.predictors, args.trials, seed=args.seed,
+              checkpoint=args.checkpoint, smoke=args.smoke, progress=_study_progress())
+    print((out / "table_navigation.md").read_text())
+    print(f"wrote {out}/report.md with its tables and figures")
+
+
+def sweep(args) -> None:
+    from crowdjax.study import DEFAULT_GRID, WEIGHTS_FILE, run_sweep
+
+    grid = dict(DEFAULT_GRID)
+    for field in ("goal", "danger", "personal_space", "consistency"):
+        values = getattr(args, field)
+        if values is not None:
+            grid[field] = tuple(float(v) for v in values)
+    out = Path(args.out)
+    run_sweep(out, args.conditions, args.predictors, args.trials, grid, seed=args.seed,
+              checkpoint=args.checkpoint, smoke=args.smoke,
+              save_weights=WEIGHTS_FILE if args.save else None, progress=_study_progress())
+    print((out / "chosen_weights.json").read_text())
+    print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
+
+
+def _add_study_arguments(command, trials: int, out: str) -> None:
+    from crowdjax.sim.scenarios import CONDITIONS
+    from crowdjax.study import DEFAULT_PREDICTORS
+
+    command.add_argument("--conditions", type=_csv_list, default=list(CONDITIONS),
+                         help="comma-separated conditions (default: all three)")
+    command.add_argument("--predictors", type=_csv_list, default=list(DEFAULT_PREDICTORS),
+                         help="comma-separated predictors (default: cv,cvn,sgan-1,sgan-20)")
+    command.add_argument("--trials", type=int, default=trials,
+                         help=f"trials per condition (default: {trials})")
+    command.add_argument("--out", default=out, help="output folder")
+    command.add_argument("--checkpoint", default="checkpoints/sgan_eth",
+                         help="S-GAN checkpoint directory (default: the committed ETH model)")
+    command.add_argument("--seed", type=int, default=0)
+    command.add_argument("--smoke", action="store_true",
+                         help="4-second trials: a CI-sized run of the whole pipeline")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="crowdjax", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -71,6 +129,21 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument("--seed", type=int, default=0)
     command.add_argument("--batch-size", type=int, default=128, help="windows per jitted call")
     command.set_defaults(run=offline)
+
+    command = commands.add_parser("run", help="the simulated study: closed-loop trials, "
+                                  "tables, tests, figures and a report")
+    _add_study_arguments(command, trials=100, out="out/study")
+    command.set_defaults(run=run)
+
+    command = commands.add_parser("sweep", help="MPC weight grid in one batched call per "
+                                  "predictor; Pareto fronts; a chosen setting per predictor")
+    _add_study_arguments(command, trials=20, out="out/sweep")
+    for field in ("goal", "danger", "personal_space", "consistency"):
+        command.add_argument(f"--{field.replace('_', '-')}", type=_csv_list, default=None,
+                             help=f"values of the {field} weight (comma-separated)")
+    command.add_argument("--save", action="store_true",
+                         help="store the chosen settings as the defaults of `crowdjax run`")
+    command.set_defaults(run=sweep)
     return parser
 
 
@@ -78,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         args.run(args)
-    except (DataError, ValueError, FileNotFoundError) as error:
+    except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:
         print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
         return 2
     return 0

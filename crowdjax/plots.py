@@ -6,6 +6,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
 PREDICTOR_COLOURS = {"cv": "tab:blue", "cvn": "tab:orange", "sgan-1": "tab:green",
                      "sgan-20": "tab:red"}
@@ -168,3 +169,179 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
     figure.tight_layout(rect=(0, 0.07, 1, 1))
     figure.savefig(path, dpi=130)
     plt.close(figure)
+
+
+# --- the closed-loop study -------------------------------------------------------------------------
+
+
+def _panels(count: int, rows: int = 1, size=(3.6, 3.2), sharey=False):
+    figure, axes = plt.subplots(rows, count, figsize=(size[0] * count, size[1] * rows),
+                                squeeze=False, sharey=sharey)
+    return figure, axes
+
+
+def _finish(figure, path, title: str) -> None:
+    figure.suptitle(title, fontsize=10)
+    figure.tight_layout()
+    figure.savefig(path, dpi=130)
+    plt.close(figure)
+
+
+def online_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
+    """Fig. 3a / Table II middle: online error per future step, one panel per condition.
+
+    ``frame`` columns: ``condition, predictor, step, mean, low, high``.
+    """
+    conditions = list(dict.fromkeys(frame["condition"]))
+    predictors = list(dict.fromkeys(frame["predictor"]))
+    figure, axes = _panels(len(conditions))
+    for axis, condition in zip(axes[0], conditions):
+        for index, name in enumerate(predictors):
+            rows = frame[(frame.condition == condition) & (frame.predictor == name)]
+            seconds = rows["step"].to_numpy() * seconds_per_step
+            colour = _colour(name, index)
+            axis.plot(seconds, rows["mean"], color=colour, label=name, lw=1.8)
+            axis.fill_between(seconds, rows["low"], rows["high"], color=colour, alpha=0.25, lw=0)
+        axis.set_title(condition)
+        axis.set_xlabel("prediction time (s)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("displacement error (m), min over samples")
+    axes[0, 0].legend(fontsize=8)
+    _finish(figure, path, "Online multistep prediction error on the simulated humans (95 % CI)")
+
+
+def safety_vs_time(trials, path, time_limit: float) -> None:
+    """Fig. 3b / Table II right: Safety against Time to goal per trial, one panel per condition,
+    with the 0.5 m Safety line; trials that never reached the goal are crosses at the limit."""
+    conditions = list(dict.fromkeys(trials["condition"]))
+    predictors = list(dict.fromkeys(trials["predictor"]))
+    figure, axes = _panels(len(conditions))
+    for axis, condition in zip(axes[0], conditions):
+        for index, name in enumerate(predictors):
+            rows = trials[(trials.condition == condition) & (trials.predictor == name)]
+            done = rows[rows.success]
+            failed = rows[~rows.success]
+            colour = _colour(name, index)
+            axis.scatter(done.time_to_goal, done.safety, s=6, alpha=0.35, color=colour,
+                         label=name, lw=0)
+            if len(failed):
+                axis.scatter(np.full(len(failed), time_limit), failed.safety, s=14,
+                             marker="x", color=colour, alpha=0.6)
+        axis.axhline(0.5, color="k", lw=0.8, ls="--")
+        axis.set_title(condition)
+        axis.set_xlabel("Time to goal (s)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("Safety (m)")
+    axes[0, 0].legend(fontsize=8, markerscale=2)
+    _finish(figure, path, "Safety vs Time to goal, one point per trial (dashed: 0.5 m)")
+
+
+def error_vs_distance(frame, path, bin_width: float = 0.25) -> None:
+    """Fig. 4: mean min-over-samples ADE of each prediction against the robot-human distance
+    at prediction time (binned; 95 % t-bands), one panel per condition."""
+    from crowdjax.stats import mean_confidence_interval
+
+    conditions = list(dict.fromkeys(frame["condition"]))
+    predictors = list(dict.fromkeys(frame["predictor"]))
+    figure, axes = _panels(len(conditions))
+    for axis, condition in zip(axes[0], conditions):
+        for index, name in enumerate(predictors):
+            rows = frame[(frame.condition == condition) & (frame.predictor == name)]
+            bins = np.floor(rows["distance"].to_numpy() / bin_width)
+            centres, means, lows, highs = [], [], [], []
+            for value in np.unique(bins):
+                errors = rows["ade"].to_numpy()[bins == value]
+                if errors.size < 5:
+                    continue
+                mean, low, high = mean_confidence_interval(errors)
+                centres.append((value + 0.5) * bin_width)
+                means.append(mean), lows.append(low), highs.append(high)
+            colour = _colour(name, index)
+            axis.plot(centres, means, color=colour, label=name, lw=1.6)
+            axis.fill_between(centres, lows, highs, color=colour, alpha=0.25, lw=0)
+        axis.set_title(condition)
+        axis.set_xlabel("robot-human distance at prediction (m)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("ADE of the prediction (m)")
+    axes[0, 0].legend(fontsize=8)
+    _finish(figure, path, "Prediction error against distance to the robot")
+
+
+def error_vs_navigation(trials, path) -> None:
+    """Fig. 5: per-trial ADE against Safety (top) and Time to goal (bottom), per condition."""
+    conditions = list(dict.fromkeys(trials["condition"]))
+    predictors = list(dict.fromkeys(trials["predictor"]))
+    figure, axes = _panels(len(conditions), rows=2)
+    for column, condition in enumerate(conditions):
+        for index, name in enumerate(predictors):
+            rows = trials[(trials.condition == condition) & (trials.predictor == name)]
+            colour = _colour(name, index)
+            axes[0, column].scatter(rows.ade, rows.safety, s=5, alpha=0.35, color=colour,
+                                    label=name, lw=0)
+            axes[1, column].scatter(rows.ade, rows.time_to_goal, s=5, alpha=0.35,
+                                    color=colour, lw=0)
+        axes[0, column].set_title(condition)
+        axes[1, column].set_xlabel("trial ADE (m), min over samples")
+        for row in range(2):
+            axes[row, column].grid(alpha=0.3)
+    axes[0, 0].set_ylabel("Safety (m)")
+    axes[1, 0].set_ylabel("Time to goal (s)")
+    axes[0, 0].legend(fontsize=8, markerscale=2)
+    _finish(figure, path, "Per-trial prediction error against navigation (H3)")
+
+
+def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
+    """Fig. 6: one panel per predictor at the same instant of the same trial: histories (solid),
+    predicted samples (faded), the candidate rollouts (grey) and the chosen one (black).
+
+    ``snapshots``: ``{predictor: dict(history (9, A, 2), samples (K, J, A, 2), rollouts
+    (C, H, 2), choice int, valid (A,), time float)}``, agent 0 the robot.
+    """
+    figure, axes = _panels(len(snapshots), size=(3.4, 4.0))
+    for axis, (name, shot) in zip(axes[0], snapshots.items()):
+        valid = shot["valid"]
+        for agent in np.flatnonzero(valid):
+            colour = "k" if agent == 0 else f"C{agent}"
+            for sample in shot["samples"]:
+                line = np.concatenate([shot["history"][-1:, agent], sample[:, agent]])
+                axis.plot(line[:, 0], line[:, 1], color=colour, alpha=0.15, lw=0.8)
+            axis.plot(shot["history"][:, agent, 0], shot["history"][:, agent, 1], color=colour,
+                      lw=2)
+            axis.scatter(*shot["history"][-1, agent], color=colour, s=60 if agent == 0 else 40,
+                         zorder=3)
+        for index, rollout in enumerate(shot["rollouts"]):
+            chosen = index == shot["choice"]
+            axis.plot(rollout[:, 0], rollout[:, 1], color="k" if chosen else "0.6",
+                      lw=2.2 if chosen else 1.0, zorder=4 if chosen else 2)
+        axis.set_xlim(-0.8, workspace[0] + 0.8)
+        axis.set_ylim(-0.8, workspace[1] + 0.8)
+        axis.set_aspect("equal")
+        axis.set_title(f"{name}, t = {shot['time']:.1f} s")
+        axis.grid(alpha=0.3)
+    _finish(figure, path, "Predictions and MPC rollouts at the same instant (robot in black)")
+
+
+def pareto_front(sweep, path) -> None:
+    """Mean Safety against mean Time to goal of every weight setting, one panel per condition,
+    one colour per predictor; each predictor's Pareto-optimal settings joined by a line and the
+    chosen setting ringed. ``sweep`` columns: ``condition, predictor, weights, safety,
+    time_to_goal, pareto, chosen``."""
+    conditions = list(dict.fromkeys(sweep["condition"]))
+    predictors = list(dict.fromkeys(sweep["predictor"]))
+    figure, axes = _panels(len(conditions))
+    for axis, condition in zip(axes[0], conditions):
+        for index, name in enumerate(predictors):
+            rows = sweep[(sweep.condition == condition) & (sweep.predictor == name)]
+            colour = _colour(name, index)
+            axis.scatter(rows.time_to_goal, rows.safety, s=10, alpha=0.4, color=colour, lw=0)
+            front = rows[rows.pareto].sort_values("time_to_goal")
+            axis.plot(front.time_to_goal, front.safety, color=colour, lw=1.5, label=name)
+            chosen = rows[rows.chosen]
+            axis.scatter(chosen.time_to_goal, chosen.safety, s=90, facecolors="none",
+                         edgecolors=colour, lw=1.8)
+        axis.set_title(condition)
+        axis.set_xlabel("mean Time to goal (s)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("mean Safety (m)")
+    axes[0, 0].legend(fontsize=8)
+    _finish(figure, path, "MPC weight sweep: Safety vs Time (lines: Pareto fronts, rings: chosen)")
