@@ -45,15 +45,27 @@ program is infeasible, and the 3-D program (``linear_program_3``) minimises the 
 by more than the current maximum, a 2-D program on the bisector lines of that line with every
 earlier one, optimising in the direction ``(-d_y, d_x)``. Then ``p <- p + v* dt``.
 
-Parity with RVO2 (``pyrvo`` 0.4.3, RVO2 2.0, float): every expression is evaluated with RVO2's
-operand order in float32 (``a / s`` for vectors is ``a * (1 / s)``, as in RVO2's ``Vector2``).
-``tests/test_orca.py`` steps both 100 times on random scenes of 2 to 12 agents (crossing,
-head-on, jittered circle, overlapping, at rest) and finds positions equal within 1e-3 m (in
-practice float32 rounding, ~1e-6 m). Two causes of larger gaps remain and are bounded in that test:
-(1) exact distance ties, resolved by index here and by k-d tree order in RVO2, change the order of
-the lines; the 2-D optimum does not depend on that order, but its rounding and the 3-D fallback do;
-(2) float32 rounding differences (XLA may fuse ``a * b + c``) are amplified in symmetric dead-locks
-such as a perfect antipodal circle, where the way the symmetry breaks depends on the last bit.
+Parity with RVO2 (``pyrvo`` 0.4.3 wraps RVO2 2.0.3, float, built without FMA): every expression
+is evaluated with RVO2's operand order in float32 (``a / s`` for vectors is ``a * (1 / s)`` as in
+RVO2's ``Vector2``; the example's preferred-velocity rule is reproduced the same way).
+``tests/test_orca.py`` steps both 100 times on 20 scenes of 2 to 12 agents (crossing, head-on,
+dense circle, overlapping, at rest, per-agent parameters) and an antipodal pair:
+
+* with XLA's FMA contraction disabled (``XLA_FLAGS=--xla_cpu_max_isa=AVX``, run in a subprocess)
+  the positions are bit-identical to RVO2's on every scene (max error 0.0 m);
+* in a default process XLA contracts ``a * b + c`` into fused multiply-adds, so the last bit
+  differs (one step: <= 1e-6 m/s on feasible agents); over 100 steps the max position error
+  was 1e-6 .. 1e-4 m on most scenes and up to 9e-4 m on the densest (overlapping 12 agents).
+
+Larger gaps are possible, and are bounded (0.1 m) in the tests, in three cases: (1) exact distance
+ties, resolved by index here and by k-d tree order in RVO2, change the order of the lines or,
+when ``max_neighbors`` truncates, the neighbour set itself (the tests check the distances agree);
+the 2-D optimum does not depend on the order, its rounding and the 3-D fallback do; (2) rounding
+differences are amplified in symmetric dead-locks (an exactly antipodal pair: up to 3e-2 m seen
+with FMA, depending on how XLA fused the program); (3) the 3-D program is discontinuous in its
+inputs (which line exceeds the running maximum violation), so a last-bit difference in a crowd
+that needs it can select another line (one step from random dense states: up to 0.9 m/s on
+infeasible agents, never on feasible ones).
 
 Deliberate departures, where RVO2 returns NaN: two agents at the same position with the same
 velocity (``w = 0`` in the collision case) push apart along ``+x`` / ``-x`` by agent index.
@@ -471,6 +483,7 @@ def orca_velocities(
     return new, info
 
 
+@jax.jit
 def orca_step(
     positions: jax.Array,
     velocities: jax.Array,
