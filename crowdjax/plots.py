@@ -64,7 +64,18 @@ def _path_arrow(axis, path, colour) -> None:
     i = int(np.searchsorted(lengths, 0.5 * lengths[-1]))
     i = min(max(i, 1), len(path) - 1)
     axis.annotate("", xy=path[i], xytext=path[i - 1],
-                  arrowprops=dict(arrowstyle="-|>", color=colour, lw=0, mutation_scale=14))
+                  arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 0,
+                              "mutation_scale": 14})
+
+
+def _draw_track(axis, track, colour, lw, stop, every) -> None:
+    """``track (T, 2)``: solid for its first ``stop`` steps with a dot every ``every``, faint after."""
+    axis.plot(track[stop:, 0], track[stop:, 1], color=colour, lw=lw * 0.7, alpha=0.25)
+    if stop > 0:
+        axis.plot(track[: stop + 1, 0], track[: stop + 1, 1], color=colour, lw=lw)
+        dots = track[: stop + 1 : every]
+        axis.plot(dots[:, 0], dots[:, 1], ".", color=colour, ms=4)
+    _path_arrow(axis, track[: stop + 1] if stop > 1 else track, colour)
 
 
 def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) -> None:
@@ -84,7 +95,7 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
 
     width, height = workspace
     figure, axes = plt.subplots(1, len(trials), figsize=(4.1 * len(trials), 5.9), squeeze=False)
-    every = max(int(round(1.0 / dt)), 1)
+    every = max(round(1.0 / dt), 1)
     for axis, trial in zip(axes[0], trials):
         end = int(trial["end"])
         robot = np.concatenate([trial["robot_start"][None], trial["robot_path"]])
@@ -98,14 +109,8 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
                                  color="0.6"))
         handles = []
 
-        def draw(track, colour, lw, stop=end):
-            """Solid for the first ``stop`` steps of ``track``, faint after."""
-            axis.plot(track[stop:, 0], track[stop:, 1], color=colour, lw=lw * 0.7, alpha=0.25)
-            if stop > 0:
-                axis.plot(track[: stop + 1, 0], track[: stop + 1, 1], color=colour, lw=lw)
-                dots = track[: stop + 1 : every]
-                axis.plot(dots[:, 0], dots[:, 1], ".", color=colour, ms=4)
-            _path_arrow(axis, track[: stop + 1] if stop > 1 else track, colour)
+        def draw(track, colour, lw, stop=end, axis=axis):
+            _draw_track(axis, track, colour, lw, stop, every)
 
         for j in np.flatnonzero(valid):
             colour = _HUMAN_COLOURS[j % len(_HUMAN_COLOURS)]

@@ -22,8 +22,9 @@ from crowdjax.sim.orca import Lines, OrcaParams, orca_step, orca_velocities
 pyrvo = pytest.importorskip("pyrvo")
 
 DT = 0.1
-PARAMS = OrcaParams(neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0, radius=0.3,
-                    max_speed=1.2)
+PARAMS = OrcaParams(
+    neighbor_dist=10.0, max_neighbors=10, time_horizon=5.0, radius=0.3, max_speed=1.2
+)
 PAD = 12  # every parity scene is padded to 12 agents: one compile
 STEPS = 100
 SEPARATION_TOLERANCE = 0.01  # metres below 2 r, from the 3-D fallback in dense scenes
@@ -40,8 +41,9 @@ def _lines(points, directions):
 def test_lone_agent_takes_its_preferred_velocity_clipped_to_max_speed():
     positions = jnp.array([[0.0, 0.0], [50.0, 0.0]])  # the other one is out of range
     preferred = jnp.array([[0.5, 0.0], [3.0, 4.0]])
-    _, velocities = orca_step(positions, jnp.zeros((2, 2)), preferred, jnp.ones(2, bool),
-                              PARAMS, DT)
+    _, velocities = orca_step(
+        positions, jnp.zeros((2, 2)), preferred, jnp.ones(2, bool), PARAMS, DT
+    )
     np.testing.assert_allclose(velocities, [[0.5, 0.0], [0.72, 0.96]], rtol=1e-6)
 
 
@@ -77,8 +79,9 @@ def test_head_on_pair_avoids_symmetrically():
 
 def test_coincident_agents_push_apart_without_nan():
     positions = jnp.zeros((3, 2))
-    _, new = orca_step(positions, jnp.zeros((3, 2)), jnp.zeros((3, 2)), jnp.ones(3, bool),
-                       PARAMS, DT)
+    _, new = orca_step(
+        positions, jnp.zeros((3, 2)), jnp.zeros((3, 2)), jnp.ones(3, bool), PARAMS, DT
+    )
     assert np.all(np.isfinite(new))
     assert float(jnp.max(jnp.linalg.norm(new, axis=-1))) > 0.1
 
@@ -95,24 +98,34 @@ def test_neighbours_are_the_nearest_within_range_in_distance_order():
 N_PROP = 6
 _orca_jit = jax.jit(orca_velocities)
 
-coordinate = st.sampled_from([0.0, 0.0, 0.3, -0.3, 0.6, 1.0, -1.5, 4.0]) | st.floats(-3, 3, width=32)
+coordinate = st.sampled_from([0.0, 0.0, 0.3, -0.3, 0.6, 1.0, -1.5, 4.0]) | st.floats(
+    -3, 3, width=32
+)
 speed_value = st.sampled_from([0.0, 1.2, 5.0]) | st.floats(-2, 2, width=32)
 
 
 @st.composite
 def scenes(draw):
-    positions = np.array(draw(st.lists(st.tuples(coordinate, coordinate), min_size=N_PROP,
-                                       max_size=N_PROP)), np.float32)
+    positions = np.array(
+        draw(st.lists(st.tuples(coordinate, coordinate), min_size=N_PROP, max_size=N_PROP)),
+        np.float32,
+    )
     if draw(st.booleans()):  # force coincident agents
         positions[1] = positions[0]
-    velocities = np.array(draw(st.lists(st.tuples(speed_value, speed_value), min_size=N_PROP,
-                                        max_size=N_PROP)), np.float32)
+    velocities = np.array(
+        draw(st.lists(st.tuples(speed_value, speed_value), min_size=N_PROP, max_size=N_PROP)),
+        np.float32,
+    )
     velocities = velocities.clip(-0.848, 0.848).astype(np.float32)  # |v| <= max_speed 1.2
-    preferred = np.array(draw(st.lists(st.tuples(speed_value, speed_value), min_size=N_PROP,
-                                       max_size=N_PROP)), np.float32)
+    preferred = np.array(
+        draw(st.lists(st.tuples(speed_value, speed_value), min_size=N_PROP, max_size=N_PROP)),
+        np.float32,
+    )
     valid = np.array(draw(st.lists(st.booleans(), min_size=N_PROP, max_size=N_PROP)))
-    max_speed = np.array(draw(st.lists(st.sampled_from([0.0, 0.5, 1.2]), min_size=N_PROP,
-                                       max_size=N_PROP)), np.float32)
+    max_speed = np.array(
+        draw(st.lists(st.sampled_from([0.0, 0.5, 1.2]), min_size=N_PROP, max_size=N_PROP)),
+        np.float32,
+    )
     return positions, velocities, preferred, valid, max_speed
 
 
@@ -121,7 +134,7 @@ def scenes(draw):
 def test_finite_bounded_and_padding_inert(scene):
     positions, velocities, preferred, valid, max_speed = scene
     params = OrcaParams(max_speed=max_speed)
-    new, info = _orca_jit(positions, velocities, preferred, valid, params, DT)
+    new, _ = _orca_jit(positions, velocities, preferred, valid, params, DT)
     new = np.asarray(new)
     assert np.all(np.isfinite(new))
     speeds = np.linalg.norm(new, axis=-1)
@@ -169,12 +182,12 @@ def separated_scenes(draw):
 @given(separated_scenes())
 def test_rollouts_keep_separation_and_speed_limits(scene):
     positions, goals, valid, speed = scene
-    trajectory, velocities = (np.asarray(x) for x in _goal_rollout(positions, goals, valid,
-                                                                    speed))
+    trajectory, velocities = (np.asarray(x) for x in _goal_rollout(positions, goals, valid, speed))
     assert np.all(np.isfinite(trajectory)) and np.all(np.isfinite(velocities))
     assert np.all(np.linalg.norm(velocities[:, valid], axis=-1) <= 1.2 * (1 + 1e-5))
-    np.testing.assert_array_equal(trajectory[:, ~valid], np.broadcast_to(
-        positions[~valid], trajectory[:, ~valid].shape))
+    np.testing.assert_array_equal(
+        trajectory[:, ~valid], np.broadcast_to(positions[~valid], trajectory[:, ~valid].shape)
+    )
     real = trajectory[:, valid]
     if real.shape[1] >= 2:
         distances = np.linalg.norm(real[:, :, None] - real[:, None], axis=-1)
@@ -202,11 +215,15 @@ def parity_scenes():
     rng = np.random.default_rng(2024)
     out = []
     for n in (2, 5, 8, 12):
-        out.append((f"crossing-{n}", rng.uniform(-4, 4, (n, 2)), rng.uniform(-4, 4, (n, 2)),
-                    None))
+        out.append((f"crossing-{n}", rng.uniform(-4, 4, (n, 2)), rng.uniform(-4, 4, (n, 2)), None))
         side = np.where(np.arange(n) % 2 == 0, -4.0, 4.0)
-        start = np.stack([side + rng.uniform(-0.1, 0.1, n),
-                          (np.arange(n) // 2) * 0.8 + rng.uniform(-0.2, 0.2, n)], -1)
+        start = np.stack(
+            [
+                side + rng.uniform(-0.1, 0.1, n),
+                (np.arange(n) // 2) * 0.8 + rng.uniform(-0.2, 0.2, n),
+            ],
+            -1,
+        )
         out.append((f"head-on-{n}", start, start * np.array([-1.0, 1.0]), None))
         if n > 2:  # a 2-agent circle is the antipodal pair of SYMMETRIC_SCENES
             angle = np.arange(n) / n * 2 * np.pi + rng.uniform(-0.05, 0.05, n)
@@ -219,30 +236,40 @@ def parity_scenes():
         goals[0] = -rest[0]
         out.append((f"at-rest-{n}", rest, goals, None))
     n = 7
-    mixed = dict(neighbor_dist=rng.uniform(1.0, 10.0, n), time_horizon=rng.uniform(1.0, 5.0, n),
-                 radius=rng.uniform(0.2, 0.4, n), max_speed=rng.uniform(0.5, 1.5, n))
-    out.append(("per-agent-params-7", rng.uniform(-3, 3, (n, 2)), rng.uniform(-3, 3, (n, 2)),
-                mixed))
+    mixed = {
+        "neighbor_dist": rng.uniform(1.0, 10.0, n),
+        "time_horizon": rng.uniform(1.0, 5.0, n),
+        "radius": rng.uniform(0.2, 0.4, n),
+        "max_speed": rng.uniform(0.5, 1.5, n),
+    }
+    out.append(
+        ("per-agent-params-7", rng.uniform(-3, 3, (n, 2)), rng.uniform(-3, 3, (n, 2)), mixed)
+    )
     return out
 
 
 # Documented gap (module docstring, cause 2): an exactly antipodal pair deadlocks head-on and the
 # way the symmetry breaks follows the last bit; with FMA contraction in XLA it can drift by cm.
-SYMMETRIC_SCENES = [("antipodal-pair", np.array([[3.0, 0.0], [-3.0, 1e-3]]),
-                     np.array([[-3.0, 0.0], [3.0, 1e-3]]), None)]
+SYMMETRIC_SCENES = [
+    (
+        "antipodal-pair",
+        np.array([[3.0, 0.0], [-3.0, 1e-3]]),
+        np.array([[-3.0, 0.0], [3.0, 1e-3]]),
+        None,
+    )
+]
 
 
 def _preferred(positions, goals):
     """RVO2's example rule, computed with the same float32 operations on both sides."""
     offset = (goals - positions).astype(np.float32)
     distance = np.sqrt(offset[:, 0] * offset[:, 0] + offset[:, 1] * offset[:, 1])[:, None]
-    inverse = (np.float32(1.0) / np.where(distance > 0, distance, np.float32(1.0)))
-    return np.where(distance > 1.0, offset * inverse.astype(np.float32), offset).astype(
-        np.float32)
+    inverse = np.float32(1.0) / np.where(distance > 0, distance, np.float32(1.0))
+    return np.where(distance > 1.0, offset * inverse.astype(np.float32), offset).astype(np.float32)
 
 
 def _per_agent(params, n):
-    base = dict(neighbor_dist=10.0, time_horizon=5.0, radius=0.3, max_speed=1.2)
+    base = {"neighbor_dist": 10.0, "time_horizon": 5.0, "radius": 0.3, "max_speed": 1.2}
     if params:
         base.update(params)
     return {k: np.broadcast_to(np.asarray(v, np.float32), (n,)) for k, v in base.items()}
@@ -254,10 +281,16 @@ def _run_rvo2(positions, goals, params):
     simulator = pyrvo.RVOSimulator()
     simulator.set_time_step(DT)
     for i in range(n):
-        simulator.add_agent((float(positions[i, 0]), float(positions[i, 1])),
-                            float(p["neighbor_dist"][i]), 10, float(p["time_horizon"][i]),
-                            float(p["time_horizon"][i]), float(p["radius"][i]),
-                            float(p["max_speed"][i]), (0.0, 0.0))
+        simulator.add_agent(
+            (float(positions[i, 0]), float(positions[i, 1])),
+            float(p["neighbor_dist"][i]),
+            10,
+            float(p["time_horizon"][i]),
+            float(p["time_horizon"][i]),
+            float(p["radius"][i]),
+            float(p["max_speed"][i]),
+            (0.0, 0.0),
+        )
     trajectory = []
     for _ in range(STEPS):
         now = np.array([simulator.get_agent_position(i).to_tuple() for i in range(n)], np.float32)
@@ -282,8 +315,9 @@ def _run_jax(positions, goals, valid, params):
         p, v = orca_step(p, v, preferred, valid, params, DT)
         return (p, v), (p, jnp.any(info.infeasible))
 
-    trajectory, fallback = jax.lax.scan(body, (positions, jnp.zeros_like(positions)), None,
-                                        length=STEPS)[1]
+    trajectory, fallback = jax.lax.scan(
+        body, (positions, jnp.zeros_like(positions)), None, length=STEPS
+    )[1]
     return trajectory, jnp.any(fallback)
 
 
@@ -327,8 +361,14 @@ def test_parity_with_rvo2_is_exact_without_fma():
         "print(json.dumps(t.parity_errors(t.parity_scenes() + t.SYMMETRIC_SCENES)))"
     )
     env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=AVX", JAX_PLATFORMS="cpu")
-    result = subprocess.run([sys.executable, "-c", code, os.path.dirname(__file__)], env=env,
-                            capture_output=True, text=True, timeout=300)
+    result = subprocess.run(
+        [sys.executable, "-c", code, os.path.dirname(__file__)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     errors = json.loads(result.stdout.strip().splitlines()[-1])
     print("parity errors without FMA (m):", json.dumps(errors))
@@ -339,7 +379,8 @@ def test_parity_with_rvo2_is_exact_without_fma():
 def _neighbours(positions, max_neighbors):
     valid = jnp.ones(positions.shape[0], bool)
     return jax.vmap(lambda i: orca.nearest_neighbors(i, positions, valid, 10.0, max_neighbors))(
-        jnp.arange(positions.shape[0]))
+        jnp.arange(positions.shape[0])
+    )
 
 
 def test_one_step_parity_and_neighbour_sets():
@@ -371,11 +412,13 @@ def test_one_step_parity_and_neighbour_sets():
         worst = max(worst, float(error[~infeasible].max(initial=0.0)))
         assert np.all(error[~infeasible] <= 1e-4), (trial, error)
         for i in range(n):
-            theirs = [simulator.get_agent_agent_neighbor(i, k)
-                      for k in range(simulator.get_agent_num_agent_neighbors(i))]
+            theirs = [
+                simulator.get_agent_agent_neighbor(i, k)
+                for k in range(simulator.get_agent_num_agent_neighbors(i))
+            ]
             mine = np.asarray(orders[i])[np.asarray(actives[i])].tolist()
-            distance = lambda j: float(np.sum((positions[i] - positions[j]) ** 2))  # noqa: E731
-            assert [distance(j) for j in mine] == [distance(j) for j in theirs]
-            if len({distance(j) for j in range(n) if j != i}) == n - 1:
+            squared = np.sum((positions[i] - positions) ** 2, axis=-1)
+            assert [squared[j] for j in mine] == [squared[j] for j in theirs]
+            if len({squared[j] for j in range(n) if j != i}) == n - 1:
                 assert mine == theirs
     print("one-step velocity error of feasible agents (m/s):", worst)

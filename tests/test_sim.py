@@ -145,8 +145,11 @@ def test_rollout_outputs_are_time_first_and_finite():
     assert outputs.robot_position.shape == (c, k, t, 2)
     assert outputs.human_positions.shape == (c, k, t, n, 2)
     assert outputs.min_distance.shape == (c, k, t)
-    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves((scenes, final, outputs))
-               if np.issubdtype(np.asarray(x).dtype, np.floating))
+    assert all(
+        np.all(np.isfinite(x))
+        for x in jax.tree.leaves((scenes, final, outputs))
+        if np.issubdtype(np.asarray(x).dtype, np.floating)
+    )
     assert outputs.finite.all()
 
 
@@ -178,8 +181,14 @@ def test_timeout_when_the_robot_cannot_move():
 def test_humans_keep_speed_limits_separation_and_padding(which):
     scenes, _, outputs = default_run() if which == "default" else parked_run()
     paths = np.concatenate(
-        [np.broadcast_to(scenes.human_position[:, :, None], outputs.human_positions[:, :, :1].shape),
-         outputs.human_positions], axis=2)
+        [
+            np.broadcast_to(
+                scenes.human_position[:, :, None], outputs.human_positions[:, :, :1].shape
+            ),
+            outputs.human_positions,
+        ],
+        axis=2,
+    )
     speeds = np.linalg.norm(np.diff(paths, axis=2), axis=-1) / CONFIG.dt
     valid = np.broadcast_to(scenes.human_valid[:, :, None], speeds.shape)
     assert speeds[valid].max() <= 1.2 * (1 + 1e-4)
@@ -190,20 +199,27 @@ def test_humans_keep_speed_limits_separation_and_padding(which):
 
 
 def test_vmapped_batch_equals_a_loop_over_trials():
-    scenes, final, outputs = default_run()
+    _, final, outputs = default_run()
     rollout = jax.jit(world.rollout, static_argnames=("policy", "config"))
     keys = scenarios.trial_keys(jax.random.key(0), NUM_TRIALS)
     for c in range(3):
         for k in range(NUM_TRIALS):
             scene_key, policy_key = jax.random.split(keys[k])
             scene = scenarios.make_scene(scene_key, c, scenarios.ScenarioParams(), CONFIG)
-            carry, single = rollout(policy_key, scene, world.SimParams(),
-                                    world.StraightToGoalParams(), policy=world.straight_to_goal(),
-                                    config=CONFIG)
-            np.testing.assert_allclose(single.human_positions, outputs.human_positions[c, k],
-                                       atol=1e-4)
-            np.testing.assert_allclose(single.robot_position, outputs.robot_position[c, k],
-                                       atol=1e-4)
+            carry, single = rollout(
+                policy_key,
+                scene,
+                world.SimParams(),
+                world.StraightToGoalParams(),
+                policy=world.straight_to_goal(),
+                config=CONFIG,
+            )
+            np.testing.assert_allclose(
+                single.human_positions, outputs.human_positions[c, k], atol=1e-4
+            )
+            np.testing.assert_allclose(
+                single.robot_position, outputs.robot_position[c, k], atol=1e-4
+            )
             assert bool(carry.world.success) == bool(final.success[c, k])
 
 
@@ -211,10 +227,16 @@ def test_rollout_traces_once_for_new_swept_values():
     run()
     before = TRACES["simulate"]
     assert before >= 1
-    run(world.SimParams(orca=OrcaParams(max_speed=1.0, time_horizon=3.0, radius=0.25),
-                        robot_radius=0.25, goal_tolerance=0.2),
+    run(
+        world.SimParams(
+            orca=OrcaParams(max_speed=1.0, time_horizon=3.0, radius=0.25),
+            robot_radius=0.25,
+            goal_tolerance=0.2,
+        ),
         scenarios.ScenarioParams(speed=0.9, start_jitter=0.2, turn_low=0.5),
-        world.StraightToGoalParams(speed=0.6), seed=5)
+        world.StraightToGoalParams(speed=0.6),
+        seed=5,
+    )
     run(world.SimParams(robot_max_speed=0.5), seed=6)
     assert TRACES["simulate"] == before
 
@@ -233,8 +255,9 @@ def _history_act(params, state, observation, key):
     """Straight to goal, keeping the MPC's history: 9 positions, one every 4 control steps."""
     history, count = state
     sample = (observation.step % 4) == 0
-    history = jnp.where(sample, jnp.roll(history, -1, axis=0).at[-1].set(
-        observation.robot_position), history)
+    history = jnp.where(
+        sample, jnp.roll(history, -1, axis=0).at[-1].set(observation.robot_position), history
+    )
     command, _, _ = world.straight_to_goal().act(params, (), observation, key)
     return command, (history, count + sample), {"samples": count + sample}
 
@@ -274,15 +297,21 @@ _small_rollout = jax.jit(world.rollout, static_argnames=("policy", "config"))
 def test_mixed_behaviours_replay_padding_and_a_stateful_policy():
     outputs = []
     for padded in ([1.1, 0.1], [50.0, -3.0]):
-        carry, out = _small_rollout(jax.random.key(0), mixed_scene(np.array(padded)),
-                                    world.SimParams(), world.StraightToGoalParams(),
-                                    policy=HISTORY_POLICY, config=SMALL)
+        carry, out = _small_rollout(
+            jax.random.key(0),
+            mixed_scene(np.array(padded)),
+            world.SimParams(),
+            world.StraightToGoalParams(),
+            policy=HISTORY_POLICY,
+            config=SMALL,
+        )
         outputs.append((jax.device_get(carry), jax.device_get(out)))
     (carry, out), (_, other) = outputs
     replay = np.asarray(mixed_scene(np.zeros(2)).behaviour.trajectory[1])
-    np.testing.assert_array_equal(out.human_positions[:, 1], replay[1:SMALL.num_steps + 1])
-    np.testing.assert_array_equal(out.human_positions[:, 2], np.broadcast_to(
-        np.float32([1.1, 0.1]), (SMALL.num_steps, 2)))
+    np.testing.assert_array_equal(out.human_positions[:, 1], replay[1 : SMALL.num_steps + 1])
+    np.testing.assert_array_equal(
+        out.human_positions[:, 2], np.broadcast_to(np.float32([1.1, 0.1]), (SMALL.num_steps, 2))
+    )
     # The padded slot's position changes nothing for anyone else.
     np.testing.assert_array_equal(out.human_positions[:, :2], other.human_positions[:, :2])
     np.testing.assert_array_equal(out.robot_position, other.robot_position)
@@ -304,15 +333,27 @@ def test_conditions_figure(tmp_path):
     scenes, final, outputs = default_run()
     trials = []
     for c, name in enumerate(scenarios.CONDITIONS):
-        pick = lambda tree: jax.tree.map(lambda x: np.asarray(x)[c, 0], tree)  # noqa: E731
-        scene, last, out = pick(scenes), pick(final), pick(outputs)
-        trials.append(dict(
-            name=name, robot_start=scene.robot_position, robot_goal=scene.robot_goal,
-            robot_path=out.robot_position, human_start=scene.human_position,
-            human_paths=out.human_positions, human_valid=scene.human_valid,
-            human_kind=scene.behaviour.kind, human_goal=scene.behaviour.goal,
-            turn_point=scene.behaviour.turn_point, min_distance=out.min_distance,
-            end=int(last.step), success=bool(last.success), collided=bool(last.collided)))
+        scene, last, out = jax.tree.map(
+            lambda x, c=c: np.asarray(x)[c, 0], (scenes, final, outputs)
+        )
+        trials.append(
+            {
+                "name": name,
+                "robot_start": scene.robot_position,
+                "robot_goal": scene.robot_goal,
+                "robot_path": out.robot_position,
+                "human_start": scene.human_position,
+                "human_paths": out.human_positions,
+                "human_valid": scene.human_valid,
+                "human_kind": scene.behaviour.kind,
+                "human_goal": scene.behaviour.goal,
+                "turn_point": scene.behaviour.turn_point,
+                "min_distance": out.min_distance,
+                "end": int(last.step),
+                "success": bool(last.success),
+                "collided": bool(last.collided),
+            }
+        )
     path = tmp_path / "conditions.png"
     plots.simulated_conditions(trials, path, dt=CONFIG.dt)
     assert path.stat().st_size > 10_000

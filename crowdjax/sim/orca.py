@@ -280,9 +280,7 @@ def linear_program_2(
     def visit(k, carry):
         result, failed, fail_index = carry
         violated = (
-            lines.active[k]
-            & ~failed
-            & (_det(lines.direction[k], lines.point[k] - result) > 0.0)
+            lines.active[k] & ~failed & (_det(lines.direction[k], lines.point[k] - result) > 0.0)
         )
         candidate, ok = linear_program_1(lines, k, radius, opt_velocity, direction_opt)
         result = jnp.where(violated & ok, candidate, result)

@@ -22,7 +22,8 @@ Shapes: ``N = config.max_humans`` (padded, ``Scene.human_valid``); metres, secon
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
