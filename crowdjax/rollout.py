@@ -14,8 +14,10 @@ The robot's controller is the sampling MPC (:mod:`crowdjax.mpc`) over a motion p
 Before 9 positions exist the history is padded by repeating the first position (zero
 displacements: constant-velocity models predict standing still at t = 0; no mask).
 
-The scan is nested: ``num_ticks`` outer steps (predict once) of ``steps_per_prediction`` inner
-steps (plan and step), so the predictor runs once per tick without ``lax.cond``.
+The loop is nested: a ``lax.while_loop`` over ticks (predict once) of a ``lax.scan`` over
+``steps_per_prediction`` control steps (plan and step), so the predictor runs once per tick
+without ``lax.cond``, and a trial stops at the first tick that begins after it ended (success
+or timeout); the records keep their full time-first length, later steps marked inactive.
 """
 
 from __future__ import annotations
@@ -121,8 +123,7 @@ def run_trial(
         state, output = world_step(scene, state, command, sim_params, config.world)
         return state, ControlRecord(output, decision.choice.astype(jnp.int32), command)
 
-    def tick(carry, tick_index):
-        state, history = carry
+    def tick(tick_index, state, history):
         now = agent_positions(state)
         history = jnp.concatenate([history[1:], now[None]])
         samples = predictor.predict(predictor_params, jax.random.fold_in(key, tick_index),
@@ -131,11 +132,43 @@ def run_trial(
             lambda s, c: control_step(s, c, samples, now), state,
             jnp.arange(config.steps_per_prediction),
         )
-        return (state, history), (TickRecord(now, samples, state.step * 0 + tick_index *
-                                             config.steps_per_prediction), control)
+        return state, history, TickRecord(now, samples, tick_index * config.steps_per_prediction
+                                          ), control
+
+    # Buffers for the whole trial, filled tick by tick; steps after the end stay "inactive".
+    tick_shape, control_shape = jax.eval_shape(
+        lambda: tick(jnp.asarray(0), world, history)[2:])
+    ticks = jax.tree.map(lambda x: jnp.zeros((config.num_ticks, *x.shape), x.dtype), tick_shape)
+    ticks = ticks._replace(step=jnp.arange(config.num_ticks, dtype=jnp.int32)
+                           * config.steps_per_prediction)
+    control = jax.tree.map(lambda x: jnp.zeros((config.world.num_steps, *x.shape[1:]), x.dtype),
+                           control_shape)
+    control = control._replace(world=control.world._replace(
+        finite=jnp.ones_like(control.world.finite),
+        min_distance=jnp.full_like(control.world.min_distance, jnp.inf)))
+
+    def still_running(carry):
+        tick_index, state = carry[0], carry[1]
+        return (tick_index < config.num_ticks) & ~state.done
+
+    def body(carry):
+        tick_index, state, history, ticks, control = carry
+        state, history, tick_record, control_record = tick(tick_index, state, history)
+        ticks = jax.tree.map(lambda buffer, x: buffer.at[tick_index].set(x), ticks, tick_record)
+        begin = tick_index * config.steps_per_prediction
+        control = jax.tree.map(
+            lambda buffer, x: jax.lax.dynamic_update_slice_in_dim(buffer, x, begin, axis=0),
+            control, control_record)
+        return tick_index + 1, state, history, ticks, control
 
     with jax.named_scope("run_trial"):
-        (final, _), (ticks, control) = jax.lax.scan(tick, (world, history),
-                                                     jnp.arange(config.num_ticks))
-    control = jax.tree.map(lambda x: x.reshape((-1, *x.shape[2:])), control)
+        # Stops at the first tick that starts with the trial over (all trials of a vmapped
+        # batch over): the rest of the time limit costs nothing.
+        last_tick, final, _, ticks, control = jax.lax.while_loop(
+            still_running, body, (jnp.asarray(0), world, history, ticks, control))
+    # The positions at the end, for the truth of the last predictions.
+    ticks = ticks._replace(positions=ticks.positions.at[
+        jnp.minimum(last_tick, config.num_ticks - 1)].set(
+            jnp.where(last_tick < config.num_ticks, agent_positions(final),
+                      ticks.positions[config.num_ticks - 1])))
     return TrialRecord(control, ticks, final.success, final.collided, final.timeout)

@@ -35,7 +35,7 @@ def test_hand_computed_cost_terms():
     np.testing.assert_allclose(costs.consistency_cost(rollout, ego), 0.09, rtol=1e-5)
     # Personal space: human heading +x; the robot at (x, 0) relative to a human at the origin.
     one = jnp.zeros((1, 1, 2))
-    heading = jnp.zeros((1, 1))
+    heading = jnp.array([[[1.0, 0.0]]])  # facing +x
     ahead = costs.personal_space_cost(jnp.array([[0.5, 0.0]]), one, heading, valid, PARAMS)
     behind = costs.personal_space_cost(jnp.array([[-0.5, 0.0]]), one, heading, valid, PARAMS)
     side = costs.personal_space_cost(jnp.array([[0.0, 0.5]]), one, heading, valid, PARAMS)

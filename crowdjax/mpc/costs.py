@@ -36,24 +36,35 @@ def goal_cost(rollout: jax.Array, goal: jax.Array, rollout_length: float) -> jax
 
 
 def danger_cost(rollout, humans, valid, params: CostParams) -> jax.Array:
-    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with no human)."""
-    distances = safe_norm(rollout[:, None, :] - humans)  # (H, N)
-    closeness = jnp.exp(-(distances - params.radius_sum) / params.danger_scale)
-    return jnp.max(jnp.where(valid[None, :], closeness, 0.0), initial=0.0)
+    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with no human).
+
+    Computed as ``exp(-(min_{h,i} d_ih - r) / σ_d)`` (the exponential is monotone): one square
+    root and one exponential per candidate and sample.
+    """
+    offset = rollout[:, None, :] - humans  # (H, N, 2)
+    squared = jnp.sum(offset * offset, axis=-1)
+    nearest_squared = jnp.min(jnp.where(valid[None, :], squared, jnp.inf))
+    nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
+    return jnp.where(jnp.isfinite(nearest_squared),
+                     jnp.exp(-(nearest - params.radius_sum) / params.danger_scale), 0.0)
 
 
 def personal_space_cost(rollout, humans, human_headings, valid, params: CostParams) -> jax.Array:
     """``J_p``: asymmetric Gaussians around each predicted human, summed over steps and humans.
 
-    ``human_headings (H, N)`` radians: each human's predicted heading at each step.
+    ``human_headings (H, N, 2)``: unit vectors of each human's predicted heading at each step
+    (:func:`predicted_headings`).
     """
     offset = rollout[:, None, :] - humans  # (H, N, 2)
-    cos, sin = jnp.cos(human_headings), jnp.sin(human_headings)
+    cos, sin = human_headings[..., 0], human_headings[..., 1]
     along = cos * offset[..., 0] + sin * offset[..., 1]
     across = -sin * offset[..., 0] + cos * offset[..., 1]
-    sigma_along = jnp.where(along >= 0, params.sigma_front, params.sigma_rear)
-    gaussian = jnp.exp(-(along**2 / (2 * sigma_along**2) + across**2 / (2 * params.sigma_side**2)))
-    return jnp.sum(jnp.where(valid[None, :], gaussian, 0.0))
+    inverse_front = 0.5 / jnp.square(params.sigma_front)
+    inverse_rear = 0.5 / jnp.square(params.sigma_rear)
+    inverse_along = jnp.where(along >= 0, inverse_front, inverse_rear)
+    exponent = along * along * inverse_along + across * across * (0.5 / params.sigma_side**2)
+    exponent = jnp.where(valid[None, :], exponent, jnp.inf)
+    return jnp.sum(jnp.exp(-exponent))
 
 
 def consistency_cost(rollout: jax.Array, ego_prediction: jax.Array) -> jax.Array:
@@ -62,7 +73,9 @@ def consistency_cost(rollout: jax.Array, ego_prediction: jax.Array) -> jax.Array
 
 
 def predicted_headings(start: jax.Array, path: jax.Array) -> jax.Array:
-    """Heading of each step of ``path (H, N, 2)`` that starts from ``start (N, 2)``: ``(H, N)``."""
+    """Unit heading of each step of ``path (H, N, 2)`` that starts from ``start (N, 2)``:
+    ``(H, N, 2)``; a human predicted to stand still faces +x (as ``atan2(0, 0) = 0``)."""
     previous = jnp.concatenate([start[None], path[:-1]], axis=0)
     step = path - previous
-    return jnp.arctan2(step[..., 1], step[..., 0])
+    length = safe_norm(step)[..., None]
+    return jnp.where(length > 1e-9, step / jnp.maximum(length, 1e-9), jnp.array([1.0, 0.0]))
