@@ -357,3 +357,36 @@ def test_conditions_figure(tmp_path):
     path = tmp_path / "conditions.png"
     plots.simulated_conditions(trials, path, dt=CONFIG.dt)
     assert path.stat().st_size > 10_000
+
+
+_world_step = jax.jit(world.world_step, static_argnames="config")
+
+
+def test_orca_humans_avoid_the_robot_and_non_reactive_humans():
+    """A goal seeker walking at an obstacle 1 m ahead turns when the obstacle is the robot or a
+    straight walker, and walks straight when the obstacle is a padded slot."""
+    scene = mixed_scene(np.zeros(2))
+    behaviour = scene.behaviour.replace(
+        kind=jnp.array([behaviours.GOAL_SEEKER, behaviours.STRAIGHT_WALKER, 0]),
+        start=jnp.array([[2.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),
+        goal=jnp.array([[-2.0, 0.0], [1.0, 0.0], [1.0, 0.0]]),  # the walker stands still
+    )
+    base = scene.replace(behaviour=behaviour, human_position=behaviour.start)
+
+    def first_velocity(valid, robot_position):
+        s = base.replace(human_valid=jnp.array(valid), robot_position=jnp.array(robot_position))
+        state, _ = _world_step(
+            s, world.initial_state(s), jnp.zeros(2), world.SimParams(), config=SMALL
+        )
+        return np.asarray(state.human_velocity[0])
+
+    alone = first_velocity([True, False, False], [30.0, 30.0])  # padded slots at (1, 0)
+    np.testing.assert_allclose(alone, [-0.8, 0.0], atol=1e-6)
+    blocked = [
+        first_velocity([True, True, False], [30.0, 30.0]),  # straight walker standing there
+        first_velocity([True, False, True], [30.0, 30.0]),  # an ORCA human standing there
+        first_velocity([True, False, False], [1.0, 1e-3]),  # the robot standing there
+    ]
+    print("blocked velocities:", blocked)
+    for velocity in blocked:
+        assert abs(velocity[1]) > 0.05 or velocity[0] > -0.6  # swerves or brakes
