@@ -64,8 +64,8 @@ the 2-D optimum does not depend on the order, its rounding and the 3-D fallback 
 differences are amplified in symmetric dead-locks (an exactly antipodal pair: up to 3e-2 m seen
 with FMA, depending on how XLA fused the program); (3) the 3-D program is discontinuous in its
 inputs (which line exceeds the running maximum violation), so a last-bit difference in a crowd
-that needs it can select another line (one step from random dense states: up to 0.9 m/s on
-infeasible agents, never on feasible ones).
+that needs it can select another line (one step from random dense states: up to 0.9 m/s seen
+on infeasible agents; feasible agents stay within 1e-4 m/s, which the tests assert).
 
 Deliberate departures, where RVO2 returns NaN: two agents at the same position with the same
 velocity (``w = 0`` in the collision case) push apart along ``+x`` / ``-x`` by agent index.
@@ -85,7 +85,8 @@ RVO_EPSILON = 1e-5
 
 @struct.dataclass
 class OrcaParams:
-    """ORCA parameters of the agents: each a scalar or a per-agent ``(N,)`` array."""
+    """ORCA parameters of the agents: each a scalar or a per-agent ``(N,)`` array, except
+    ``max_neighbors``, one static int for all agents (it fixes the number of lines)."""
 
     neighbor_dist: jax.Array | float = 10.0  # () or (N,) metres: neighbour search radius
     time_horizon: jax.Array | float = 5.0  # () or (N,) seconds: truncation of the obstacles
