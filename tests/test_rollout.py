@@ -1,0 +1,139 @@
+"""Closed-loop trials, the batched evaluator and the trial metrics."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crowdjax.config import CostParams, MpcWeights
+from crowdjax.evaluate import StudyParams, evaluate, make_batch, one_trial, stack_weights
+from crowdjax.metrics import trial_metrics
+from crowdjax.predict import get_predictor
+from crowdjax.rollout import ControlRecord, TickRecord, TrialConfig, TrialRecord
+from crowdjax.sim.world import StepOutput, WorldConfig
+
+CONFIG = TrialConfig(world=WorldConfig(num_steps=88))  # 8.8 s: enough to reach the goal
+CONDITIONS = ["cooperative", "aggressive", "distracted"]
+
+
+def test_vmapped_batch_equals_a_loop_over_trials():
+    predictor = get_predictor("cvn", num_samples=4)
+    weights = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
+    batched = make_batch(predictor, CONFIG, seed=7)(
+        {}, jnp.arange(3), jnp.array([0, 2]), weights, StudyParams())
+    single = jax.jit(one_trial, static_argnums=(0, 1))
+    for c, condition in enumerate([0, 2]):
+        for w in range(2):
+            setting = jax.tree.map(lambda x: x[w], weights)
+            for trial in range(3):
+                key = jax.random.fold_in(jax.random.key(7), trial)
+                alone = single(predictor, CONFIG, {}, key, jnp.asarray(condition), setting,
+                               StudyParams())
+                for name in ("safety", "path_length", "ade", "success", "collision"):
+                    np.testing.assert_allclose(getattr(batched, name)[c, w, trial],
+                                               getattr(alone, name), rtol=1e-5, atol=1e-6)
+
+
+def test_paired_trials_share_scenes_across_predictors():
+    """The aggressive human ignores the robot: its path depends on the trial key only."""
+    results = {}
+    for name in ("cv", "cvn"):
+        predictor = get_predictor(name)
+        results[name] = make_batch(predictor, CONFIG, seed=3)(
+            {}, jnp.arange(4), jnp.array([1]), stack_weights([MpcWeights()]), StudyParams())
+    cv, cvn = results["cv"], results["cvn"]
+    # Same trial keys give the same scene: the first prediction tick sees identical positions,
+    # so the distances robot-human at t = 0 agree, whatever the predictor.
+    np.testing.assert_allclose(cv.distance[0, 0, :, 0], cvn.distance[0, 0, :, 0], rtol=1e-6)
+    assert not np.allclose(cv.distance[0, 0, 0, 0], cv.distance[0, 0, 1, 0])  # scenes differ
+
+
+def test_new_weight_values_do_not_retrace():
+    predictor = get_predictor("cv")
+    batch = make_batch(predictor, TrialConfig(world=WorldConfig(num_steps=8)), seed=0)
+    first = batch({}, jnp.arange(2), jnp.array([0]), stack_weights([MpcWeights()]),
+                  StudyParams())
+    second = batch({}, jnp.arange(2), jnp.array([0]),
+                   stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
+                   StudyParams(cost=CostParams(danger_scale=0.3)))
+    assert batch._cache_size() == 1
+    assert first.safety.shape == second.safety.shape == (1, 1, 2)
+
+
+def test_closed_loop_invariants_over_conditions():
+    predictor = get_predictor("cvn", num_samples=5)
+    metrics = evaluate(predictor, {}, 6, CONDITIONS, stack_weights([MpcWeights()]), CONFIG,
+                       seed=11)
+    assert bool(metrics.finite.all())
+    speed = np.asarray(metrics.mean_speed)
+    assert (speed <= 0.8 + 1e-5).all() and (speed > 0.5).all()
+    # Success means the robot covered at least start-to-goal minus the tolerance.
+    success = np.asarray(metrics.success)
+    assert success.any()
+    assert (np.asarray(metrics.path_length)[success] >= np.hypot(3.6, 4.5) - 0.3 - 1e-3).all()
+    time = np.asarray(metrics.time_to_goal)
+    assert np.isnan(time[~success]).all() and (time[success] >= 6.5).all()
+    assert np.isfinite(np.asarray(metrics.ade)).all()
+    # Collision flag agrees with Safety below zero.
+    np.testing.assert_array_equal(np.asarray(metrics.collision),
+                                  np.asarray(metrics.safety) < 0)
+
+
+def _hand_built_trial():
+    """Robot walks +x at 1 m/s for 8 steps of 0.1 s from the origin; one human stands at
+    (0.4, 1.0); the predictor (1 sample) says the human stays put, except 0.3 m off in +y at
+    every step of the first prediction; the robot is predicted to stand still."""
+    steps, ticks, horizon = 12, 3, 12
+    dt = 0.1
+    active = jnp.arange(steps) < 8
+    robot = jnp.stack([dt * jnp.minimum(jnp.arange(1, steps + 1), 8), jnp.zeros(steps)], -1)
+    human = jnp.broadcast_to(jnp.array([0.4, 1.0]), (steps, 1, 2))
+    distance = jnp.linalg.norm(robot - human[:, 0], axis=-1)
+    velocity = jnp.where(active[:, None], jnp.array([1.0, 0.0]), 0.0)
+    world = StepOutput(robot, velocity, human, distance, active, ~active, jnp.ones(steps, bool),
+                       jnp.zeros((steps, 1), bool), None)
+    tick_robot = jnp.stack([dt * jnp.minimum(4 * jnp.arange(ticks), 8), jnp.zeros(ticks)], -1)
+    positions = jnp.stack([tick_robot, jnp.broadcast_to(jnp.array([0.4, 1.0]), (ticks, 2))], 1)
+    samples = jnp.broadcast_to(positions[:, None, None], (ticks, 1, horizon, 2, 2))
+    samples = samples.at[0, :, :, 1, 1].add(0.3)
+    record = TrialRecord(
+        ControlRecord(world, jnp.zeros(steps, jnp.int32), velocity),
+        TickRecord(positions, samples, 4 * jnp.arange(ticks)),
+        jnp.asarray(True), jnp.asarray(False), jnp.asarray(False))
+
+    class Scene:
+        robot_position = jnp.zeros(2)
+        human_valid = jnp.array([True])
+
+    return record, Scene
+
+
+def test_metrics_on_a_hand_built_trial():
+    record, scene = _hand_built_trial()
+    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1)
+    # Closest approach at x = 0.4: distance 1.0, minus both radii.
+    np.testing.assert_allclose(metrics.safety, 0.4, rtol=1e-6)
+    np.testing.assert_allclose(metrics.time_to_goal, 0.8, rtol=1e-6)
+    np.testing.assert_allclose(metrics.path_length, 0.8, rtol=1e-5)
+    np.testing.assert_allclose(metrics.mean_speed, 1.0, rtol=1e-6)
+    # Predictions at ticks 0 (error 0.3 at its available steps) and 1 (error 0); tick 2 starts
+    # at step 8 = the end, so it is not scored. Tick 0's future: ticks 1, 2 (steps 4, 8 <= 8).
+    np.testing.assert_allclose(metrics.ade, (0.3 + 0.0) / 2, rtol=1e-5)
+    np.testing.assert_array_equal(metrics.steps_count[:3], [2, 1, 0])
+    np.testing.assert_allclose(metrics.steps_min[:2], [0.3, 0.3], rtol=1e-5)
+    assert np.isnan(metrics.fde)  # no prediction has its whole 12-step future in the trial
+    # Ego: predicted to stand still; it moved 0.4 m per tick.
+    np.testing.assert_allclose(metrics.ego_ade, ((0.4 + 0.8) / 2 + 0.4) / 2, rtol=1e-5)
+    assert not bool(metrics.collision)
+
+
+@pytest.mark.parametrize("num_trials", [0, -3])
+def test_evaluate_rejects_empty_batches(num_trials):
+    with pytest.raises(ValueError, match="num_trials"):
+        evaluate(get_predictor("cv"), {}, num_trials, CONDITIONS[:1],
+                 stack_weights([MpcWeights()]), CONFIG)
+
+
+def test_unknown_condition_is_a_clear_error():
+    with pytest.raises(ValueError, match="unknown condition 'crowded'"):
+        evaluate(get_predictor("cv"), {}, 2, ["crowded"], stack_weights([MpcWeights()]), CONFIG)
