@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -51,6 +52,7 @@ from crowdjax.predict.sgan.model import (
 )
 
 LOG_FILE = "log.jsonl"
+RUN_ONLY_FIELDS = ("max_minutes", "stop_after_batches")  # may change between resumed runs
 CURVES_FILE = "curves.png"
 
 
@@ -75,6 +77,7 @@ class TrainConfig:
     eval_every: int = 0  # iterations between validations; 0: once per epoch
     num_eval_samples: int = 20
     max_minutes: float | None = None  # wall-clock budget of this run
+    stop_after_batches: int | None = None  # stop this run there (tests of resume)
     save_every_minutes: float = 2.0
     min_bucket: int = 4  # smallest padded agent count
     log_every: int = 10  # iterations between loss log rows
@@ -162,7 +165,14 @@ def fake_trajectory(observed, observed_disp, predicted_disp):
 
 def make_steps(config: TrainConfig):
     """Jitted ``d_step``, ``g_step`` ``(state, key, positions, valid) -> (state, metrics)`` and
-    ``evaluate_batch(generator, key, positions, valid) -> error sums``."""
+    ``evaluate_batch(generator, key, positions, valid) -> error sums``; built once per config
+    (fields that only steer a run do not count)."""
+    return _make_steps(dataclasses.replace(config, max_minutes=None, stop_after_batches=None,
+                                           data_dir=None))
+
+
+@functools.lru_cache(maxsize=8)
+def _make_steps(config: TrainConfig):
     model = config.model
     g_opt, d_opt = optimizers(config)
     discriminate_batch = jax.vmap(lambda p, x, d, v: discriminate(p, model, x, d, v),
@@ -297,7 +307,7 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
         state, meta = resumed
         if meta.get("train_config", config.to_dict()) != config.to_dict():
             changed = sorted(k for k, v in config.to_dict().items()
-                             if meta["train_config"].get(k) != v and k != "max_minutes")
+                             if meta["train_config"].get(k) != v and k not in RUN_ONLY_FIELDS)
             if changed:
                 raise ckpt.CheckpointError(
                     f"{workdir}: the saved training state used a different config "
@@ -359,6 +369,8 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
     while batches_done < total_batches:
         if config.max_minutes is not None and time.monotonic() - started > 60 * config.max_minutes:
             out_of_time = True
+            break
+        if config.stop_after_batches is not None and batches_done >= config.stop_after_batches:
             break
         if batches_done // batches_per_epoch != epoch:
             epoch = batches_done // batches_per_epoch

@@ -1,0 +1,91 @@
+"""Test-split ADE/FDE of the committed S-GAN checkpoints, both best-of-k protocols.
+
+``python -m crowdjax.predict.sgan.evaluate --checkpoints checkpoints --data DIR`` evaluates
+``sgan-1`` and ``sgan-20`` on each scene's test split with the model that did not see it
+(``checkpoints/sgan_<scene>``) and prints a Markdown table (metres; scene figure = mean over the
+scene's pedestrian-trajectories, AVG = mean of the scene figures). Keys: ``fold_in(key(seed),
+batch number)``. The project-wide table is ``crowdjax offline``; this is the check of the models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import jax
+import numpy as np
+
+from crowdjax.data import OBS_LEN, SCENES, bucketed_batches, load_split, resolve_data_dir
+from crowdjax.predict.base import get_predictor
+from crowdjax.predict.sgan.losses import displacement_errors
+
+
+def evaluate_predictor(predictor, params, windows, seed: int = 0, batch_size: int = 64):
+    """``{ade_joint, fde_joint, ade_agent, fde_agent, trajectories}`` over ``windows``."""
+
+    @jax.jit
+    def errors(key, positions, valid):
+        keys = jax.random.split(key, positions.shape[0])
+        futures = jax.vmap(predictor.predict, in_axes=(None, 0, 0, 0))(
+            params, keys, positions[:, :OBS_LEN], valid)
+        return displacement_errors(futures, positions[:, OBS_LEN:], valid)
+
+    totals = np.zeros(5)
+    base = jax.random.PRNGKey(seed)
+    for number, batch in enumerate(bucketed_batches(windows, batch_size, None, 4)):
+        sums = errors(jax.random.fold_in(base, number), batch.positions, batch.valid)
+        totals += np.array([float(s) for s in sums])
+    count = totals[4]
+    return {"ade_joint": totals[0] / count, "fde_joint": totals[1] / count,
+            "ade_agent": totals[2] / count, "fde_agent": totals[3] / count,
+            "trajectories": int(count)}
+
+
+def evaluate_all(checkpoint_root: str, data_dir=None, split: str = "test",
+                 names=("sgan-1", "sgan-20"), scenes=SCENES, seed: int = 0) -> dict:
+    data_dir = resolve_data_dir(data_dir)
+    results: dict = {}
+    for scene in scenes:
+        windows = load_split(data_dir, scene, split).windows
+        for name in names:
+            predictor = get_predictor(name, checkpoint=f"{checkpoint_root}/sgan_{scene}")
+            params = predictor.init(jax.random.PRNGKey(seed))
+            results.setdefault(name, {})[scene] = evaluate_predictor(predictor, params, windows,
+                                                                     seed)
+    for name, per_scene in results.items():
+        per_scene["AVG"] = {k: float(np.mean([per_scene[s][k] for s in scenes]))
+                            for k in ("ade_joint", "fde_joint", "ade_agent", "fde_agent")}
+    return results
+
+
+def markdown(results: dict) -> str:
+    lines = ["| predictor | scene | ADE joint | FDE joint | ADE per-agent | FDE per-agent |",
+             "|---|---|---|---|---|---|"]
+    for name, per_scene in results.items():
+        for scene, m in per_scene.items():
+            lines.append(f"| {name} | {scene} | {m['ade_joint']:.3f} | {m['fde_joint']:.3f} | "
+                         f"{m['ade_agent']:.3f} | {m['fde_agent']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="Test ADE/FDE of the S-GAN checkpoints")
+    parser.add_argument("--checkpoints", default="checkpoints")
+    parser.add_argument("--data", default=None)
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--scenes", nargs="*", default=list(SCENES))
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help="also write the numbers here")
+    args = parser.parse_args(argv)
+    results = evaluate_all(args.checkpoints, args.data, args.split, scenes=args.scenes,
+                           seed=args.seed)
+    if args.json:
+        with open(args.json, "w") as stream:
+            json.dump(results, stream, indent=2)
+    print(markdown(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,307 @@
+"""Social GAN: shapes and masks, losses and steps, determinism, resume, checkpoints, predictors."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crowdjax.predict import get_predictor
+from crowdjax.predict.sgan import checkpoint as ckpt
+from crowdjax.predict.sgan.losses import variety_loss
+from crowdjax.predict.sgan.model import (
+    SGANConfig,
+    discriminate,
+    generate,
+    init_discriminator,
+    init_generator,
+    relative,
+    sample_noise,
+)
+from crowdjax.predict.sgan.train import (
+    TrainConfig,
+    batch_context,
+    batch_decode,
+    init_state,
+    make_steps,
+    split_window,
+    train_and_evaluate,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = SGANConfig(embedding_dim=4, encoder_h_dim=8, decoder_h_dim=8, mlp_dim=8, bottleneck_dim=4,
+                  pool_hidden_dim=16, noise_dim=2, discriminator_h_dim=8)
+VARIANTS = [
+    TINY,
+    dataclasses.replace(TINY, noise_mix="agent", noise_type="uniform", pool_every_step=True,
+                        discriminator_type="global", logit_relu=True),
+]
+
+
+def walk(key, steps, agents):
+    """Random-walk trajectories ``(steps, agents, 2)`` metres."""
+    start_key, step_key = jax.random.split(key)
+    start = 3.0 * jax.random.normal(start_key, (1, agents, 2))
+    return start + jnp.cumsum(0.3 + 0.05 * jax.random.normal(step_key, (steps, agents, 2)), 0)
+
+
+def tiny_batch(key, batch=3, agents=4, real=3):
+    positions = jax.vmap(lambda k: walk(k, 20, agents))(jax.random.split(key, batch))
+    valid = jnp.arange(agents)[None, :] < jnp.array([real, 2, agents])[:batch, None]
+    return np.asarray(positions, np.float32), np.asarray(valid)
+
+
+@pytest.mark.parametrize("config", VARIANTS)
+def test_shapes_padding_and_permutation(config):
+    params = init_generator(jax.random.PRNGKey(0), config)
+    d_params = init_discriminator(jax.random.PRNGKey(1), config)
+    real = walk(jax.random.PRNGKey(2), 20, 3)
+    key = jax.random.PRNGKey(3)
+    generate_jit = jax.jit(generate, static_argnums=(2, 5))
+    discriminate_jit = jax.jit(discriminate, static_argnums=1)
+    out = generate_jit(params, key, config, real[:8], jnp.ones(3, bool), 5)
+    assert out.shape == (5, 12, 3, 2) and bool(jnp.all(jnp.isfinite(out)))
+    # Padding with far-away junk agents changes nothing for the real ones.
+    junk = 50.0 + walk(jax.random.PRNGKey(4), 20, 2)
+    padded = jnp.concatenate([real, junk], axis=1)
+    valid = jnp.array([True, True, True, False, False])
+    if config.noise_mix == "agent":  # per-agent noise depends on N: compare decoders instead
+        pytest.skip("per-agent noise draws differ with N; covered by the permutation case")
+    out_padded = generate_jit(params, key, config, padded[:8], valid, 5)
+    np.testing.assert_allclose(out_padded[:, :, :3], out, atol=1e-5)
+    logits = discriminate_jit(d_params, config, real, relative(real), jnp.ones(3, bool))
+    logits_padded = discriminate_jit(d_params, config, padded, relative(padded), valid)
+    np.testing.assert_allclose(logits_padded[:3], logits, atol=1e-5)
+
+
+@pytest.mark.parametrize("config", VARIANTS)
+def test_permuting_agents_permutes_outputs(config):
+    from crowdjax.predict.sgan.model import Generator
+
+    params = init_generator(jax.random.PRNGKey(0), config)
+    traj = walk(jax.random.PRNGKey(2), 20, 4)
+    valid = jnp.array([True, True, False, True])
+    noise = sample_noise(jax.random.PRNGKey(5), config, 4)
+    order = jnp.array([2, 0, 3, 1])
+
+    @jax.jit
+    def run(t, v, z):
+        return Generator(config).apply({"params": params}, relative(t[:8]), t[7], v, z)
+
+    out = run(traj, valid, noise)
+    out_permuted = run(traj[:, order], valid[order], noise[order])
+    real = np.asarray(valid[order])
+    np.testing.assert_allclose(out_permuted[:, real], out[:, order][:, real], atol=1e-5)
+    d_params = init_discriminator(jax.random.PRNGKey(1), config)
+    discriminate_jit = jax.jit(discriminate, static_argnums=1)
+    logits = discriminate_jit(d_params, config, traj, relative(traj), valid)
+    permuted = discriminate_jit(d_params, config, traj[:, order], relative(traj[:, order]),
+                                valid[order])
+    np.testing.assert_allclose(permuted[real], logits[order][real], atol=1e-5)
+
+
+def test_variety_loss_formula():
+    truth = jnp.zeros((1, 2, 3, 2))
+    predicted = jnp.stack([jnp.ones((2, 3, 2)), 0.5 * jnp.ones((2, 3, 2))])[None]  # (1, 2, ...)
+    valid = jnp.array([[True, True, False]])
+    # best sample: 0.5 per coordinate -> per agent per step 0.5; 2 agents x 2 steps / (2 x 2)
+    assert float(variety_loss(predicted, truth, valid)) == pytest.approx(0.5)
+
+
+def test_fast_generator_gradient_equals_naive():
+    """The best-sample re-decode gives the gradient of differentiating through all samples."""
+    config = TrainConfig(model=TINY, best_k=4)
+    state = init_state(jax.random.PRNGKey(0), config)
+    positions, valid = tiny_batch(jax.random.PRNGKey(1))
+    observed, observed_disp, future = split_window(TINY, positions)
+    noise = jax.random.normal(jax.random.PRNGKey(2), (3, 4, 4, TINY.noise_dim))
+
+    def naive(params):
+        context = batch_context(params, TINY, observed, observed_disp, valid)
+        return variety_loss(batch_decode(params, context, TINY, noise, observed, observed_disp,
+                                         valid), future, valid)
+
+    def fast(params):
+        context = batch_context(params, TINY, observed, observed_disp, valid)
+        all_samples = batch_decode(*jax.lax.stop_gradient((params, context)), TINY, noise,
+                                   observed, observed_disp, valid)
+        errors = jnp.sum(jnp.sum((all_samples - future[:, None]) ** 2, (2, 4)) * valid[:, None],
+                         -1)
+        best = jnp.argmin(errors, 1)
+        chosen = jnp.take_along_axis(noise, best[:, None, None, None], 1)
+        return variety_loss(batch_decode(params, context, TINY, chosen, observed,
+                                         observed_disp, valid), future, valid)
+
+    value, grad = jax.jit(jax.value_and_grad(naive))(state.generator)
+    value_fast, grad_fast = jax.jit(jax.value_and_grad(fast))(state.generator)
+    assert float(value) == pytest.approx(float(value_fast), rel=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(grad), jax.tree_util.tree_leaves(grad_fast)):
+        np.testing.assert_allclose(a, b, atol=1e-6)
+
+
+def test_generator_step_lowers_variety_loss_and_traces_once():
+    config = TrainConfig(model=TINY, best_k=3, g_learning_rate=1e-2)
+    d_step, g_step, _ = make_steps(config)
+    state = init_state(jax.random.PRNGKey(0), config)
+    positions, valid = tiny_batch(jax.random.PRNGKey(1))
+    key = jax.random.PRNGKey(7)
+    after, first = g_step(state, key, positions, valid)
+    _, second = g_step(after, key, positions, valid)
+    assert float(second["g_l2"]) < float(first["g_l2"])
+    # New values of the same shapes reuse the compiled steps.
+    other_positions, other_valid = tiny_batch(jax.random.PRNGKey(9))
+    state, _ = d_step(state, key, positions, valid)
+    state, _ = d_step(state, jax.random.PRNGKey(8), other_positions, other_valid)
+    g_step(state, jax.random.PRNGKey(8), other_positions, other_valid)
+    assert d_step._cache_size() == 1
+    assert g_step._cache_size() == 1
+
+
+def write_scene(root: Path, scene: str, seed: int) -> None:
+    """A tiny synthetic split in the Social-GAN text format."""
+    rng = np.random.default_rng(seed)
+    for split, frames in (("train", 40), ("val", 26), ("test", 26)):
+        rows = []
+        for person in range(3):
+            start, velocity = rng.normal(0, 2, 2), rng.normal(0, 0.3, 2)
+            for frame in range(frames):
+                x, y = start + frame * velocity
+                rows.append(f"{frame * 10}\t{person + 1}.0\t{x:.3f}\t{y:.3f}")
+        folder = root / scene / split
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "synthetic.txt").write_text("\n".join(rows) + "\n")
+
+
+@pytest.fixture(scope="module")
+def data_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("eth_ucy")
+    write_scene(root, "eth", 0)
+    return root
+
+
+def small_config(data_dir, **changes) -> TrainConfig:
+    config = TrainConfig(scene="eth", data_dir=str(data_dir), model=TINY, batch_size=4, best_k=2,
+                         num_epochs=2, seed=3, log_every=1, g_learning_rate=1e-3)
+    return dataclasses.replace(config, **changes)
+
+
+def leaves(tree):
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def test_training_is_deterministic_resumes_exactly_and_round_trips(data_dir, tmp_path):
+    config = small_config(data_dir)
+    one = train_and_evaluate(config, tmp_path / "one", progress=False)
+    two = train_and_evaluate(config, tmp_path / "two", progress=False)
+    assert one["status"] == "finished" and one["batches_done"] == one["total_batches"]
+    state_one = ckpt.read_msgpack(tmp_path / "one" / ckpt.TRAIN_STATE_FILE)
+    state_two = ckpt.read_msgpack(tmp_path / "two" / ckpt.TRAIN_STATE_FILE)
+    for a, b in zip(leaves(state_one), leaves(state_two)):
+        np.testing.assert_array_equal(a, b)
+    # Stopped (as if killed) after 3 batches, then resumed: the same final state.
+    stopped = train_and_evaluate(dataclasses.replace(config, stop_after_batches=3),
+                                 tmp_path / "three", progress=False)
+    assert stopped["batches_done"] == 3
+    train_and_evaluate(config, tmp_path / "three", progress=False)
+    state_three = ckpt.read_msgpack(tmp_path / "three" / ckpt.TRAIN_STATE_FILE)
+    for a, b in zip(leaves(state_one), leaves(state_three)):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
+    # Checkpoint round trip is exact.
+    loaded = ckpt.load_checkpoint(tmp_path / "one")
+    assert loaded.config == TINY
+    assert loaded.provenance["scene"] == "eth" and "val_ade" in loaded.provenance["validation"]
+    ckpt.save_model(tmp_path / "copy", loaded.config, loaded.params, loaded.provenance)
+    again = ckpt.load_checkpoint(tmp_path / "copy")
+    for a, b in zip(leaves(loaded.params), leaves(again.params)):
+        np.testing.assert_array_equal(a, b)
+    assert (tmp_path / "copy" / ckpt.GENERATOR_FILE).read_bytes() == (
+        tmp_path / "one" / ckpt.GENERATOR_FILE).read_bytes()
+    # A changed training config is refused rather than silently mixed.
+    with pytest.raises(ckpt.CheckpointError, match="different config"):
+        train_and_evaluate(dataclasses.replace(config, best_k=3), tmp_path / "one",
+                           progress=False)
+
+
+def saved(tmp_path) -> Path:
+    directory = tmp_path / "model"
+    ckpt.save_model(directory, TINY, init_generator(jax.random.PRNGKey(0), TINY), {"scene": "x"})
+    return directory
+
+
+def test_loading_errors_are_clear(tmp_path):
+    with pytest.raises(ckpt.CheckpointError, match="no such checkpoint directory"):
+        ckpt.load_checkpoint(tmp_path / "absent")
+    directory = saved(tmp_path)
+    weights = directory / ckpt.GENERATOR_FILE
+    content = weights.read_bytes()
+    weights.write_bytes(content[: len(content) // 2])
+    with pytest.raises(ckpt.CheckpointError, match="truncated or corrupt weights"):
+        ckpt.load_checkpoint(directory)
+    weights.unlink()
+    with pytest.raises(ckpt.CheckpointError, match="missing checkpoint file"):
+        ckpt.load_checkpoint(directory)
+    weights.write_bytes(content)
+    ckpt.load_checkpoint(directory)  # restored: loads again
+    config_path = directory / ckpt.CONFIG_FILE
+    config = json.loads(config_path.read_text())
+    config["model"]["encoder_h_dim"] = 16
+    config_path.write_text(json.dumps(config))
+    with pytest.raises(ckpt.CheckpointError, match="weights do not match the config|shape"):
+        ckpt.load_checkpoint(directory)
+    config["model"]["encoder_h_dim"] = TINY.encoder_h_dim
+    config["model"]["attention"] = True
+    config_path.write_text(json.dumps(config))
+    with pytest.raises(ckpt.CheckpointError, match="incompatible model config"):
+        ckpt.load_checkpoint(directory)
+    config_path.write_text(json.dumps({"format": "other/9", "model": {}}))
+    with pytest.raises(ckpt.CheckpointError, match="format"):
+        ckpt.load_checkpoint(directory)
+    config_path.write_text('{"format": "crowdjax-sg')
+    with pytest.raises(ckpt.CheckpointError, match="truncated or corrupt JSON"):
+        ckpt.load_checkpoint(directory)
+
+
+def test_predictor_histories_and_registry(tmp_path):
+    directory = saved(tmp_path)
+    predictor = get_predictor("sgan-20", checkpoint=str(directory))
+    params = predictor.init(jax.random.PRNGKey(0))
+    history = walk(jax.random.PRNGKey(1), 9, 4)
+    valid = jnp.array([True, True, True, False])
+    predict = jax.jit(predictor.predict)
+    nine = predict(params, jax.random.PRNGKey(2), history, valid)
+    eight = predict(params, jax.random.PRNGKey(2), history[1:], valid)
+    assert nine.shape == eight.shape == (20, 12, 4, 2)
+    # Both continue from the last observed position; 9 positions use the first true displacement.
+    assert not np.allclose(nine, eight)
+    expected = jax.jit(generate, static_argnums=(2, 5))(params, jax.random.PRNGKey(2), TINY,
+                                                        history[1:], valid, 20)
+    np.testing.assert_allclose(eight[:, :, :3], expected[:, :, :3], atol=1e-5)
+    with pytest.raises(ValueError, match="history of 8 or 9"):
+        predictor.predict(params, jax.random.PRNGKey(2), history[:5], valid)
+    one = get_predictor("sgan-1", checkpoint=str(directory))
+    assert jax.jit(one.predict)(one.init(None), jax.random.PRNGKey(2), history,
+                                valid).shape == (1, 12, 4, 2)
+    fresh = get_predictor("sgan-1")
+    assert jax.jit(fresh.predict)(fresh.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(2),
+                                  history, valid).shape == (1, 12, 4, 2)
+
+
+COMMITTED = sorted((REPO / "checkpoints").glob("sgan_*/config.json"))
+
+
+@pytest.mark.parametrize("config_path", COMMITTED, ids=[p.parent.name for p in COMMITTED])
+def test_committed_checkpoints_load_and_predict(config_path):
+    directory = config_path.parent
+    loaded = ckpt.load_checkpoint(directory)
+    assert loaded.provenance["scene"] == directory.name.removeprefix("sgan_")
+    assert loaded.provenance["iterations"] > 0
+    predictor = get_predictor("sgan-20", checkpoint=str(directory))
+    history = walk(jax.random.PRNGKey(1), 9, 4)
+    futures = jax.jit(predictor.predict)(predictor.init(None), jax.random.PRNGKey(2), history,
+                                         jnp.ones(4, bool))
+    assert futures.shape == (20, 12, 4, 2) and bool(jnp.all(jnp.isfinite(futures)))
