@@ -34,12 +34,26 @@ from crowdjax.predict.sgan.train import (
 )
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = SGANConfig(embedding_dim=4, encoder_h_dim=8, decoder_h_dim=8, mlp_dim=8, bottleneck_dim=4,
-                  pool_hidden_dim=16, noise_dim=2, discriminator_h_dim=8)
+TINY = SGANConfig(
+    embedding_dim=4,
+    encoder_h_dim=8,
+    decoder_h_dim=8,
+    mlp_dim=8,
+    bottleneck_dim=4,
+    pool_hidden_dim=16,
+    noise_dim=2,
+    discriminator_h_dim=8,
+)
 VARIANTS = [
     TINY,
-    dataclasses.replace(TINY, noise_mix="agent", noise_type="uniform", pool_every_step=True,
-                        discriminator_type="global", logit_relu=True),
+    dataclasses.replace(
+        TINY,
+        noise_mix="agent",
+        noise_type="uniform",
+        pool_every_step=True,
+        discriminator_type="global",
+        logit_relu=True,
+    ),
 ]
 
 
@@ -100,8 +114,9 @@ def test_permuting_agents_permutes_outputs(config):
     d_params = init_discriminator(jax.random.PRNGKey(1), config)
     discriminate_jit = jax.jit(discriminate, static_argnums=1)
     logits = discriminate_jit(d_params, config, traj, relative(traj), valid)
-    permuted = discriminate_jit(d_params, config, traj[:, order], relative(traj[:, order]),
-                                valid[order])
+    permuted = discriminate_jit(
+        d_params, config, traj[:, order], relative(traj[:, order]), valid[order]
+    )
     np.testing.assert_allclose(permuted[real], logits[order][real], atol=1e-5)
 
 
@@ -123,19 +138,25 @@ def test_fast_generator_gradient_equals_naive():
 
     def naive(params):
         context = batch_context(params, TINY, observed, observed_disp, valid)
-        return variety_loss(batch_decode(params, context, TINY, noise, observed, observed_disp,
-                                         valid), future, valid)
+        return variety_loss(
+            batch_decode(params, context, TINY, noise, observed, observed_disp, valid),
+            future,
+            valid,
+        )
 
     def fast(params):
         context = batch_context(params, TINY, observed, observed_disp, valid)
-        all_samples = batch_decode(*jax.lax.stop_gradient((params, context)), TINY, noise,
-                                   observed, observed_disp, valid)
-        errors = jnp.sum(jnp.sum((all_samples - future[:, None]) ** 2, (2, 4)) * valid[:, None],
-                         -1)
+        all_samples = batch_decode(
+            *jax.lax.stop_gradient((params, context)), TINY, noise, observed, observed_disp, valid
+        )
+        errors = jnp.sum(jnp.sum((all_samples - future[:, None]) ** 2, (2, 4)) * valid[:, None], -1)
         best = jnp.argmin(errors, 1)
         chosen = jnp.take_along_axis(noise, best[:, None, None, None], 1)
-        return variety_loss(batch_decode(params, context, TINY, chosen, observed,
-                                         observed_disp, valid), future, valid)
+        return variety_loss(
+            batch_decode(params, context, TINY, chosen, observed, observed_disp, valid),
+            future,
+            valid,
+        )
 
     value, grad = jax.jit(jax.value_and_grad(naive))(state.generator)
     value_fast, grad_fast = jax.jit(jax.value_and_grad(fast))(state.generator)
@@ -185,8 +206,17 @@ def data_dir(tmp_path_factory):
 
 
 def small_config(data_dir, **changes) -> TrainConfig:
-    config = TrainConfig(scene="eth", data_dir=str(data_dir), model=TINY, batch_size=4, best_k=2,
-                         num_epochs=2, seed=3, log_every=1, g_learning_rate=1e-3)
+    config = TrainConfig(
+        scene="eth",
+        data_dir=str(data_dir),
+        model=TINY,
+        batch_size=4,
+        best_k=2,
+        num_epochs=2,
+        seed=3,
+        log_every=1,
+        g_learning_rate=1e-3,
+    )
     return dataclasses.replace(config, **changes)
 
 
@@ -197,15 +227,16 @@ def leaves(tree):
 def test_training_is_deterministic_resumes_exactly_and_round_trips(data_dir, tmp_path):
     config = small_config(data_dir)
     one = train_and_evaluate(config, tmp_path / "one", progress=False)
-    two = train_and_evaluate(config, tmp_path / "two", progress=False)
+    train_and_evaluate(config, tmp_path / "two", progress=False)
     assert one["status"] == "finished" and one["batches_done"] == one["total_batches"]
     state_one = ckpt.read_msgpack(tmp_path / "one" / ckpt.TRAIN_STATE_FILE)
     state_two = ckpt.read_msgpack(tmp_path / "two" / ckpt.TRAIN_STATE_FILE)
     for a, b in zip(leaves(state_one), leaves(state_two)):
         np.testing.assert_array_equal(a, b)
     # Stopped (as if killed) after 3 batches, then resumed: the same final state.
-    stopped = train_and_evaluate(dataclasses.replace(config, stop_after_batches=3),
-                                 tmp_path / "three", progress=False)
+    stopped = train_and_evaluate(
+        dataclasses.replace(config, stop_after_batches=3), tmp_path / "three", progress=False
+    )
     assert stopped["batches_done"] == 3
     train_and_evaluate(config, tmp_path / "three", progress=False)
     state_three = ckpt.read_msgpack(tmp_path / "three" / ckpt.TRAIN_STATE_FILE)
@@ -220,11 +251,11 @@ def test_training_is_deterministic_resumes_exactly_and_round_trips(data_dir, tmp
     for a, b in zip(leaves(loaded.params), leaves(again.params)):
         np.testing.assert_array_equal(a, b)
     assert (tmp_path / "copy" / ckpt.GENERATOR_FILE).read_bytes() == (
-        tmp_path / "one" / ckpt.GENERATOR_FILE).read_bytes()
+        tmp_path / "one" / ckpt.GENERATOR_FILE
+    ).read_bytes()
     # A changed training config is refused rather than silently mixed.
     with pytest.raises(ckpt.CheckpointError, match="different config"):
-        train_and_evaluate(dataclasses.replace(config, best_k=3), tmp_path / "one",
-                           progress=False)
+        train_and_evaluate(dataclasses.replace(config, best_k=3), tmp_path / "one", progress=False)
 
 
 def saved(tmp_path) -> Path:
@@ -278,17 +309,23 @@ def test_predictor_histories_and_registry(tmp_path):
     assert nine.shape == eight.shape == (20, 12, 4, 2)
     # Both continue from the last observed position; 9 positions use the first true displacement.
     assert not np.allclose(nine, eight)
-    expected = jax.jit(generate, static_argnums=(2, 5))(params, jax.random.PRNGKey(2), TINY,
-                                                        history[1:], valid, 20)
+    expected = jax.jit(generate, static_argnums=(2, 5))(
+        params, jax.random.PRNGKey(2), TINY, history[1:], valid, 20
+    )
     np.testing.assert_allclose(eight[:, :, :3], expected[:, :, :3], atol=1e-5)
     with pytest.raises(ValueError, match="history of 8 or 9"):
         predictor.predict(params, jax.random.PRNGKey(2), history[:5], valid)
     one = get_predictor("sgan-1", checkpoint=str(directory))
-    assert jax.jit(one.predict)(one.init(None), jax.random.PRNGKey(2), history,
-                                valid).shape == (1, 12, 4, 2)
+    assert jax.jit(one.predict)(one.init(None), jax.random.PRNGKey(2), history, valid).shape == (
+        1,
+        12,
+        4,
+        2,
+    )
     fresh = get_predictor("sgan-1")
-    assert jax.jit(fresh.predict)(fresh.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(2),
-                                  history, valid).shape == (1, 12, 4, 2)
+    assert jax.jit(fresh.predict)(
+        fresh.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(2), history, valid
+    ).shape == (1, 12, 4, 2)
 
 
 COMMITTED = sorted((REPO / "checkpoints").glob("sgan_*/config.json"))
@@ -302,6 +339,7 @@ def test_committed_checkpoints_load_and_predict(config_path):
     assert loaded.provenance["iterations"] > 0
     predictor = get_predictor("sgan-20", checkpoint=str(directory))
     history = walk(jax.random.PRNGKey(1), 9, 4)
-    futures = jax.jit(predictor.predict)(predictor.init(None), jax.random.PRNGKey(2), history,
-                                         jnp.ones(4, bool))
+    futures = jax.jit(predictor.predict)(
+        predictor.init(None), jax.random.PRNGKey(2), history, jnp.ones(4, bool)
+    )
     assert futures.shape == (20, 12, 4, 2) and bool(jnp.all(jnp.isfinite(futures)))

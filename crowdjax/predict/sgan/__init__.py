@@ -18,6 +18,15 @@ from crowdjax.predict.sgan.model import (
 from crowdjax.predict.sgan.predictor import sgan_predictor
 
 __all__ = [
-    "Checkpoint", "CheckpointError", "Discriminator", "Generator", "SGANConfig", "generate",
-    "init_discriminator", "init_generator", "load_checkpoint", "save_model", "sgan_predictor",
+    "Checkpoint",
+    "CheckpointError",
+    "Discriminator",
+    "Generator",
+    "SGANConfig",
+    "generate",
+    "init_discriminator",
+    "init_generator",
+    "load_checkpoint",
+    "save_model",
+    "sgan_predictor",
 ]

@@ -87,7 +87,7 @@ def read_msgpack(path: Path) -> dict:
         raise CheckpointError(f"{path}: missing checkpoint file")
     try:
         return serialization.msgpack_restore(path.read_bytes())
-    except Exception as error:  # msgpack raises several unrelated types on bad input
+    except Exception as error:  # noqa: BLE001  (msgpack raises unrelated types on bad input)
         raise CheckpointError(f"{path}: truncated or corrupt weights ({error!r})") from None
 
 
@@ -116,12 +116,24 @@ def git_commit() -> str:
     """The current commit of the source tree (with ``-dirty``), or ``unknown``."""
     root = Path(__file__).resolve().parents[3]
     try:
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
-                                text=True, timeout=10, check=True).stdout.strip()
-        status = subprocess.run(["git", "status", "--porcelain", "--", "crowdjax/predict/sgan"], cwd=root,
-                                capture_output=True, text=True, timeout=10).stdout.strip()
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--", "crowdjax/predict/sgan"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=False,
+        ).stdout.strip()
         return commit + ("-dirty" if status else "")
-    except Exception:
+    except Exception:  # noqa: BLE001  (no git, not a checkout: provenance says unknown)
         return "unknown"
 
 

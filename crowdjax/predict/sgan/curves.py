@@ -31,11 +31,20 @@ def plot_curves(log_path, out_path, title: str = "S-GAN") -> None:
     left.set_ylabel("loss")
     left.set_yscale("log")
     left.legend()
-    for name, style in (("val_ade", "-"), ("val_fde", "-"), ("val_ade_agent", "--"),
-                        ("val_fde_agent", "--")):
-        right.plot([r["iteration"] for r in val], [r[name] for r in val], style, marker=".",
-                   label=name.replace("val_", "").replace("_agent", " per-agent")
-                   + ("" if "agent" in name else " joint"))
+    for name, style in (
+        ("val_ade", "-"),
+        ("val_fde", "-"),
+        ("val_ade_agent", "--"),
+        ("val_fde_agent", "--"),
+    ):
+        right.plot(
+            [r["iteration"] for r in val],
+            [r[name] for r in val],
+            style,
+            marker=".",
+            label=name.replace("val_", "").replace("_agent", " per-agent")
+            + ("" if "agent" in name else " joint"),
+        )
     right.set_xlabel("iteration")
     right.set_ylabel("validation best-of-20 (m)")
     right.legend()

@@ -28,7 +28,8 @@ def evaluate_predictor(predictor, params, windows, seed: int = 0, batch_size: in
     def errors(key, positions, valid):
         keys = jax.random.split(key, positions.shape[0])
         futures = jax.vmap(predictor.predict, in_axes=(None, 0, 0, 0))(
-            params, keys, positions[:, :OBS_LEN], valid)
+            params, keys, positions[:, :OBS_LEN], valid
+        )
         return displacement_errors(futures, positions[:, OBS_LEN:], valid)
 
     totals = np.zeros(5)
@@ -37,13 +38,23 @@ def evaluate_predictor(predictor, params, windows, seed: int = 0, batch_size: in
         sums = errors(jax.random.fold_in(base, number), batch.positions, batch.valid)
         totals += np.array([float(s) for s in sums])
     count = totals[4]
-    return {"ade_joint": totals[0] / count, "fde_joint": totals[1] / count,
-            "ade_agent": totals[2] / count, "fde_agent": totals[3] / count,
-            "trajectories": int(count)}
+    return {
+        "ade_joint": totals[0] / count,
+        "fde_joint": totals[1] / count,
+        "ade_agent": totals[2] / count,
+        "fde_agent": totals[3] / count,
+        "trajectories": int(count),
+    }
 
 
-def evaluate_all(checkpoint_root: str, data_dir=None, split: str = "test",
-                 names=("sgan-1", "sgan-20"), scenes=SCENES, seed: int = 0) -> dict:
+def evaluate_all(
+    checkpoint_root: str,
+    data_dir=None,
+    split: str = "test",
+    names=("sgan-1", "sgan-20"),
+    scenes=SCENES,
+    seed: int = 0,
+) -> dict:
     data_dir = resolve_data_dir(data_dir)
     results: dict = {}
     for scene in scenes:
@@ -51,21 +62,28 @@ def evaluate_all(checkpoint_root: str, data_dir=None, split: str = "test",
         for name in names:
             predictor = get_predictor(name, checkpoint=f"{checkpoint_root}/sgan_{scene}")
             params = predictor.init(jax.random.PRNGKey(seed))
-            results.setdefault(name, {})[scene] = evaluate_predictor(predictor, params, windows,
-                                                                     seed)
+            results.setdefault(name, {})[scene] = evaluate_predictor(
+                predictor, params, windows, seed
+            )
     for name, per_scene in results.items():
-        per_scene["AVG"] = {k: float(np.mean([per_scene[s][k] for s in scenes]))
-                            for k in ("ade_joint", "fde_joint", "ade_agent", "fde_agent")}
+        per_scene["AVG"] = {
+            k: float(np.mean([per_scene[s][k] for s in scenes]))
+            for k in ("ade_joint", "fde_joint", "ade_agent", "fde_agent")
+        }
     return results
 
 
 def markdown(results: dict) -> str:
-    lines = ["| predictor | scene | ADE joint | FDE joint | ADE per-agent | FDE per-agent |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| predictor | scene | ADE joint | FDE joint | ADE per-agent | FDE per-agent |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, per_scene in results.items():
         for scene, m in per_scene.items():
-            lines.append(f"| {name} | {scene} | {m['ade_joint']:.3f} | {m['fde_joint']:.3f} | "
-                         f"{m['ade_agent']:.3f} | {m['fde_agent']:.3f} |")
+            lines.append(
+                f"| {name} | {scene} | {m['ade_joint']:.3f} | {m['fde_joint']:.3f} | "
+                f"{m['ade_agent']:.3f} | {m['fde_agent']:.3f} |"
+            )
     return "\n".join(lines)
 
 
@@ -78,8 +96,9 @@ def main(argv=None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the numbers here")
     args = parser.parse_args(argv)
-    results = evaluate_all(args.checkpoints, args.data, args.split, scenes=args.scenes,
-                           seed=args.seed)
+    results = evaluate_all(
+        args.checkpoints, args.data, args.split, scenes=args.scenes, seed=args.seed
+    )
     if args.json:
         with open(args.json, "w") as stream:
             json.dump(results, stream, indent=2)

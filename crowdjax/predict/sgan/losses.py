@@ -34,9 +34,7 @@ def generator_adversarial_loss(
     return bce_with_logits(fake_logits, target, valid)
 
 
-def variety_loss(
-    predicted: jax.Array, truth: jax.Array, valid: jax.Array
-) -> jax.Array:
+def variety_loss(predicted: jax.Array, truth: jax.Array, valid: jax.Array) -> jax.Array:
     """Best-of-K L2 loss of Social GAN, summed over windows::
 
         L = Σ_b  min_k  [ Σ_i m[b,i] Σ_t ||Δx̂[b,k,t,i] - Δx[b,t,i]||² ]  /  (n_b P)

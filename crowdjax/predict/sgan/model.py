@@ -89,7 +89,7 @@ class SGANConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "SGANConfig":
+    def from_dict(cls, values: dict[str, Any]) -> SGANConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(values) - known)
         if unknown:
@@ -181,8 +181,9 @@ class DecoderStep(nn.Module):
         displacement = nn.Dense(2, name="hidden_to_position")(hidden)
         position = position + displacement
         if cfg.pool_every_step:
-            pooled = PoolNet(cfg.embedding_dim, cfg.pool_hidden_dim, cfg.bottleneck_dim,
-                             name="pool")(hidden, position, valid)
+            pooled = PoolNet(
+                cfg.embedding_dim, cfg.pool_hidden_dim, cfg.bottleneck_dim, name="pool"
+            )(hidden, position, valid)
             hidden = MLP((cfg.mlp_dim, cfg.decoder_h_dim), name="pool_mlp")(
                 jnp.concatenate([hidden, pooled], axis=-1)
             )
@@ -239,8 +240,9 @@ class Discriminator(nn.Module):
         cfg = self.config
         hidden = Encoder(cfg.embedding_dim, cfg.discriminator_h_dim, name="encoder")(displacements)
         if cfg.discriminator_type == "global":
-            hidden = PoolNet(cfg.embedding_dim, cfg.pool_hidden_dim, cfg.discriminator_h_dim,
-                             name="pool")(hidden, positions[0], valid)
+            hidden = PoolNet(
+                cfg.embedding_dim, cfg.pool_hidden_dim, cfg.discriminator_h_dim, name="pool"
+            )(hidden, positions[0], valid)
         logit = MLP((cfg.mlp_dim, 1), relu_last=cfg.logit_relu, name="classifier")(hidden)
         return logit[:, 0]
 
@@ -272,7 +274,11 @@ def init_discriminator(key: jax.Array, config: SGANConfig, num_agents: int = 2):
 
 
 def generate(
-    params, key: jax.Array, config: SGANConfig, observed: jax.Array, valid: jax.Array,
+    params,
+    key: jax.Array,
+    config: SGANConfig,
+    observed: jax.Array,
+    valid: jax.Array,
     num_samples: int,
 ) -> jax.Array:
     """Sample futures for one scene; encoder and pooling once, decoder vmapped over samples.
@@ -281,8 +287,9 @@ def generate(
     Returns absolute positions ``(num_samples, P, N, 2)``.
     """
     displacements = relative(observed)
-    return generate_from_displacements(params, key, config, displacements, observed[-1], valid,
-                                       num_samples)
+    return generate_from_displacements(
+        params, key, config, displacements, observed[-1], valid, num_samples
+    )
 
 
 def generate_from_displacements(
@@ -290,8 +297,9 @@ def generate_from_displacements(
 ) -> jax.Array:
     """As ``generate`` from displacements ``(T, N, 2)`` and last positions ``(N, 2)``;
     returns absolute positions ``(num_samples, P, N, 2)``."""
-    predicted = sample_displacements(params, key, config, displacements, last_positions, valid,
-                                     num_samples)
+    predicted = sample_displacements(
+        params, key, config, displacements, last_positions, valid, num_samples
+    )
     return last_positions + jnp.cumsum(predicted, axis=1)
 
 
@@ -307,8 +315,9 @@ def sample_displacements(
     noise = jax.vmap(lambda k: sample_noise(k, config, num_agents))(keys)
 
     def one(z):
-        return model.apply(variables, context, z, displacements[-1], last_positions, valid,
-                           method=Generator.decode)
+        return model.apply(
+            variables, context, z, displacements[-1], last_positions, valid, method=Generator.decode
+        )
 
     return jax.vmap(one)(noise)
 

@@ -38,8 +38,7 @@ def history_displacements(config: SGANConfig, history: jax.Array) -> jax.Array:
     if steps == config.obs_len + 1:
         return jnp.diff(history, axis=0)
     raise ValueError(
-        f"S-GAN needs a history of {config.obs_len} or {config.obs_len + 1} positions, "
-        f"got {steps}"
+        f"S-GAN needs a history of {config.obs_len} or {config.obs_len + 1} positions, got {steps}"
     )
 
 
@@ -63,8 +62,9 @@ def sgan_predictor(
     def predict(params, key, history, valid):
         displacements = history_displacements(config, history)
         displacements = jnp.where(valid[None, :, None], displacements, 0.0)
-        return generate_from_displacements(params, key, config, displacements, history[-1],
-                                           valid, num_samples)
+        return generate_from_displacements(
+            params, key, config, displacements, history[-1], valid, num_samples
+        )
 
     return Predictor(name, num_samples, pred_len, init, predict)
 

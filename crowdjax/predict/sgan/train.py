@@ -90,7 +90,7 @@ class TrainConfig:
         return values
 
     @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> "TrainConfig":
+    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
         values = dict(values)
         values["model"] = SGANConfig.from_dict(values.get("model", {}))
         return cls(**values)
@@ -132,17 +132,17 @@ def split_window(config: SGANConfig, positions: jax.Array):
 def batch_samples(params, key, config: SGANConfig, observed, observed_disp, valid, k: int):
     """``k`` predicted displacements per window ``(B, k, P, N, 2)``; context once per window."""
     keys = jax.random.split(key, observed.shape[0])
-    return jax.vmap(
-        lambda kk, d, last, v: sample_displacements(params, kk, config, d, last, v, k)
-    )(keys, observed_disp, observed[:, -1], valid)
+    return jax.vmap(lambda kk, d, last, v: sample_displacements(params, kk, config, d, last, v, k))(
+        keys, observed_disp, observed[:, -1], valid
+    )
 
 
 def batch_context(params, config: SGANConfig, observed, observed_disp, valid):
     """Encoder + pooling per window: ``(B, N, C)``."""
     model = Generator(config)
-    return jax.vmap(lambda d, last, v: model.apply({"params": params}, d, last, v,
-                                                   method=Generator.context))(
-        observed_disp, observed[:, -1], valid)
+    return jax.vmap(
+        lambda d, last, v: model.apply({"params": params}, d, last, v, method=Generator.context)
+    )(observed_disp, observed[:, -1], valid)
 
 
 def batch_decode(params, context, config: SGANConfig, noise, observed, observed_disp, valid):
@@ -159,24 +159,28 @@ def batch_decode(params, context, config: SGANConfig, noise, observed, observed_
 def fake_trajectory(observed, observed_disp, predicted_disp):
     """Full fake trajectories (positions, displacements) ``(B, T+P, N, 2)`` each."""
     future = observed[:, -1:] + jnp.cumsum(predicted_disp, axis=1)
-    return (jnp.concatenate([observed, future], axis=1),
-            jnp.concatenate([observed_disp, predicted_disp], axis=1))
+    return (
+        jnp.concatenate([observed, future], axis=1),
+        jnp.concatenate([observed_disp, predicted_disp], axis=1),
+    )
 
 
 def make_steps(config: TrainConfig):
     """Jitted ``d_step``, ``g_step`` ``(state, key, positions, valid) -> (state, metrics)`` and
     ``evaluate_batch(generator, key, positions, valid) -> error sums``; built once per config
     (fields that only steer a run do not count)."""
-    return _make_steps(dataclasses.replace(config, max_minutes=None, stop_after_batches=None,
-                                           data_dir=None))
+    return _make_steps(
+        dataclasses.replace(config, max_minutes=None, stop_after_batches=None, data_dir=None)
+    )
 
 
 @functools.lru_cache(maxsize=8)
 def _make_steps(config: TrainConfig):
     model = config.model
     g_opt, d_opt = optimizers(config)
-    discriminate_batch = jax.vmap(lambda p, x, d, v: discriminate(p, model, x, d, v),
-                                  in_axes=(None, 0, 0, 0))
+    discriminate_batch = jax.vmap(
+        lambda p, x, d, v: discriminate(p, model, x, d, v), in_axes=(None, 0, 0, 0)
+    )
 
     def d_loss_fn(d_params, g_params, key, positions, valid):
         noise_key, label_key = jax.random.split(key)
@@ -197,17 +201,22 @@ def _make_steps(config: TrainConfig):
         noise_key, label_key = jax.random.split(key)
         observed, observed_disp, future_disp = split_window(model, positions)
         batch, num_agents = valid.shape
-        noise = jax.vmap(lambda k: jax.vmap(lambda kk: sample_noise(kk, model, num_agents))(
-            jax.random.split(k, config.best_k)))(jax.random.split(noise_key, batch))
+        noise = jax.vmap(
+            lambda k: jax.vmap(lambda kk: sample_noise(kk, model, num_agents))(
+                jax.random.split(k, config.best_k)
+            )
+        )(jax.random.split(noise_key, batch))
         context = batch_context(g_params, model, observed, observed_disp, valid)
         frozen = jax.lax.stop_gradient((g_params, context))
         candidates = batch_decode(*frozen, model, noise, observed, observed_disp, valid)
         squared = jnp.sum((candidates - future_disp[:, None]) ** 2, axis=(2, 4))  # (B, K, N)
         best = jnp.argmin(jnp.sum(squared * valid[:, None], axis=-1), axis=1)  # (B,)
-        chosen = jnp.stack([jnp.take_along_axis(noise, best[:, None, None, None], 1)[:, 0],
-                            noise[:, -1]], axis=1)  # (B, 2, N, noise)
-        predicted = batch_decode(g_params, context, model, chosen, observed, observed_disp,
-                                 valid)  # (B, 2, P, N, 2)
+        chosen = jnp.stack(
+            [jnp.take_along_axis(noise, best[:, None, None, None], 1)[:, 0], noise[:, -1]], axis=1
+        )  # (B, 2, N, noise)
+        predicted = batch_decode(
+            g_params, context, model, chosen, observed, observed_disp, valid
+        )  # (B, 2, P, N, 2)
         l2 = variety_loss(predicted[:, :1], future_disp, valid)
         fake_logits = discriminate_batch(
             d_params, *fake_trajectory(observed, observed_disp, predicted[:, -1]), valid
@@ -235,15 +244,18 @@ def _make_steps(config: TrainConfig):
             updates, opt_state = g_opt.update(grads, state.generator_opt, state.generator)
             params = optax.apply_updates(state.generator, updates)
         return state.replace(generator=params, generator_opt=opt_state), {
-            "g_adv": adversarial, "g_l2": l2}
+            "g_adv": adversarial,
+            "g_l2": l2,
+        }
 
     @jax.jit
     def evaluate_batch(g_params, key, positions, valid):
         observed, observed_disp, _ = split_window(model, positions)
-        predicted = batch_samples(g_params, key, model, observed, observed_disp, valid,
-                                  config.num_eval_samples)
+        predicted = batch_samples(
+            g_params, key, model, observed, observed_disp, valid, config.num_eval_samples
+        )
         futures = observed[:, None, -1:] + jnp.cumsum(predicted, axis=2)
-        return displacement_errors(futures, positions[:, model.obs_len:], valid)
+        return displacement_errors(futures, positions[:, model.obs_len :], valid)
 
     return d_step, g_step, evaluate_batch
 
@@ -260,17 +272,23 @@ def validate(evaluate_batch, g_params, batches, key) -> dict[str, float]:
     """Joint and per-agent best-of-k ADE/FDE (metres) over the validation batches."""
     totals = np.zeros(5)
     for number, batch in enumerate(batches):
-        sums = evaluate_batch(g_params, jax.random.fold_in(key, number), batch.positions,
-                              batch.valid)
+        sums = evaluate_batch(
+            g_params, jax.random.fold_in(key, number), batch.positions, batch.valid
+        )
         totals += np.array([float(s) for s in sums])
     count = max(totals[4], 1.0)
-    return {"val_ade": totals[0] / count, "val_fde": totals[1] / count,
-            "val_ade_agent": totals[2] / count, "val_fde_agent": totals[3] / count}
+    return {
+        "val_ade": totals[0] / count,
+        "val_fde": totals[1] / count,
+        "val_ade_agent": totals[2] / count,
+        "val_fde_agent": totals[3] / count,
+    }
 
 
 def _write_log(workdir: Path, records: list[dict]) -> None:
-    ckpt.atomic_write(workdir / LOG_FILE,
-                      "".join(json.dumps(r, sort_keys=True) + "\n" for r in records).encode())
+    ckpt.atomic_write(
+        workdir / LOG_FILE, "".join(json.dumps(r, sort_keys=True) + "\n" for r in records).encode()
+    )
 
 
 def _read_log(workdir: Path, batches_done: int) -> list[dict]:
@@ -281,8 +299,9 @@ def _read_log(workdir: Path, batches_done: int) -> list[dict]:
     return [r for r in records if r.get("batches", 0) <= batches_done]
 
 
-def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress: bool = True
-                       ) -> dict:
+def train_and_evaluate(
+    config: TrainConfig, workdir: str | os.PathLike, progress: bool = True
+) -> dict:
     """Train (or resume) S-GAN for ``config.scene``; checkpoints and logs go to ``workdir``.
 
     Returns the provenance of the best model so far (iterations, validation metrics, ...).
@@ -306,12 +325,16 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
     if resumed is not None:
         state, meta = resumed
         if meta.get("train_config", config.to_dict()) != config.to_dict():
-            changed = sorted(k for k, v in config.to_dict().items()
-                             if meta["train_config"].get(k) != v and k not in RUN_ONLY_FIELDS)
+            changed = sorted(
+                k
+                for k, v in config.to_dict().items()
+                if meta["train_config"].get(k) != v and k not in RUN_ONLY_FIELDS
+            )
             if changed:
                 raise ckpt.CheckpointError(
                     f"{workdir}: the saved training state used a different config "
-                    f"(fields {changed}); use another --out or the same options")
+                    f"(fields {changed}); use another --out or the same options"
+                )
     batches_done = int(meta["batches"])
     records = _read_log(workdir, batches_done)
     wall_before = float(meta.get("wall_minutes", 0.0))
@@ -321,31 +344,48 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
 
     def provenance(metrics):
         return {
-            "scene": config.scene, "data_dir": str(data_dir),
-            "train_windows": len(train), "val_windows": len(val),
-            "iterations": batches_done // cycle, "batches": batches_done,
+            "scene": config.scene,
+            "data_dir": str(data_dir),
+            "train_windows": len(train),
+            "val_windows": len(val),
+            "iterations": batches_done // cycle,
+            "batches": batches_done,
             "epochs": batches_done / batches_per_epoch,
-            "validation": metrics, "commit": ckpt.git_commit(),
+            "validation": metrics,
+            "commit": ckpt.git_commit(),
             "train_config": config.to_dict(),
             "wall_minutes": wall_before + (time.monotonic() - started) / 60,
-            "versions": {"jax": jax.__version__, "flax": flax.__version__,
-                         "optax": optax.__version__},
+            "versions": {
+                "jax": jax.__version__,
+                "flax": flax.__version__,
+                "optax": optax.__version__,
+            },
         }
 
     def save_state():
         nonlocal meta
-        meta = {"batches": batches_done, "best_val_ade": best["val_ade"],
-                "best_provenance": best_provenance, "train_config": config.to_dict(),
-                "wall_minutes": wall_before + (time.monotonic() - started) / 60, "runs": runs}
+        meta = {
+            "batches": batches_done,
+            "best_val_ade": best["val_ade"],
+            "best_provenance": best_provenance,
+            "train_config": config.to_dict(),
+            "wall_minutes": wall_before + (time.monotonic() - started) / 60,
+            "runs": runs,
+        }
         ckpt.save_train_state(workdir, state, meta)
         _write_log(workdir, records)
 
     def run_validation():
         nonlocal best_provenance
         metrics = validate(evaluate_batch, state.generator, val_batches, val_key)
-        row = {"kind": "val", "batches": batches_done, "iteration": batches_done // cycle,
-               "epoch": batches_done / batches_per_epoch, **metrics,
-               "minutes": wall_before + (time.monotonic() - started) / 60}
+        row = {
+            "kind": "val",
+            "batches": batches_done,
+            "iteration": batches_done // cycle,
+            "epoch": batches_done / batches_per_epoch,
+            **metrics,
+            "minutes": wall_before + (time.monotonic() - started) / 60,
+        }
         records.append(row)
         if metrics["val_ade"] < best["val_ade"]:
             best["val_ade"] = metrics["val_ade"]
@@ -358,8 +398,13 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=total_batches // cycle, initial=batches_done // cycle,
-                   desc=f"sgan {config.scene}", mininterval=5.0, dynamic_ncols=True)
+        bar = tqdm(
+            total=total_batches // cycle,
+            initial=batches_done // cycle,
+            desc=f"sgan {config.scene}",
+            mininterval=5.0,
+            dynamic_ncols=True,
+        )
     last_save = time.monotonic()
     losses: dict[str, float] = {}
     pending: dict[str, list] = {}
@@ -387,13 +432,28 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
             if iteration % config.log_every == 0:
                 losses = {k: float(np.mean([float(x) for x in v])) for k, v in pending.items()}
                 pending = {}
-                records.append({"kind": "train", "batches": batches_done, "iteration": iteration,
-                                "epoch": batches_done / batches_per_epoch, **losses})
+                records.append(
+                    {
+                        "kind": "train",
+                        "batches": batches_done,
+                        "iteration": iteration,
+                        "epoch": batches_done / batches_per_epoch,
+                        **losses,
+                    }
+                )
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix({**{k: f"{v:.3f}" for k, v in losses.items()},
-                                 **{k: f"{v:.3f}" for k, v in val_metrics.items()
-                                    if k in ("val_ade", "val_fde")}}, refresh=False)
+                bar.set_postfix(
+                    {
+                        **{k: f"{v:.3f}" for k, v in losses.items()},
+                        **{
+                            k: f"{v:.3f}"
+                            for k, v in val_metrics.items()
+                            if k in ("val_ade", "val_fde")
+                        },
+                    },
+                    refresh=False,
+                )
         if batches_done % eval_every_batches == 0 or batches_done == total_batches:
             val_metrics = run_validation()
         if time.monotonic() - last_save > 60 * config.save_every_minutes:
@@ -415,43 +475,68 @@ def train_and_evaluate(config: TrainConfig, workdir: str | os.PathLike, progress
 def parse_train_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Add the ``train`` options to ``parser``."""
     defaults = TrainConfig()
-    parser.add_argument("--scene", required=True, choices=("eth", "hotel", "univ", "zara1",
-                                                           "zara2"))
+    parser.add_argument(
+        "--scene", required=True, choices=("eth", "hotel", "univ", "zara1", "zara2")
+    )
     parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
     parser.add_argument("--out", required=True, help="checkpoint directory (resumed if present)")
     parser.add_argument("--epochs", type=int, default=defaults.num_epochs)
-    parser.add_argument("--max-minutes", type=float, default=None,
-                        help="wall-clock budget of this run; resume later with the same command")
+    parser.add_argument(
+        "--max-minutes",
+        type=float,
+        default=None,
+        help="wall-clock budget of this run; resume later with the same command",
+    )
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
     parser.add_argument("--best-k", type=int, default=defaults.best_k)
     parser.add_argument("--g-lr", type=float, default=defaults.g_learning_rate)
     parser.add_argument("--d-lr", type=float, default=defaults.d_learning_rate)
-    parser.add_argument("--eval-every", type=int, default=defaults.eval_every,
-                        help="iterations between validations (0: once per epoch)")
+    parser.add_argument(
+        "--eval-every",
+        type=int,
+        default=defaults.eval_every,
+        help="iterations between validations (0: once per epoch)",
+    )
     parser.add_argument("--discriminator", default="local", choices=("local", "global"))
     parser.add_argument("--noise-mix", default="global", choices=("global", "agent"))
     parser.add_argument("--noise-type", default="gaussian", choices=("gaussian", "uniform"))
     parser.add_argument("--pool-every-step", action="store_true")
-    parser.add_argument("--logit-relu", action="store_true",
-                        help="reproduce the original ReLU after the discriminator logit")
+    parser.add_argument(
+        "--logit-relu",
+        action="store_true",
+        help="reproduce the original ReLU after the discriminator logit",
+    )
     parser.add_argument("--smoke", action="store_true", help="tiny run for CI")
     parser.add_argument("--no-progress", action="store_true")
     return parser
 
 
 def config_from_args(args) -> TrainConfig:
-    model = SGANConfig(discriminator_type=args.discriminator, noise_mix=args.noise_mix,
-                       noise_type=args.noise_type, pool_every_step=args.pool_every_step,
-                       logit_relu=args.logit_relu)
-    config = TrainConfig(scene=args.scene, data_dir=args.data, model=model,
-                         batch_size=args.batch_size, best_k=args.best_k,
-                         g_learning_rate=args.g_lr, d_learning_rate=args.d_lr,
-                         num_epochs=args.epochs, seed=args.seed, eval_every=args.eval_every,
-                         max_minutes=args.max_minutes)
+    model = SGANConfig(
+        discriminator_type=args.discriminator,
+        noise_mix=args.noise_mix,
+        noise_type=args.noise_type,
+        pool_every_step=args.pool_every_step,
+        logit_relu=args.logit_relu,
+    )
+    config = TrainConfig(
+        scene=args.scene,
+        data_dir=args.data,
+        model=model,
+        batch_size=args.batch_size,
+        best_k=args.best_k,
+        g_learning_rate=args.g_lr,
+        d_learning_rate=args.d_lr,
+        num_epochs=args.epochs,
+        seed=args.seed,
+        eval_every=args.eval_every,
+        max_minutes=args.max_minutes,
+    )
     if args.smoke:
-        config = dataclasses.replace(config, num_epochs=1, batch_size=8, best_k=2,
-                                     max_train_windows=32, max_val_windows=16)
+        config = dataclasses.replace(
+            config, num_epochs=1, batch_size=8, best_k=2, max_train_windows=32, max_val_windows=16
+        )
     return config
 
 
@@ -469,9 +554,21 @@ def run_train(args) -> int:
     result = train_and_evaluate(config, args.out, progress=not args.no_progress)
     from crowdjax.predict.sgan.curves import plot_curves
 
-    plot_curves(Path(args.out) / LOG_FILE, Path(args.out) / CURVES_FILE, title=f"S-GAN {args.scene}")
-    summary = {k: result.get(k) for k in ("status", "iterations", "epochs", "validation",
-                                          "wall_minutes", "batches_done", "total_batches")}
+    plot_curves(
+        Path(args.out) / LOG_FILE, Path(args.out) / CURVES_FILE, title=f"S-GAN {args.scene}"
+    )
+    summary = {
+        k: result.get(k)
+        for k in (
+            "status",
+            "iterations",
+            "epochs",
+            "validation",
+            "wall_minutes",
+            "batches_done",
+            "total_batches",
+        )
+    }
     print(json.dumps(summary, indent=2))
     return 0
 
