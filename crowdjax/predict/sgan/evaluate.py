@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -87,6 +88,43 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
+def training_summary(checkpoint_root: str, scenes=SCENES) -> str:
+    """Markdown: per model, training done (from ``train_state.json``), the best validation
+    metrics (``provenance.json``) and the validation curve (``log.jsonl``)."""
+    lines = [
+        (
+            "| model | runs | wall min | iterations | epochs | best at iter | val ADE | val FDE "
+            "| val ADE per-agent | val FDE per-agent |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    curves = []
+    for scene in scenes:
+        directory = Path(checkpoint_root) / f"sgan_{scene}"
+        if not (directory / "train_state.json").exists():
+            continue
+        meta = json.loads((directory / "train_state.json").read_text())
+        best = json.loads((directory / "provenance.json").read_text())
+        config = meta["train_config"]
+        cycle = config["d_steps"] + config["g_steps"]
+        epochs = meta["batches"] / (best["batches"] / best["epochs"]) if best["epochs"] else 0
+        v = best["validation"]
+        lines.append(
+            f"| sgan_{scene} | {meta['runs']} | {meta['wall_minutes']:.1f} | "
+            f"{meta['batches'] // cycle} | {epochs:.1f} | {best['iterations']} | "
+            f"{v['val_ade']:.3f} | {v['val_fde']:.3f} | {v['val_ade_agent']:.3f} | "
+            f"{v['val_fde_agent']:.3f} |"
+        )
+        rows = [json.loads(x) for x in (directory / "log.jsonl").read_text().splitlines()]
+        points = [
+            f"{r['iteration']}: {r['val_ade']:.3f}/{r['val_fde']:.3f}"
+            for r in rows
+            if r["kind"] == "val"
+        ]
+        curves.append(f"- sgan_{scene} (iteration: val ADE/FDE joint): " + ", ".join(points))
+    return "\n".join(lines) + "\n\n" + "\n".join(curves)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description="Test ADE/FDE of the S-GAN checkpoints")
     parser.add_argument("--checkpoints", default="checkpoints")
@@ -95,7 +133,11 @@ def main(argv=None) -> int:
     parser.add_argument("--scenes", nargs="*", default=list(SCENES))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the numbers here")
+    parser.add_argument("--training", action="store_true", help="only summarise the training")
     args = parser.parse_args(argv)
+    if args.training:
+        print(training_summary(args.checkpoints, args.scenes))
+        return 0
     results = evaluate_all(
         args.checkpoints, args.data, args.split, scenes=args.scenes, seed=args.seed
     )
