@@ -70,11 +70,11 @@ def make_batch(predictor: Predictor, config: TrialConfig, seed: int) -> Callable
 
 
 def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
-    """A generous estimate of one trial's live intermediate arrays (float32)."""
+    """A generous estimate of one trial's live arrays: the stored samples of every tick
+    (float32 ``(ticks, K, J, 1 + N, 2)``), their errors and the temporaries of the metrics."""
     agents = config.world.max_humans + 1
-    samples = config.num_ticks * predictor.num_samples * predictor.pred_len * agents
-    control = config.world.num_steps * predictor.num_samples * config.mpc.horizon * agents
-    return 4 * (4 * samples * 2 + 2 * control * 2)
+    samples = config.num_ticks * predictor.num_samples * predictor.pred_len * agents * 2
+    return 4 * 4 * samples
 
 
 def condition_ids(names: Sequence[str]) -> jnp.ndarray:

@@ -200,7 +200,7 @@ def write_report(out: Path, summary, tests, correlations, weights: dict, num_tri
                  seed: int, config: TrialConfig, prediction_md: str, navigation_md: str) -> str:
     """``report.md``: tables, figures and the reading of H1-H3."""
     weight_lines = "\n".join(f"- `{name}`: {weights_label(w)}" for name, w in weights.items())
-    significant = tests[tests["mannwhitney_p_holm"] < 0.05] if len(tests) else tests
+    significant = tests[tests["mannwhitney_p_holm"] < 0.05]
     shown = significant[["condition", "metric", "first", "second", "mean_first", "mean_second",
                          "mannwhitney_p_holm", "wilcoxon_p_holm", "rank_biserial"]]
     text = f"""# crowdjax study report
@@ -255,7 +255,7 @@ the time limit (the worst value); Safety enters for every trial.
 # --- the weight sweep ----------------------------------------------------------------------------
 
 DEFAULT_GRID = dict(goal=(1.0,), danger=(0.25, 1.0, 4.0, 16.0), personal_space=(0.0, 0.1, 0.4),
-                    consistency=(0.0, 0.3, 1.0))
+                    consistency=(0.0, 1.0, 4.0))
 
 
 def weight_grid(grid: dict) -> list[MpcWeights]:

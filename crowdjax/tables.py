@@ -220,10 +220,12 @@ def pairwise_tests_frame(trials: pd.DataFrame, metrics: Sequence[str], time_limi
                         mannwhitney_u=u, mannwhitney_p=p_u, rank_biserial=r_u,
                         wilcoxon_w=w, wilcoxon_p=p_w, paired_rank_biserial=r_w,
                     ))
-    table = pd.DataFrame(rows)
-    if len(table):
-        table["mannwhitney_p_holm"] = stats.holm(table["mannwhitney_p"])
-        table["wilcoxon_p_holm"] = stats.holm(table["wilcoxon_p"])
+    columns = ["condition", "metric", "first", "second", "mean_first", "mean_second",
+               "mannwhitney_u", "mannwhitney_p", "rank_biserial", "wilcoxon_w", "wilcoxon_p",
+               "paired_rank_biserial"]
+    table = pd.DataFrame(rows, columns=columns)
+    table["mannwhitney_p_holm"] = stats.holm(table["mannwhitney_p"])
+    table["wilcoxon_p_holm"] = stats.holm(table["wilcoxon_p"])
     return table
 
 

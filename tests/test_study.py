@@ -1,0 +1,77 @@
+"""End to end: `crowdjax run` and `crowdjax sweep` at smoke size, and their errors."""
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from crowdjax.cli import main
+
+CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "sgan_eth"
+RUN_FILES = [
+    "trials.csv", "summary.csv", "tests.csv", "correlations.csv", "online_multistep.csv",
+    "table_prediction.md", "table_navigation.md", "online_multistep.png", "safety_vs_time.png",
+    "error_vs_distance.png", "error_vs_navigation.png", "scene_snapshot.png", "report.md",
+]
+
+
+def test_run_writes_every_output(tmp_path):
+    out = tmp_path / "study"
+    code = main(["run", "--smoke", "--trials", "3", "--checkpoint", str(CHECKPOINT),
+                 "--out", str(out)])
+    assert code == 0
+    for name in RUN_FILES:
+        assert (out / name).stat().st_size > 0, name
+    trials = pd.read_csv(out / "trials.csv")
+    assert len(trials) == 3 * 3 * 4
+    assert set(trials.predictor) == {"cv", "cvn", "sgan-1", "sgan-20"}
+    for column in ["condition", "predictor", "trial", "success", "collision", "timeout",
+                   "safety", "time_to_goal", "path_length", "ade", "fde"]:
+        assert column in trials.columns
+    assert trials.finite.all()
+    tests = pd.read_csv(out / "tests.csv")
+    assert len(tests) == 3 * 5 * 6  # conditions x metrics x predictor pairs
+    assert (tests.mannwhitney_p_holm >= tests.mannwhitney_p - 1e-12).all()
+    report = (out / "report.md").read_text()
+    assert "H1" in report and "H2" in report and "H3" in report
+    assert "![safety vs time](safety_vs_time.png)" in report
+
+
+def test_same_seed_same_tables(tmp_path):
+    for name in ("a", "b"):
+        assert main(["run", "--smoke", "--trials", "2", "--predictors", "cvn",
+                     "--conditions", "distracted", "--out", str(tmp_path / name)]) == 0
+    for file in ("trials.csv", "summary.csv"):
+        assert (tmp_path / "a" / file).read_text() == (tmp_path / "b" / file).read_text()
+
+
+def test_sweep_writes_pareto_and_choice(tmp_path):
+    out = tmp_path / "sweep"
+    code = main(["sweep", "--smoke", "--trials", "2", "--predictors", "cv",
+                 "--conditions", "cooperative,aggressive", "--danger", "0.5,4",
+                 "--personal-space", "0", "--consistency", "0,1", "--out", str(out)])
+    assert code == 0
+    sweep = pd.read_csv(out / "sweep.csv")
+    assert len(sweep) == 2 * 4  # conditions x settings
+    assert sweep.groupby("condition").pareto.any().all()
+    assert sweep.chosen.sum() == 2  # one setting, marked in both conditions
+    chosen = json.loads((out / "chosen_weights.json").read_text())["chosen"]
+    assert set(chosen) == {"cv"} and chosen["cv"]["danger"] in (0.5, 4.0)
+    assert (out / "pareto.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--predictors", "oracle"], "unknown predictor 'oracle'"),
+        (["--conditions", "crowded"], "unknown condition 'crowded'"),
+        (["--predictors", "sgan-20", "--checkpoint", "/nowhere"], "checkpoint not found"),
+        (["--trials", "0"], "num_trials must be at least 1"),
+    ],
+)
+def test_run_errors_are_one_line(tmp_path, capsys, argv, message):
+    code = main(["run", "--smoke", "--out", str(tmp_path)] + argv)
+    assert code == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and message in error[0], error
