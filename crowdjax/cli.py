@@ -13,10 +13,10 @@ def _csv_list(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
 
 
-def _progress_bar(total: int, description: str):
+def _progress_bar(total: int, description: str, unit: str = "win"):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=description, unit="win", leave=False, file=sys.stderr)
+    return tqdm(total=total, desc=description, unit=unit, leave=False, file=sys.stderr)
 
 
 def offline(args) -> None:
@@ -59,8 +59,7 @@ def _study_progress():
 
     def progress(name, done, total):
         if name not in bars:
-            bars[name] = _progress_bar(total, f"{name} trials")
-            bars[name].unit = "trial"
+            bars[name] = _progress_bar(total, f"{name} trials", unit="trial")
         bars[name].update(done - bars[name].n)
         if done >= total:
             bars[name].close()
@@ -144,17 +143,22 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument("--save", action="store_true",
                          help="store the chosen settings as the defaults of `crowdjax run`")
     command.set_defaults(run=sweep)
+
+    from crowdjax.predict.sgan.cli import add_train_parser
+
+    add_train_parser(commands)  # `crowdjax train`, defined next to the model
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    handler = getattr(args, "run", None) or args.func
     try:
-        args.run(args)
+        code = handler(args)
     except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:
         print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
         return 2
-    return 0
+    return code if isinstance(code, int) else 0
 
 
 if __name__ == "__main__":
