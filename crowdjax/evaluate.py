@@ -118,7 +118,7 @@ def evaluate(
     parts = []
     for begin in range(0, num_trials, chunk):
         indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
-        result = batch(params, indices, condition_array, weights, study)
+        result = jax.block_until_ready(batch(params, indices, condition_array, weights, study))
         keep = min(chunk, num_trials - begin)
         parts.append(jax.tree.map(lambda x: x[:, :, :keep], result))
         if progress is not None:

@@ -120,6 +120,8 @@ def run_study(
             if progress is not None:
                 progress(name, done[0], num_trials)
 
+        on_chunk(0)
+
         metrics = evaluate(predictor, params, num_trials, conditions, stack_weights([weights]),
                            config, study, seed, progress=on_chunk)
         host = tables.study_host_arrays(metrics)
@@ -317,6 +319,8 @@ def run_sweep(
             done[0] += count
             if progress is not None:
                 progress(name, done[0], num_trials)
+
+        on_chunk(0)
 
         metrics = evaluate(predictor, params, num_trials, conditions, stack_weights(settings),
                            config, StudyParams(), seed, progress=on_chunk)
