@@ -11,6 +11,7 @@ that one chunk's intermediate arrays stay under ``memory_budget_bytes``.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, Sequence
 
 import jax
@@ -50,9 +51,11 @@ def one_trial(predictor: Predictor, config: TrialConfig, params: Any, key: jax.A
                          config.world.dt)
 
 
+@functools.lru_cache(maxsize=32)
 def make_batch(predictor: Predictor, config: TrialConfig, seed: int) -> Callable:
     """Jitted ``f(params, trial_indices (B,), conditions (C,), weights (W,), study)``
-    returning :class:`TrialMetrics` with axes ``(C, W, B)``."""
+    returning :class:`TrialMetrics` with axes ``(C, W, B)``; cached, so repeated
+    :func:`evaluate` calls with the same predictor, config and seed compile once."""
 
     def batch(params, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: trial_key(seed, i))(trial_indices)

@@ -256,8 +256,8 @@ the time limit (the worst value); Safety enters for every trial.
 
 # --- the weight sweep ----------------------------------------------------------------------------
 
-DEFAULT_GRID = dict(goal=(1.0,), danger=(0.25, 1.0, 4.0, 16.0), personal_space=(0.0, 0.1, 0.4),
-                    consistency=(0.0, 1.0, 4.0))
+DEFAULT_GRID = dict(goal=(1.0,), danger=(4.0, 16.0, 64.0), personal_space=(0.0, 0.1, 0.4),
+                    consistency=(0.0, 1.0, 4.0, 16.0))
 
 
 def weight_grid(grid: dict) -> list[MpcWeights]:
