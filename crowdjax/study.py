@@ -19,7 +19,7 @@ import pandas as pd
 
 from crowdjax import plots, tables
 from crowdjax.config import MpcWeights
-from crowdjax.evaluate import StudyParams, evaluate, stack_weights, trial_key
+from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights, trial_key
 from crowdjax.mpc import candidate_rollouts
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.rollout import TrialConfig, run_trial
@@ -39,6 +39,18 @@ def build_predictor(name: str, checkpoint: str) -> Predictor:
                 f"S-GAN checkpoint not found: {checkpoint} (pass --checkpoint DIR)")
         return get_predictor(name, checkpoint=checkpoint)
     return get_predictor(name)
+
+
+def prepare(predictors: Sequence[str], conditions: Sequence[str], num_trials: int,
+            checkpoint: str) -> list[tuple[str, Predictor]]:
+    """Check the whole request and build every predictor before any trial runs, so that a bad
+    name, a missing checkpoint or an empty batch fails at once, not after hours of work."""
+    if num_trials < 1:
+        raise ValueError(f"num_trials must be at least 1, got {num_trials}")
+    if not predictors:
+        raise ValueError("no predictor given")
+    condition_ids(conditions)
+    return [(name, build_predictor(name, checkpoint)) for name in predictors]
 
 
 def load_chosen_weights(path: Path = WEIGHTS_FILE) -> dict[str, MpcWeights]:
@@ -108,8 +120,7 @@ def run_study(
     study = StudyParams()
     chosen = {**load_chosen_weights(), **(weights_override or {})}
     trial_frames, multistep_frames, distance_frames, snapshots, used = [], [], [], {}, {}
-    for name in predictors:
-        predictor = build_predictor(name, checkpoint)
+    for name, predictor in prepare(predictors, conditions, num_trials, checkpoint):
         params = predictor.init(jax.random.key(seed))
         weights = chosen.get(name, MpcWeights())
         used[name] = weights
@@ -310,8 +321,7 @@ def run_sweep(
     settings = weight_grid(grid)
     labels = [weights_label(w) for w in settings]
     frames, chosen = [], {}
-    for name in predictors:
-        predictor = build_predictor(name, checkpoint)
+    for name, predictor in prepare(predictors, conditions, num_trials, checkpoint):
         params = predictor.init(jax.random.key(seed))
         done = [0]
 

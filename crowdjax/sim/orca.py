@@ -70,6 +70,8 @@ on infeasible agents; feasible agents stay within 1e-4 m/s, which the tests asse
 Deliberate departures, where RVO2 returns NaN: two agents at the same position with the same
 velocity (``w = 0`` in the collision case) push apart along ``+x`` / ``-x`` by agent index.
 Padded agents (``valid`` false) are neither seen nor moved; their velocity is returned unchanged.
+The new velocity is clipped to ``v_max`` where it exceeds it by more than 1e-6 relative (RVO2
+leaves the programs' float rounding, up to ~1e-4 relative after the 3-D program, in place).
 """
 
 from __future__ import annotations
@@ -415,6 +417,13 @@ def agent_velocity(
         lambda: linear_program_3(lines, fail_index, max_speed, result),
         lambda: result,
     )
+    # The programs land on the speed disc up to float32 rounding, which the 3-D program can
+    # accumulate to ~1e-4 relative (found by hypothesis); clip what exceeds v_max by more than
+    # 1e-6 relative (smaller excesses are RVO2's own rounding, kept for bit parity).
+    speed_sq = _dot(result, result)
+    too_fast = speed_sq > jnp.square(max_speed * (1.0 + 1e-6))
+    result = jnp.where(too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))),
+                       result)
     return result, jnp.sum(active).astype(jnp.int32), failed
 
 
