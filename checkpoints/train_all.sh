@@ -11,7 +11,7 @@ data=${CROWDJAX_DATA:-/work/shared/datasets/eth_ucy}
 for scene in $scenes; do
   out=checkpoints/sgan_$scene
   echo "=== $scene $(date -u +%FT%TZ)"
-  python -m crowdjax.predict.sgan.train --scene "$scene" --data "$data" --out "$out" \
+  crowdjax train --scene "$scene" --data "$data" --out "$out" \
     --g-lr 1e-3 --eval-every 50 --max-minutes "$minutes" || { echo "failed: $scene"; continue; }
   for attempt in 1 2 3 4 5 6 7 8 9 10; do
     git add "$out" && git commit -q -m "S-GAN checkpoint sgan_$scene (+${minutes} min of training)" -- "$out" && break

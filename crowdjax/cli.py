@@ -36,14 +36,20 @@ def offline(args) -> None:
         bar.update(done - bar.n)
 
     results = run_offline(
-        args.data, args.predictors, args.scenes, seed=args.seed,
-        checkpoint_root=args.checkpoints, batch_size=args.batch_size, progress=progress,
+        args.data,
+        args.predictors,
+        args.scenes,
+        seed=args.seed,
+        checkpoint_root=args.checkpoints,
+        batch_size=args.batch_size,
+        progress=progress,
     )
     for bar in bars.values():
         bar.close()
     table = tables.offline_table(results)
     tables.write_csv_and_markdown(
-        table, out / "offline",
+        table,
+        out / "offline",
         "Offline ADE/FDE on ETH/UCY test splits (metres; 8 observed, 12 predicted steps)",
         markdown_frame=tables.offline_wide(table),
     )
@@ -71,8 +77,16 @@ def run(args) -> None:
     from crowdjax.study import run_study
 
     out = Path(args.out)
-    run_study(out, args.conditions, args.predictors, args.trials, seed=args.seed,
-              checkpoint=args.checkpoint, smoke=args.smoke, progress=_study_progress())
+    run_study(
+        out,
+        args.conditions,
+        args.predictors,
+        args.trials,
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+        smoke=args.smoke,
+        progress=_study_progress(),
+    )
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
 
@@ -86,29 +100,70 @@ def sweep(args) -> None:
         if values is not None:
             grid[field] = tuple(float(v) for v in values)
     out = Path(args.out)
-    run_sweep(out, args.conditions, args.predictors, args.trials, grid, seed=args.seed,
-              checkpoint=args.checkpoint, smoke=args.smoke,
-              save_weights=WEIGHTS_FILE if args.save else None, progress=_study_progress())
+    run_sweep(
+        out,
+        args.conditions,
+        args.predictors,
+        args.trials,
+        grid,
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+        smoke=args.smoke,
+        save_weights=WEIGHTS_FILE if args.save else None,
+        progress=_study_progress(),
+    )
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
+
+
+def train(args) -> None:
+    import json
+
+    from crowdjax import plots
+    from crowdjax.predict.sgan import train as sgan_train
+
+    sgan_train.configure_jax()
+    out = Path(args.out)
+    result = sgan_train.train_and_evaluate(
+        sgan_train.config_from_args(args), out, progress=not args.no_progress
+    )
+    plots.training_curves(
+        sgan_train.read_log(out / sgan_train.LOG_FILE),
+        out / sgan_train.CURVES_FILE,
+        title=f"S-GAN {args.scene}",
+    )
+    print(json.dumps(sgan_train.summary(result), indent=2))
 
 
 def _add_study_arguments(command, trials: int, out: str) -> None:
     from crowdjax.sim.scenarios import CONDITIONS
     from crowdjax.study import DEFAULT_PREDICTORS
 
-    command.add_argument("--conditions", type=_csv_list, default=list(CONDITIONS),
-                         help="comma-separated conditions (default: all three)")
-    command.add_argument("--predictors", type=_csv_list, default=list(DEFAULT_PREDICTORS),
-                         help="comma-separated predictors (default: cv,cvn,sgan-1,sgan-20)")
-    command.add_argument("--trials", type=int, default=trials,
-                         help=f"trials per condition (default: {trials})")
+    command.add_argument(
+        "--conditions",
+        type=_csv_list,
+        default=list(CONDITIONS),
+        help="comma-separated conditions (default: all three)",
+    )
+    command.add_argument(
+        "--predictors",
+        type=_csv_list,
+        default=list(DEFAULT_PREDICTORS),
+        help="comma-separated predictors (default: cv,cvn,sgan-1,sgan-20)",
+    )
+    command.add_argument(
+        "--trials", type=int, default=trials, help=f"trials per condition (default: {trials})"
+    )
     command.add_argument("--out", default=out, help="output folder")
-    command.add_argument("--checkpoint", default="checkpoints/sgan_eth",
-                         help="S-GAN checkpoint directory (default: the committed ETH model)")
+    command.add_argument(
+        "--checkpoint",
+        default="checkpoints/sgan_eth",
+        help="S-GAN checkpoint directory (default: the committed ETH model)",
+    )
     command.add_argument("--seed", type=int, default=0)
-    command.add_argument("--smoke", action="store_true",
-                         help="4-second trials: a CI-sized run of the whole pipeline")
+    command.add_argument(
+        "--smoke", action="store_true", help="4-second trials: a CI-sized run of the whole pipeline"
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -116,49 +171,67 @@ def build_parser() -> argparse.ArgumentParser:
     commands = parser.add_subparsers(dest="command", required=True)
 
     command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
-    command.add_argument("--predictors", type=_csv_list, default=["cv", "cvn"],
-                         help="comma-separated predictor names (default: cv,cvn)")
-    command.add_argument("--scenes", type=_csv_list, default=list(SCENES),
-                         help="comma-separated scenes (default: all five)")
-    command.add_argument("--data", default=None,
-                         help="ETH/UCY root (default: $CROWDJAX_DATA)")
+    command.add_argument(
+        "--predictors",
+        type=_csv_list,
+        default=["cv", "cvn"],
+        help="comma-separated predictor names (default: cv,cvn)",
+    )
+    command.add_argument(
+        "--scenes",
+        type=_csv_list,
+        default=list(SCENES),
+        help="comma-separated scenes (default: all five)",
+    )
+    command.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
     command.add_argument("--out", default="out/offline", help="output folder")
-    command.add_argument("--checkpoints", default="checkpoints",
-                         help="folder holding sgan_<scene> checkpoints")
+    command.add_argument(
+        "--checkpoints", default="checkpoints", help="folder holding sgan_<scene> checkpoints"
+    )
     command.add_argument("--seed", type=int, default=0)
     command.add_argument("--batch-size", type=int, default=128, help="windows per jitted call")
     command.set_defaults(run=offline)
 
-    command = commands.add_parser("run", help="the simulated study: closed-loop trials, "
-                                  "tables, tests, figures and a report")
+    command = commands.add_parser(
+        "run", help="the simulated study: closed-loop trials, tables, tests, figures and a report"
+    )
     _add_study_arguments(command, trials=100, out="out/study")
     command.set_defaults(run=run)
 
-    command = commands.add_parser("sweep", help="MPC weight grid in one batched call per "
-                                  "predictor; Pareto fronts; a chosen setting per predictor")
+    command = commands.add_parser(
+        "sweep",
+        help="MPC weight grid in one batched call per "
+        "predictor; Pareto fronts; a chosen setting per predictor",
+    )
     _add_study_arguments(command, trials=20, out="out/sweep")
     for field in ("goal", "danger", "personal_space", "consistency"):
-        command.add_argument(f"--{field.replace('_', '-')}", type=_csv_list, default=None,
-                             help=f"values of the {field} weight (comma-separated)")
-    command.add_argument("--save", action="store_true",
-                         help="store the chosen settings as the defaults of `crowdjax run`")
+        command.add_argument(
+            f"--{field.replace('_', '-')}",
+            type=_csv_list,
+            default=None,
+            help=f"values of the {field} weight (comma-separated)",
+        )
+    command.add_argument(
+        "--save",
+        action="store_true",
+        help="store the chosen settings as the defaults of `crowdjax run`",
+    )
     command.set_defaults(run=sweep)
 
     from crowdjax.predict.sgan.cli import add_train_parser
 
-    add_train_parser(commands)  # `crowdjax train`, defined next to the model
+    add_train_parser(commands).set_defaults(run=train)  # arguments defined next to the model
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = getattr(args, "run", None) or args.func
     try:
-        code = handler(args)
+        args.run(args)
     except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:
         print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
         return 2
-    return code if isinstance(code, int) else 0
+    return 0
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ that one chunk's intermediate arrays stay under ``memory_budget_bytes``.
 from __future__ import annotations
 
 import functools
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -40,15 +41,31 @@ def trial_key(seed: int, trial_index: jax.Array) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), trial_index)
 
 
-def one_trial(predictor: Predictor, config: TrialConfig, params: Any, key: jax.Array,
-              condition: jax.Array, weights: MpcWeights, study: StudyParams) -> TrialMetrics:
+def one_trial(
+    predictor: Predictor,
+    config: TrialConfig,
+    params: Any,
+    key: jax.Array,
+    condition: jax.Array,
+    weights: MpcWeights,
+    study: StudyParams,
+) -> TrialMetrics:
     """Scene, closed loop and metrics of one trial."""
     scene_key, predictor_key = jax.random.split(key)
     scene = make_scene(scene_key, condition, study.scenario, config.world)
-    record = run_trial(predictor_key, scene, study.sim, weights, study.cost, params,
-                       predictor=predictor, config=config)
-    return trial_metrics(record, scene, study.sim.robot_radius, study.sim.orca.radius,
-                         config.world.dt)
+    record = run_trial(
+        predictor_key,
+        scene,
+        study.sim,
+        weights,
+        study.cost,
+        params,
+        predictor=predictor,
+        config=config,
+    )
+    return trial_metrics(
+        record, scene, study.sim.robot_radius, study.sim.orca.radius, config.world.dt
+    )
 
 
 @functools.lru_cache(maxsize=32)
@@ -83,8 +100,9 @@ def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
 def condition_ids(names: Sequence[str]) -> jnp.ndarray:
     unknown = [n for n in names if n not in CONDITIONS]
     if unknown:
-        raise ValueError(f"unknown condition {unknown[0]!r}; expected some of "
-                         f"{', '.join(CONDITIONS)}")
+        raise ValueError(
+            f"unknown condition {unknown[0]!r}; expected some of {', '.join(CONDITIONS)}"
+        )
     return jnp.asarray([CONDITIONS.index(n) for n in names], jnp.int32)
 
 
@@ -99,7 +117,7 @@ def evaluate(
     num_trials: int,
     conditions: Sequence[str],
     weights: MpcWeights,
-    config: TrialConfig = TrialConfig(),
+    config: TrialConfig | None = None,
     study: StudyParams | None = None,
     seed: int = 0,
     memory_budget_bytes: int = 2 * 2**30,
@@ -113,6 +131,7 @@ def evaluate(
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
     study = StudyParams() if study is None else study
+    config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
     settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
@@ -123,7 +142,7 @@ def evaluate(
         indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
         result = jax.block_until_ready(batch(params, indices, condition_array, weights, study))
         keep = min(chunk, num_trials - begin)
-        parts.append(jax.tree.map(lambda x: x[:, :, :keep], result))
+        parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
         if progress is not None:
             progress(keep)
     return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)

@@ -156,11 +156,11 @@ def _error_summary(errors, available):
     steps_min = errors.min(axis=1)  # (S, J, A)
     return dict(
         ade=_safe_divide(jnp.sum(jnp.where(scored, ade_min, 0.0)), scored.sum()),
-        ade_mean=_safe_divide(jnp.sum(jnp.where(scored, per_sample_ade.mean(1), 0.0)),
-                              scored.sum()),
+        ade_mean=_safe_divide(
+            jnp.sum(jnp.where(scored, per_sample_ade.mean(1), 0.0)), scored.sum()
+        ),
         fde=_safe_divide(jnp.sum(jnp.where(full, fde_min, 0.0)), full.sum()),
-        fde_mean=_safe_divide(jnp.sum(jnp.where(full, errors[:, :, -1].mean(1), 0.0)),
-                              full.sum()),
+        fde_mean=_safe_divide(jnp.sum(jnp.where(full, errors[:, :, -1].mean(1), 0.0)), full.sum()),
         steps_min=jnp.sum(jnp.where(available, steps_min, 0.0), axis=(0, 2)),
         steps_mean=jnp.sum(jnp.where(available, errors.mean(axis=1), 0.0), axis=(0, 2)),
         steps_count=available.sum(axis=(0, 2)),
@@ -186,7 +186,8 @@ def trial_metrics(record, scene, robot_radius: float, human_radius: float, dt: f
     ego = jnp.zeros_like(humans).at[0].set(True)
     ticks = record.ticks
     errors, available = online_prediction_errors(
-        ticks.positions, ticks.samples, ticks.step, end_step, humans | ego)
+        ticks.positions, ticks.samples, ticks.step, end_step, humans | ego
+    )
     human_summary = _error_summary(errors, available & humans)
     ego_summary = _error_summary(errors, available & ego)
     distance = safe_norm(ticks.positions[:, 1:] - ticks.positions[:, :1])  # (S, N)
@@ -199,9 +200,9 @@ def trial_metrics(record, scene, robot_radius: float, human_radius: float, dt: f
         path_length=jnp.sum(jnp.where(active, step_length, 0.0)),
         mean_speed=_safe_divide(jnp.sum(jnp.where(active, speed, 0.0)), end_step),
         mean_acceleration=_safe_divide(
-            jnp.sum(jnp.where(active, safe_norm(acceleration), 0.0)), end_step),
-        mean_jerk=_safe_divide(
-            jnp.sum(jnp.where(active[1:], safe_norm(jerk), 0.0)), end_step - 1),
+            jnp.sum(jnp.where(active, safe_norm(acceleration), 0.0)), end_step
+        ),
+        mean_jerk=_safe_divide(jnp.sum(jnp.where(active[1:], safe_norm(jerk), 0.0)), end_step - 1),
         ade=human_summary["ade"],
         fde=human_summary["fde"],
         ade_mean=human_summary["ade_mean"],

@@ -8,7 +8,8 @@ scene uses the key ``fold_in(fold_in(seed_key, scene_index), w)``, the same for 
 
 from __future__ import annotations
 
-from typing import Callable, Iterable, NamedTuple
+from collections.abc import Callable, Iterable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -37,8 +38,9 @@ def _window_errors(predictor: Predictor, params, key, positions, valid):
 
 def make_batch_evaluator(predictor: Predictor) -> Callable:
     """``f(params, keys (B,), positions (B, 20, N, 2), valid (B, N)) -> DisplacementErrors``."""
-    return jax.jit(jax.vmap(lambda p, k, x, v: _window_errors(predictor, p, k, x, v),
-                            in_axes=(None, 0, 0, 0)))
+    return jax.jit(
+        jax.vmap(lambda p, k, x, v: _window_errors(predictor, p, k, x, v), in_axes=(None, 0, 0, 0))
+    )
 
 
 def evaluate_windows(
@@ -71,8 +73,8 @@ def evaluate_windows(
             on_batch(int((batch.index >= 0).sum()))
     # Gather the real trajectories, ordered by window index then pedestrian.
     rows = []
-    for part, (index, real) in zip(parts, order):
-        rows.append(jax.tree.map(lambda a: a[real], part))
+    for part, (_, real) in zip(parts, order):
+        rows.append(jax.tree.map(lambda a, real=real: a[real], part))
     merged = jax.tree.map(lambda *a: jnp.concatenate(a), *rows)
     window_of_row = jnp.concatenate(
         [jnp.broadcast_to(jnp.asarray(index)[:, None], real.shape)[real] for index, real in order]
@@ -114,9 +116,9 @@ def run_offline(
             params = predictor.init(jax.random.key(seed))
             windows = splits[scene]
             scene_key = jax.random.fold_in(base_key, SCENES.index(scene))
-            done = [0]
+            done, total = [0], len(windows)
 
-            def on_batch(count, label=f"{name} {scene}", total=len(windows)):
+            def on_batch(count, label=f"{name} {scene}", total=total, done=done):
                 done[0] += count
                 if progress is not None:
                     progress(label, done[0], total)

@@ -5,13 +5,16 @@ from __future__ import annotations
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-PREDICTOR_COLOURS = {"cv": "tab:blue", "cvn": "tab:orange", "sgan-1": "tab:green",
-                     "sgan-20": "tab:red"}
-SCENE_TITLES = {"eth": "ETH", "hotel": "Hotel", "univ": "Univ", "zara1": "Zara1",
-                "zara2": "Zara2"}
+PREDICTOR_COLOURS = {
+    "cv": "tab:blue",
+    "cvn": "tab:orange",
+    "sgan-1": "tab:green",
+    "sgan-20": "tab:red",
+}
+SCENE_TITLES = {"eth": "ETH", "hotel": "Hotel", "univ": "Univ", "zara1": "Zara1", "zara2": "Zara2"}
 
 
 def _colour(name: str, index: int) -> str:
@@ -25,8 +28,9 @@ def offline_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
     """
     scenes = list(dict.fromkeys(frame["scene"]))
     predictors = list(dict.fromkeys(frame["predictor"]))
-    figure, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes), 3.2), sharey=False,
-                                squeeze=False)
+    figure, axes = plt.subplots(
+        1, len(scenes), figsize=(3.2 * len(scenes), 3.2), sharey=False, squeeze=False
+    )
     for axis, scene in zip(axes[0], scenes):
         for index, name in enumerate(predictors):
             rows = frame[(frame["scene"] == scene) & (frame["predictor"] == name)]
@@ -48,8 +52,12 @@ def offline_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
 # --- simulated conditions (crowdjax.sim) ------------------------------------------------------
 
 _HUMAN_COLOURS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
-_BEHAVIOUR_LABELS = {0: "ORCA human", 1: "straight walker (non-reactive)",
-                     2: "distracted walker (non-reactive)", 3: "replayed human"}
+_BEHAVIOUR_LABELS = {
+    0: "ORCA human",
+    1: "straight walker (non-reactive)",
+    2: "distracted walker (non-reactive)",
+    3: "replayed human",
+}
 
 
 def _path_arrow(axis, path, colour) -> None:
@@ -63,9 +71,12 @@ def _path_arrow(axis, path, colour) -> None:
         return
     i = int(np.searchsorted(lengths, 0.5 * lengths[-1]))
     i = min(max(i, 1), len(path) - 1)
-    axis.annotate("", xy=path[i], xytext=path[i - 1],
-                  arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 0,
-                              "mutation_scale": 14})
+    axis.annotate(
+        "",
+        xy=path[i],
+        xytext=path[i - 1],
+        arrowprops={"arrowstyle": "-|>", "color": colour, "lw": 0, "mutation_scale": 14},
+    )
 
 
 def _draw_track(axis, track, colour, lw, stop, every) -> None:
@@ -105,8 +116,7 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
         human_radius = float(trial.get("human_radius", 0.3))
         distances = np.asarray(trial["min_distance"][:end])
         closest = int(np.argmin(distances)) + 1 if end else 0
-        axis.add_patch(Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8,
-                                 color="0.6"))
+        axis.add_patch(Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, color="0.6"))
         handles = []
 
         def draw(track, colour, lw, stop=end, axis=axis):
@@ -125,26 +135,45 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
                 draw(shifted[: turned + 1], colour, 1.8, stop=min(end, turned))
                 draw(shifted[turned:], colour, 1.8, stop=max(end - turned, 0))
                 axis.plot(*turn, marker="v", color=colour, ms=9, ls="")
-                axis.annotate("turns back", turn, xytext=(-22, 8), textcoords="offset points",
-                              fontsize=8, color=colour)
+                axis.annotate(
+                    "turns back",
+                    turn,
+                    xytext=(-22, 8),
+                    textcoords="offset points",
+                    fontsize=8,
+                    color=colour,
+                )
             else:
                 draw(track, colour, 1.8)
                 axis.plot(*trial["human_goal"][j], marker="X", color=colour, ms=9, ls="")
             axis.plot(*track[0], "o", color=colour, ms=5)
-            axis.add_patch(Circle(track[closest], human_radius, fill=False, color=colour,
-                                  lw=1.2, ls=":"))
-            handles.append(Line2D([], [], color=colour, lw=1.8, label=_BEHAVIOUR_LABELS[kind]
-                                  + (f" {j + 1}" if valid.sum() > 1 else "")))
-        axis.add_patch(Circle(trial["robot_goal"], 0.3, fill=False, color="black", lw=0.8,
-                              ls="--"))
+            axis.add_patch(
+                Circle(track[closest], human_radius, fill=False, color=colour, lw=1.2, ls=":")
+            )
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color=colour,
+                    lw=1.8,
+                    label=_BEHAVIOUR_LABELS[kind] + (f" {j + 1}" if valid.sum() > 1 else ""),
+                )
+            )
+        axis.add_patch(Circle(trial["robot_goal"], 0.3, fill=False, color="black", lw=0.8, ls="--"))
         draw(robot, "black", 2.2)
         axis.plot(*robot[0], "s", color="black", ms=7)
         axis.plot(*trial["robot_goal"], "*", color="gold", mec="black", ms=16)
-        axis.add_patch(Circle(robot[closest], robot_radius, fill=False, color="black", lw=1.2,
-                              ls=":"))
+        axis.add_patch(
+            Circle(robot[closest], robot_radius, fill=False, color="black", lw=1.2, ls=":")
+        )
         if end:
-            axis.annotate(f"closest\nt = {closest * dt:.1f} s", robot[closest], xytext=(14, -18),
-                          textcoords="offset points", fontsize=7.5)
+            axis.annotate(
+                f"closest\nt = {closest * dt:.1f} s",
+                robot[closest],
+                xytext=(14, -18),
+                textcoords="offset points",
+                fontsize=7.5,
+            )
         handles.append(Line2D([], [], color="black", lw=2.2, label="robot (straight to goal)"))
         minimum = float(distances.min()) if end else float("nan")
         outcome = "reached goal" if trial["success"] else "timeout"
@@ -156,16 +185,30 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
         axis.set_ylim(-0.7, height + 0.7)
         axis.set_xlabel("x (m)")
         axis.grid(alpha=0.2)
-        axis.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.11), ncol=2,
-                    fontsize=7.5, frameon=False)
+        axis.legend(
+            handles=handles,
+            loc="upper center",
+            bbox_to_anchor=(0.5, -0.11),
+            ncol=2,
+            fontsize=7.5,
+            frameon=False,
+        )
     axes[0, 0].set_ylabel("y (m)")
     markers = [
         Line2D([], [], marker="o", color="0.3", ls="", label="human start (disc: radius)"),
         Line2D([], [], marker="X", color="0.3", ls="", label="human goal"),
         Line2D([], [], marker="v", color="0.3", ls="", label="turn point"),
         Line2D([], [], marker="s", color="black", ls="", label="robot start"),
-        Line2D([], [], marker="*", color="gold", mec="black", ms=12, ls="",
-               label="robot goal (0.3 m success radius)"),
+        Line2D(
+            [],
+            [],
+            marker="*",
+            color="gold",
+            mec="black",
+            ms=12,
+            ls="",
+            label="robot goal (0.3 m success radius)",
+        ),
         Line2D([], [], color="0.3", ls=":", label="everyone at the closest approach"),
         Line2D([], [], color="0.3", alpha=0.3, label="after the trial ended"),
     ]
@@ -180,8 +223,9 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
 
 
 def _panels(count: int, rows: int = 1, size=(3.6, 3.2), sharey=False):
-    figure, axes = plt.subplots(rows, count, figsize=(size[0] * count, size[1] * rows),
-                                squeeze=False, sharey=sharey)
+    figure, axes = plt.subplots(
+        rows, count, figsize=(size[0] * count, size[1] * rows), squeeze=False, sharey=sharey
+    )
     return figure, axes
 
 
@@ -227,11 +271,18 @@ def safety_vs_time(trials, path, time_limit: float) -> None:
             done = rows[rows.success]
             failed = rows[~rows.success]
             colour = _colour(name, index)
-            axis.scatter(done.time_to_goal, done.safety, s=6, alpha=0.35, color=colour,
-                         label=name, lw=0)
+            axis.scatter(
+                done.time_to_goal, done.safety, s=6, alpha=0.35, color=colour, label=name, lw=0
+            )
             if len(failed):
-                axis.scatter(np.full(len(failed), time_limit), failed.safety, s=14,
-                             marker="x", color=colour, alpha=0.6)
+                axis.scatter(
+                    np.full(len(failed), time_limit),
+                    failed.safety,
+                    s=14,
+                    marker="x",
+                    color=colour,
+                    alpha=0.6,
+                )
         axis.axhline(0.5, color="k", lw=0.8, ls="--")
         axis.set_title(condition)
         axis.set_xlabel("Time to goal (s)")
@@ -281,10 +332,12 @@ def error_vs_navigation(trials, path) -> None:
         for index, name in enumerate(predictors):
             rows = trials[(trials.condition == condition) & (trials.predictor == name)]
             colour = _colour(name, index)
-            axes[0, column].scatter(rows.ade, rows.safety, s=5, alpha=0.35, color=colour,
-                                    label=name, lw=0)
-            axes[1, column].scatter(rows.ade, rows.time_to_goal, s=5, alpha=0.35,
-                                    color=colour, lw=0)
+            axes[0, column].scatter(
+                rows.ade, rows.safety, s=5, alpha=0.35, color=colour, label=name, lw=0
+            )
+            axes[1, column].scatter(
+                rows.ade, rows.time_to_goal, s=5, alpha=0.35, color=colour, lw=0
+            )
         axes[0, column].set_title(condition)
         axes[1, column].set_xlabel("trial ADE (m), min over samples")
         for row in range(2):
@@ -310,14 +363,21 @@ def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
             for sample in shot["samples"]:
                 line = np.concatenate([shot["history"][-1:, agent], sample[:, agent]])
                 axis.plot(line[:, 0], line[:, 1], color=colour, alpha=0.15, lw=0.8)
-            axis.plot(shot["history"][:, agent, 0], shot["history"][:, agent, 1], color=colour,
-                      lw=2)
-            axis.scatter(*shot["history"][-1, agent], color=colour, s=60 if agent == 0 else 40,
-                         zorder=3)
+            axis.plot(
+                shot["history"][:, agent, 0], shot["history"][:, agent, 1], color=colour, lw=2
+            )
+            axis.scatter(
+                *shot["history"][-1, agent], color=colour, s=60 if agent == 0 else 40, zorder=3
+            )
         for index, rollout in enumerate(shot["rollouts"]):
             chosen = index == shot["choice"]
-            axis.plot(rollout[:, 0], rollout[:, 1], color="k" if chosen else "0.6",
-                      lw=2.2 if chosen else 1.0, zorder=4 if chosen else 2)
+            axis.plot(
+                rollout[:, 0],
+                rollout[:, 1],
+                color="k" if chosen else "0.6",
+                lw=2.2 if chosen else 1.0,
+                zorder=4 if chosen else 2,
+            )
         axis.set_xlim(-0.8, workspace[0] + 0.8)
         axis.set_ylim(-0.8, workspace[1] + 0.8)
         axis.set_aspect("equal")
@@ -342,11 +402,57 @@ def pareto_front(sweep, path) -> None:
             front = rows[rows.pareto].sort_values("time_to_goal")
             axis.plot(front.time_to_goal, front.safety, color=colour, lw=1.5, label=name)
             chosen = rows[rows.chosen]
-            axis.scatter(chosen.time_to_goal, chosen.safety, s=90, facecolors="none",
-                         edgecolors=colour, lw=1.8)
+            axis.scatter(
+                chosen.time_to_goal,
+                chosen.safety,
+                s=90,
+                facecolors="none",
+                edgecolors=colour,
+                lw=1.8,
+            )
         axis.set_title(condition)
         axis.set_xlabel("mean Time to goal (s)")
         axis.grid(alpha=0.3)
     axes[0, 0].set_ylabel("mean Safety (m)")
     axes[0, 0].legend(fontsize=8)
     _finish(figure, path, "MPC weight sweep: Safety vs Time (lines: Pareto fronts, rings: chosen)")
+
+
+def training_curves(records, path, title: str = "S-GAN") -> None:
+    """S-GAN training: losses (left, log scale) and validation best-of-20 ADE/FDE, joint and
+    per-agent (right), by iteration. ``records``: the rows of a run's ``log.jsonl``."""
+    from pathlib import Path
+
+    train = [r for r in records if r["kind"] == "train"]
+    val = [r for r in records if r["kind"] == "val"]
+    figure, (left, right) = plt.subplots(1, 2, figsize=(10, 3.8))
+    for name in ("d_loss", "g_adv", "g_l2"):
+        left.plot([r["iteration"] for r in train], [r.get(name) for r in train], label=name)
+    left.set_xlabel("iteration")
+    left.set_ylabel("loss")
+    left.set_yscale("log")
+    left.legend()
+    for name, style in (
+        ("val_ade", "-"),
+        ("val_fde", "-"),
+        ("val_ade_agent", "--"),
+        ("val_fde_agent", "--"),
+    ):
+        label = name.replace("val_", "").replace("_agent", " per-agent")
+        right.plot(
+            [r["iteration"] for r in val],
+            [r[name] for r in val],
+            style,
+            marker=".",
+            label=label + ("" if "agent" in name else " joint"),
+        )
+    right.set_xlabel("iteration")
+    right.set_ylabel("validation best-of-20 (m)")
+    right.legend()
+    figure.suptitle(title)
+    figure.tight_layout()
+    path = Path(path)
+    temporary = path.with_name(f".{path.stem}.tmp.png")
+    figure.savefig(temporary, dpi=90)
+    plt.close(figure)
+    temporary.replace(path)

@@ -39,8 +39,8 @@ from crowdjax.sim.world import Scene, SimParams, StepOutput, WorldConfig, initia
 class TrialConfig:
     """Static shape of a closed-loop trial."""
 
-    world: WorldConfig = WorldConfig()
-    mpc: MpcConfig = MpcConfig()
+    world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
+    mpc: MpcConfig = dataclasses.field(default_factory=MpcConfig)
     steps_per_prediction: int = 4  # control steps per prediction tick (0.4 s / 0.1 s)
     history_length: int = 9  # positions fed to the predictor (8 displacements)
 
@@ -113,11 +113,19 @@ def run_trial(
 
     def control_step(carry, offset, samples, origin):
         state = carry
-        futures = resample_samples(origin, samples, config.prediction_seconds,
-                                   offset * dt + horizon_seconds)  # (K, H, 1 + N, 2)
+        futures = resample_samples(
+            origin, samples, config.prediction_seconds, offset * dt + horizon_seconds
+        )  # (K, H, 1 + N, 2)
         decision = plan(
-            state.robot_position, scene.robot_goal, futures[:, :, 1:], state.human_position,
-            futures[:, :, 0], scene.human_valid, weights, mpc_config, cost_params,
+            state.robot_position,
+            scene.robot_goal,
+            futures[:, :, 1:],
+            state.human_position,
+            futures[:, :, 0],
+            scene.human_valid,
+            weights,
+            mpc_config,
+            cost_params,
         )
         command = jnp.where(state.done, 0.0, decision.velocity)
         state, output = world_step(scene, state, command, sim_params, config.world)
@@ -126,26 +134,36 @@ def run_trial(
     def tick(tick_index, state, history):
         now = agent_positions(state)
         history = jnp.concatenate([history[1:], now[None]])
-        samples = predictor.predict(predictor_params, jax.random.fold_in(key, tick_index),
-                                    history, valid)
+        samples = predictor.predict(
+            predictor_params, jax.random.fold_in(key, tick_index), history, valid
+        )
         state, control = jax.lax.scan(
-            lambda s, c: control_step(s, c, samples, now), state,
+            lambda s, c: control_step(s, c, samples, now),
+            state,
             jnp.arange(config.steps_per_prediction),
         )
-        return state, history, TickRecord(now, samples, tick_index * config.steps_per_prediction
-                                          ), control
+        return (
+            state,
+            history,
+            TickRecord(now, samples, tick_index * config.steps_per_prediction),
+            control,
+        )
 
     # Buffers for the whole trial, filled tick by tick; steps after the end stay "inactive".
-    tick_shape, control_shape = jax.eval_shape(
-        lambda: tick(jnp.asarray(0), world, history)[2:])
+    tick_shape, control_shape = jax.eval_shape(lambda: tick(jnp.asarray(0), world, history)[2:])
     ticks = jax.tree.map(lambda x: jnp.zeros((config.num_ticks, *x.shape), x.dtype), tick_shape)
-    ticks = ticks._replace(step=jnp.arange(config.num_ticks, dtype=jnp.int32)
-                           * config.steps_per_prediction)
-    control = jax.tree.map(lambda x: jnp.zeros((config.world.num_steps, *x.shape[1:]), x.dtype),
-                           control_shape)
-    control = control._replace(world=control.world._replace(
-        finite=jnp.ones_like(control.world.finite),
-        min_distance=jnp.full_like(control.world.min_distance, jnp.inf)))
+    ticks = ticks._replace(
+        step=jnp.arange(config.num_ticks, dtype=jnp.int32) * config.steps_per_prediction
+    )
+    control = jax.tree.map(
+        lambda x: jnp.zeros((config.world.num_steps, *x.shape[1:]), x.dtype), control_shape
+    )
+    control = control._replace(
+        world=control.world._replace(
+            finite=jnp.ones_like(control.world.finite),
+            min_distance=jnp.full_like(control.world.min_distance, jnp.inf),
+        )
+    )
 
     def still_running(carry):
         tick_index, state = carry[0], carry[1]
@@ -158,17 +176,25 @@ def run_trial(
         begin = tick_index * config.steps_per_prediction
         control = jax.tree.map(
             lambda buffer, x: jax.lax.dynamic_update_slice_in_dim(buffer, x, begin, axis=0),
-            control, control_record)
+            control,
+            control_record,
+        )
         return tick_index + 1, state, history, ticks, control
 
     with jax.named_scope("run_trial"):
         # Stops at the first tick that starts with the trial over (all trials of a vmapped
         # batch over): the rest of the time limit costs nothing.
         last_tick, final, _, ticks, control = jax.lax.while_loop(
-            still_running, body, (jnp.asarray(0), world, history, ticks, control))
+            still_running, body, (jnp.asarray(0), world, history, ticks, control)
+        )
     # The positions at the end, for the truth of the last predictions.
-    ticks = ticks._replace(positions=ticks.positions.at[
-        jnp.minimum(last_tick, config.num_ticks - 1)].set(
-            jnp.where(last_tick < config.num_ticks, agent_positions(final),
-                      ticks.positions[config.num_ticks - 1])))
+    ticks = ticks._replace(
+        positions=ticks.positions.at[jnp.minimum(last_tick, config.num_ticks - 1)].set(
+            jnp.where(
+                last_tick < config.num_ticks,
+                agent_positions(final),
+                ticks.positions[config.num_ticks - 1],
+            )
+        )
+    )
     return TrialRecord(control, ticks, final.success, final.collided, final.timeout)

@@ -25,8 +25,9 @@ def mean_confidence_interval(values, confidence: float = 0.95, axis: int = 0):
     return mean, mean - half, mean + half
 
 
-def bootstrap_confidence_interval(values, confidence: float = 0.95, resamples: int = 2000,
-                                  seed: int = 0):
+def bootstrap_confidence_interval(
+    values, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+):
     """Percentile bootstrap interval of the mean of ``values`` (NaNs dropped), seeded.
 
     Returns ``(mean, low, high)``; ``low = high = mean`` for a single value, NaN for none.
@@ -38,8 +39,12 @@ def bootstrap_confidence_interval(values, confidence: float = 0.95, resamples: i
     if values.size == 1 or np.all(values == values[0]):
         return values.mean(), values.mean(), values.mean()
     result = scipy_stats.bootstrap(
-        (values,), np.mean, confidence_level=confidence, n_resamples=resamples,
-        method="percentile", rng=np.random.default_rng(seed),
+        (values,),
+        np.mean,
+        confidence_level=confidence,
+        n_resamples=resamples,
+        method="percentile",
+        rng=np.random.default_rng(seed),
     )
     return values.mean(), result.confidence_interval.low, result.confidence_interval.high
 

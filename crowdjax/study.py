@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import itertools
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Callable, Sequence
 
 import jax
 import numpy as np
@@ -36,13 +36,15 @@ def build_predictor(name: str, checkpoint: str) -> Predictor:
     if name.startswith("sgan"):
         if not Path(checkpoint).is_dir():
             raise FileNotFoundError(
-                f"S-GAN checkpoint not found: {checkpoint} (pass --checkpoint DIR)")
+                f"S-GAN checkpoint not found: {checkpoint} (pass --checkpoint DIR)"
+            )
         return get_predictor(name, checkpoint=checkpoint)
     return get_predictor(name)
 
 
-def prepare(predictors: Sequence[str], conditions: Sequence[str], num_trials: int,
-            checkpoint: str) -> list[tuple[str, Predictor]]:
+def prepare(
+    predictors: Sequence[str], conditions: Sequence[str], num_trials: int, checkpoint: str
+) -> list[tuple[str, Predictor]]:
     """Check the whole request and build every predictor before any trial runs, so that a bad
     name, a missing checkpoint or an empty batch fails at once, not after hours of work."""
     if num_trials < 1:
@@ -69,31 +71,51 @@ def trial_config(smoke: bool, timeout_seconds: float | None = None) -> TrialConf
     """The paper profile; ``smoke`` shortens trials to 8.8 s (just enough to reach the goal)
     for CI-sized runs."""
     seconds = 8.8 if smoke else (timeout_seconds or 30.0)
-    return TrialConfig(world=WorldConfig(num_steps=int(round(seconds / 0.1 / 4)) * 4))
+    return TrialConfig(world=WorldConfig(num_steps=round(seconds / 0.1 / 4) * 4))
 
 
-def _snapshot(predictor: Predictor, params, config: TrialConfig, study: StudyParams,
-              weights: MpcWeights, seed: int, condition: str, tick: int) -> dict:
+def _snapshot(
+    predictor: Predictor,
+    params,
+    config: TrialConfig,
+    study: StudyParams,
+    weights: MpcWeights,
+    seed: int,
+    condition: str,
+    tick: int,
+) -> dict:
     """The state of trial 0 of ``condition`` at prediction tick ``tick`` (for Fig. 6)."""
     key = trial_key(seed, 0)
     scene_key, predictor_key = jax.random.split(key)
     scene = make_scene(scene_key, CONDITIONS.index(condition), study.scenario, config.world)
     record = jax.jit(run_trial, static_argnames=("predictor", "config"))(
-        predictor_key, scene, study.sim, weights, study.cost, params,
-        predictor=predictor, config=config)
+        predictor_key,
+        scene,
+        study.sim,
+        weights,
+        study.cost,
+        params,
+        predictor=predictor,
+        config=config,
+    )
     record, scene = jax.device_get((record, scene))
     tick = min(tick, config.num_ticks - 1)
     first = max(0, tick - config.history_length + 1)
-    history = record.ticks.positions[first:tick + 1]
-    history = np.concatenate([np.repeat(history[:1], config.history_length - len(history), 0),
-                              history])
+    history = record.ticks.positions[first : tick + 1]
+    history = np.concatenate(
+        [np.repeat(history[:1], config.history_length - len(history), 0), history]
+    )
     step = tick * config.steps_per_prediction
     robot = history[-1, 0]
     rollouts = np.asarray(candidate_rollouts(robot, scene.robot_goal, config.mpc).rollouts)
-    return dict(history=history, samples=record.ticks.samples[tick], rollouts=rollouts,
-                choice=int(record.control.choice[step]),
-                valid=np.concatenate([[True], scene.human_valid]),
-                time=step * config.world.dt)
+    return dict(
+        history=history,
+        samples=record.ticks.samples[tick],
+        rollouts=rollouts,
+        choice=int(record.control.choice[step]),
+        valid=np.concatenate([[True], scene.human_valid]),
+        time=step * config.world.dt,
+    )
 
 
 def run_study(
@@ -126,25 +148,42 @@ def run_study(
         used[name] = weights
         done = [0]
 
-        def on_chunk(count, name=name):
+        def on_chunk(count, name=name, done=done):
             done[0] += count
             if progress is not None:
                 progress(name, done[0], num_trials)
 
         on_chunk(0)
 
-        metrics = evaluate(predictor, params, num_trials, conditions, stack_weights([weights]),
-                           config, study, seed, progress=on_chunk)
+        metrics = evaluate(
+            predictor,
+            params,
+            num_trials,
+            conditions,
+            stack_weights([weights]),
+            config,
+            study,
+            seed,
+            progress=on_chunk,
+        )
         host = tables.study_host_arrays(metrics)
-        trial_frames.append(tables.trials_frame(host, name, conditions,
-                                                [weights_label(weights)]))
+        trial_frames.append(tables.trials_frame(host, name, conditions, [weights_label(weights)]))
         multistep_frames.append(tables.online_multistep_frame(host, name, conditions))
         distance_frames.append(tables.distance_error_frame(host, name, conditions))
-        snapshots[name] = _snapshot(predictor, params, config, study, weights, seed,
-                                    conditions[0], tick=6 if not smoke else 4)
+        snapshots[name] = _snapshot(
+            predictor,
+            params,
+            config,
+            study,
+            weights,
+            seed,
+            conditions[0],
+            tick=6 if not smoke else 4,
+        )
         if not host["finite"].all():
-            raise FloatingPointError(f"{name}: non-finite state in "
-                                     f"{int((~host['finite']).sum())} trials")
+            raise FloatingPointError(
+                f"{name}: non-finite state in {int((~host['finite']).sum())} trials"
+            )
     trials = pd.concat(trial_frames, ignore_index=True)
     summary = tables.summary_frame(trials, seed=seed)
     test_metrics = ["safety", "time_to_goal", "path_length", "ade", "fde"]
@@ -161,37 +200,56 @@ def run_study(
     prediction_md = tables.to_markdown(tables.prediction_table(summary))
     navigation_md = tables.to_markdown(tables.navigation_table(summary))
     (out / "table_prediction.md").write_text(
-        "# Online prediction error (Table I)\n\n" + prediction_md)
+        "# Online prediction error (Table I)\n\n" + prediction_md
+    )
     (out / "table_navigation.md").write_text("# Navigation\n\n" + navigation_md)
     plots.online_multistep(multistep, out / "online_multistep.png")
     plots.safety_vs_time(trials, out / "safety_vs_time.png", config.world.timeout)
     plots.error_vs_distance(distance, out / "error_vs_distance.png")
     plots.error_vs_navigation(trials, out / "error_vs_navigation.png")
     plots.scene_snapshot(snapshots, out / "scene_snapshot.png")
-    report = write_report(out, summary, tests, correlations, used, num_trials, seed, config,
-                          prediction_md, navigation_md)
-    return dict(trials=trials, summary=summary, tests=tests, correlations=correlations,
-                report=report)
+    report = write_report(
+        out,
+        summary,
+        tests,
+        correlations,
+        used,
+        num_trials,
+        seed,
+        config,
+        prediction_md,
+        navigation_md,
+    )
+    return dict(
+        trials=trials, summary=summary, tests=tests, correlations=correlations, report=report
+    )
 
 
-def _hypotheses(summary: pd.DataFrame, tests: pd.DataFrame, correlations: pd.DataFrame,
-                alpha: float = 0.05) -> list[str]:
+def _hypotheses(
+    summary: pd.DataFrame, tests: pd.DataFrame, correlations: pd.DataFrame, alpha: float = 0.05
+) -> list[str]:
     """A short reading of H1-H3 from the numbers (no judgement beyond the tests)."""
     lines = []
+
     def significant(frame):
         return frame[frame["mannwhitney_p_holm"] < alpha]
 
     if {"cv", "sgan-20"} <= set(summary.predictor):
         for condition, part in summary.groupby("condition", sort=False):
             ade = part.set_index("predictor")["ade"]
-            row = tests[(tests.condition == condition) & (tests.metric == "ade") &
-                        (tests["first"].isin(["cv", "sgan-20"])) &
-                        (tests["second"].isin(["cv", "sgan-20"]))]
+            row = tests[
+                (tests.condition == condition)
+                & (tests.metric == "ade")
+                & (tests["first"].isin(["cv", "sgan-20"]))
+                & (tests["second"].isin(["cv", "sgan-20"]))
+            ]
             p = float(row["mannwhitney_p_holm"].iloc[0]) if len(row) else np.nan
             better = "lower" if ade["sgan-20"] < ade["cv"] else "higher"
-            lines.append(f"- H1, {condition}: S-GAN-20's online ADE ({ade['sgan-20']:.3f} m) is "
-                         f"{better} than CV's ({ade['cv']:.3f} m); Holm-corrected U-test "
-                         f"p = {p:.3g}.")
+            lines.append(
+                f"- H1, {condition}: S-GAN-20's online ADE ({ade['sgan-20']:.3f} m) is "
+                f"{better} than CV's ({ade['cv']:.3f} m); Holm-corrected U-test "
+                f"p = {p:.3g}."
+            )
     else:
         lines.append("- H1: needs both `cv` and `sgan-20`.")
     navigation = tests[tests.metric.isin(["safety", "time_to_goal"])]
@@ -199,23 +257,57 @@ def _hypotheses(summary: pd.DataFrame, tests: pd.DataFrame, correlations: pd.Dat
     lines.append(
         f"- H2: {len(hits)} of {len(navigation)} pairwise Safety / Time-to-goal comparisons "
         f"are significant after Holm correction (alpha {alpha}); "
-        + ("; ".join(f"{r.condition} {r.metric}: {r['first']} {r.mean_first:.3f} vs "
-                     f"{r.second} {r.mean_second:.3f}" for _, r in hits.iterrows())
-           if len(hits) else "none are") + ".")
+        + (
+            "; ".join(
+                f"{r.condition} {r.metric}: {r['first']} {r.mean_first:.3f} vs "
+                f"{r.second} {r.mean_second:.3f}"
+                for _, r in hits.iterrows()
+            )
+            if len(hits)
+            else "none are"
+        )
+        + "."
+    )
     pooled = correlations[correlations.predictor == "all"]
-    lines.append("- H3 (Spearman, per-trial ADE vs navigation, pooled over predictors): " + "; ".join(
-        f"{r.condition} {r.target} rho = {r.spearman_rho:.2f} (p = {r.p:.2g}, n = {r.n})"
-        for _, r in pooled.iterrows()) + ".")
+    lines.append(
+        "- H3 (Spearman, per-trial ADE vs navigation, pooled over predictors): "
+        + "; ".join(
+            f"{r.condition} {r.target} rho = {r.spearman_rho:.2f} (p = {r.p:.2g}, n = {r.n})"
+            for _, r in pooled.iterrows()
+        )
+        + "."
+    )
     return lines
 
 
-def write_report(out: Path, summary, tests, correlations, weights: dict, num_trials: int,
-                 seed: int, config: TrialConfig, prediction_md: str, navigation_md: str) -> str:
+def write_report(
+    out: Path,
+    summary,
+    tests,
+    correlations,
+    weights: dict,
+    num_trials: int,
+    seed: int,
+    config: TrialConfig,
+    prediction_md: str,
+    navigation_md: str,
+) -> str:
     """``report.md``: tables, figures and the reading of H1-H3."""
     weight_lines = "\n".join(f"- `{name}`: {weights_label(w)}" for name, w in weights.items())
     significant = tests[tests["mannwhitney_p_holm"] < 0.05]
-    shown = significant[["condition", "metric", "first", "second", "mean_first", "mean_second",
-                         "mannwhitney_p_holm", "wilcoxon_p_holm", "rank_biserial"]]
+    shown = significant[
+        [
+            "condition",
+            "metric",
+            "first",
+            "second",
+            "mean_first",
+            "mean_second",
+            "mannwhitney_p_holm",
+            "wilcoxon_p_holm",
+            "rank_biserial",
+        ]
+    ]
     text = f"""# crowdjax study report
 
 {num_trials} trials per condition and predictor, seed {seed}, time limit
@@ -267,8 +359,12 @@ the time limit (the worst value); Safety enters for every trial.
 
 # --- the weight sweep ----------------------------------------------------------------------------
 
-DEFAULT_GRID = dict(goal=(1.0,), danger=(4.0, 16.0, 64.0), personal_space=(0.0, 0.1, 0.4),
-                    consistency=(0.0, 1.0, 4.0, 16.0))
+DEFAULT_GRID = dict(
+    goal=(1.0,),
+    danger=(4.0, 16.0, 64.0),
+    personal_space=(0.0, 0.1, 0.4),
+    consistency=(0.0, 1.0, 4.0, 16.0),
+)
 
 
 def weight_grid(grid: dict) -> list[MpcWeights]:
@@ -282,8 +378,9 @@ def pareto_mask(safety: np.ndarray, time: np.ndarray) -> np.ndarray:
     strictly)."""
     mask = np.ones(len(safety), bool)
     for i in range(len(safety)):
-        dominated = ((safety >= safety[i]) & (time <= time[i]) &
-                     ((safety > safety[i]) | (time < time[i])))
+        dominated = (
+            (safety >= safety[i]) & (time <= time[i]) & ((safety > safety[i]) | (time < time[i]))
+        )
         mask[i] = not dominated.any()
     return mask
 
@@ -292,8 +389,11 @@ def choose_setting(frame: pd.DataFrame) -> pd.Series:
     """The balanced choice over conditions: the setting with the lowest collision rate (ties
     within 1 point), then the best mean rank of Safety (high) plus Time to goal (low)."""
     pooled = frame.groupby("weights", sort=False).agg(
-        safety=("safety", "mean"), time_to_goal=("time_to_goal", "mean"),
-        collision_rate=("collision_rate", "mean"), success_rate=("success_rate", "mean"))
+        safety=("safety", "mean"),
+        time_to_goal=("time_to_goal", "mean"),
+        collision_rate=("collision_rate", "mean"),
+        success_rate=("success_rate", "mean"),
+    )
     pooled = pooled[pooled.success_rate >= pooled.success_rate.max() - 0.01]
     pooled = pooled[pooled.collision_rate <= pooled.collision_rate.min() + 0.01]
     score = pooled.safety.rank(ascending=False) + pooled.time_to_goal.rank(ascending=True)
@@ -325,21 +425,36 @@ def run_sweep(
         params = predictor.init(jax.random.key(seed))
         done = [0]
 
-        def on_chunk(count, name=name):
+        def on_chunk(count, name=name, done=done):
             done[0] += count
             if progress is not None:
                 progress(name, done[0], num_trials)
 
         on_chunk(0)
 
-        metrics = evaluate(predictor, params, num_trials, conditions, stack_weights(settings),
-                           config, StudyParams(), seed, progress=on_chunk)
+        metrics = evaluate(
+            predictor,
+            params,
+            num_trials,
+            conditions,
+            stack_weights(settings),
+            config,
+            StudyParams(),
+            seed,
+            progress=on_chunk,
+        )
         trials = tables.trials_frame(tables.study_host_arrays(metrics), name, conditions, labels)
-        summary = (trials.groupby(["condition", "predictor", "weights"], sort=False)
-                   .agg(safety=("safety", "mean"), time_to_goal=("time_to_goal", "mean"),
-                        success_rate=("success", "mean"), collision_rate=("collision", "mean"),
-                        ade=("ade", "mean"))
-                   .reset_index())
+        summary = (
+            trials.groupby(["condition", "predictor", "weights"], sort=False)
+            .agg(
+                safety=("safety", "mean"),
+                time_to_goal=("time_to_goal", "mean"),
+                success_rate=("success", "mean"),
+                collision_rate=("collision", "mean"),
+                ade=("ade", "mean"),
+            )
+            .reset_index()
+        )
         summary["time_to_goal"] = summary["time_to_goal"].fillna(config.world.timeout)
         best = choose_setting(summary)
         chosen[name] = settings[labels.index(best.name)]
@@ -347,25 +462,31 @@ def run_sweep(
         summary["pareto"] = False
         for condition in conditions:
             rows = summary.condition == condition
-            summary.loc[rows, "pareto"] = pareto_mask(summary.loc[rows, "safety"].to_numpy(),
-                                                      summary.loc[rows, "time_to_goal"].to_numpy())
+            summary.loc[rows, "pareto"] = pareto_mask(
+                summary.loc[rows, "safety"].to_numpy(), summary.loc[rows, "time_to_goal"].to_numpy()
+            )
         frames.append(summary)
     sweep = pd.concat(frames, ignore_index=True)
     sweep.to_csv(out / "sweep.csv", index=False)
     (out / "sweep.md").write_text("# MPC weight sweep\n\n" + tables.to_markdown(sweep))
     plots.pareto_front(sweep, out / "pareto.png")
     document = dict(
-        note=(f"chosen by `crowdjax sweep` ({num_trials} trials per condition and setting, "
-              f"seed {seed}, conditions {', '.join(conditions)})"),
-        chosen={name: {field: float(getattr(w, field)) for field in WEIGHT_FIELDS}
-                for name, w in chosen.items()},
+        note=(
+            f"chosen by `crowdjax sweep` ({num_trials} trials per condition and setting, "
+            f"seed {seed}, conditions {', '.join(conditions)})"
+        ),
+        chosen={
+            name: {field: float(getattr(w, field)) for field in WEIGHT_FIELDS}
+            for name, w in chosen.items()
+        },
     )
     for path in [out / "chosen_weights.json"] + ([Path(save_weights)] if save_weights else []):
         merged = document
         if path != out / "chosen_weights.json" and Path(path).exists():
             previous = json.loads(Path(path).read_text())
-            merged = dict(note=document["note"], chosen={**previous.get("chosen", {}),
-                                                         **document["chosen"]})
+            merged = dict(
+                note=document["note"], chosen={**previous.get("chosen", {}), **document["chosen"]}
+            )
         temporary = Path(path).with_suffix(".tmp")
         temporary.write_text(json.dumps(merged, indent=2) + "\n")
         temporary.replace(path)

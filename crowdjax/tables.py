@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import jax
 import numpy as np
@@ -56,13 +56,22 @@ def offline_multistep_table(results: Sequence, confidence: float = 0.95) -> pd.D
         steps = np.asarray(jax.device_get(result.errors.steps_min))  # (n, T)
         mean, low, high = mean_confidence_interval(steps, confidence, axis=0)
         for step in range(steps.shape[1]):
-            rows.append(dict(scene=result.scene, predictor=result.predictor, step=step + 1,
-                             mean=mean[step], low=low[step], high=high[step]))
+            rows.append(
+                dict(
+                    scene=result.scene,
+                    predictor=result.predictor,
+                    step=step + 1,
+                    mean=mean[step],
+                    low=low[step],
+                    high=high[step],
+                )
+            )
     return pd.DataFrame(rows)
 
 
 def to_markdown(frame: pd.DataFrame, float_format: str = "{:.3f}") -> str:
     """A GitHub Markdown table (no extra dependency)."""
+
     def cell(value):
         if isinstance(value, (float, np.floating)):
             return float_format.format(value)
@@ -81,13 +90,18 @@ def offline_wide(table: pd.DataFrame) -> pd.DataFrame:
         column=[f"{p} ({q})" for p, q in zip(table["predictor"], table["protocol"])],
     )
     wide = table.pivot(index="scene", columns="column", values="value")
-    wide = wide.reindex(index=list(dict.fromkeys(table["scene"])),
-                        columns=list(dict.fromkeys(table["column"])))
+    wide = wide.reindex(
+        index=list(dict.fromkeys(table["scene"])), columns=list(dict.fromkeys(table["column"]))
+    )
     return wide.reset_index()
 
 
-def write_csv_and_markdown(frame: pd.DataFrame, path_without_suffix: Path, title: str,
-                           markdown_frame: pd.DataFrame | None = None) -> None:
+def write_csv_and_markdown(
+    frame: pd.DataFrame,
+    path_without_suffix: Path,
+    title: str,
+    markdown_frame: pd.DataFrame | None = None,
+) -> None:
     """``path.csv`` (full precision) and ``path.md`` (readable)."""
     path_without_suffix = Path(path_without_suffix)
     frame.to_csv(path_without_suffix.with_suffix(".csv"), index=False)
@@ -98,8 +112,21 @@ def write_csv_and_markdown(frame: pd.DataFrame, path_without_suffix: Path, title
 # --- the closed-loop study -------------------------------------------------------------------------
 
 TRIAL_COLUMNS = [
-    "success", "collision", "timeout", "safety", "time_to_goal", "path_length", "mean_speed",
-    "mean_acceleration", "mean_jerk", "ade", "fde", "ade_mean", "fde_mean", "ego_ade", "ego_fde",
+    "success",
+    "collision",
+    "timeout",
+    "safety",
+    "time_to_goal",
+    "path_length",
+    "mean_speed",
+    "mean_acceleration",
+    "mean_jerk",
+    "ade",
+    "fde",
+    "ade_mean",
+    "fde_mean",
+    "ego_ade",
+    "ego_fde",
     "finite",
 ]
 NAVIGATION_METRICS = ["safety", "time_to_goal", "path_length", "mean_speed", "mean_jerk"]
@@ -111,26 +138,34 @@ def study_host_arrays(metrics) -> dict:
     return {name: np.asarray(value) for name, value in jax.device_get(metrics)._asdict().items()}
 
 
-def trials_frame(host: dict, predictor: str, conditions: Sequence[str],
-                 weight_labels: Sequence[str] | None = None) -> pd.DataFrame:
+def trials_frame(
+    host: dict,
+    predictor: str,
+    conditions: Sequence[str],
+    weight_labels: Sequence[str] | None = None,
+) -> pd.DataFrame:
     """One row per (condition, weight setting, trial) of one predictor's arrays ``(C, W, B)``."""
     num_conditions, num_weights, num_trials = host["safety"].shape
     weight_labels = weight_labels or [str(w) for w in range(num_weights)]
-    grid = np.meshgrid(np.arange(num_conditions), np.arange(num_weights), np.arange(num_trials),
-                       indexing="ij")
-    frame = pd.DataFrame({
-        "condition": np.asarray(conditions)[grid[0].ravel()],
-        "predictor": predictor,
-        "weights": np.asarray(weight_labels)[grid[1].ravel()],
-        "trial": grid[2].ravel(),
-    })
+    grid = np.meshgrid(
+        np.arange(num_conditions), np.arange(num_weights), np.arange(num_trials), indexing="ij"
+    )
+    frame = pd.DataFrame(
+        {
+            "condition": np.asarray(conditions)[grid[0].ravel()],
+            "predictor": predictor,
+            "weights": np.asarray(weight_labels)[grid[1].ravel()],
+            "trial": grid[2].ravel(),
+        }
+    )
     for column in TRIAL_COLUMNS:
         frame[column] = host[column].ravel()
     return frame
 
 
-def online_multistep_frame(host: dict, predictor: str, conditions: Sequence[str],
-                           confidence: float = 0.95) -> pd.DataFrame:
+def online_multistep_frame(
+    host: dict, predictor: str, conditions: Sequence[str], confidence: float = 0.95
+) -> pd.DataFrame:
     """Per condition and future step: mean over trials of the trial's mean min-over-samples
     error at that step (trials without that step excluded), with a t-interval."""
     rows = []
@@ -143,8 +178,17 @@ def online_multistep_frame(host: dict, predictor: str, conditions: Sequence[str]
             if column.size == 0:
                 continue
             mean, low, high = mean_confidence_interval(column, confidence)
-            rows.append(dict(condition=condition, predictor=predictor, step=step + 1,
-                             mean=mean, low=low, high=high, n_trials=column.size))
+            rows.append(
+                dict(
+                    condition=condition,
+                    predictor=predictor,
+                    step=step + 1,
+                    mean=mean,
+                    low=low,
+                    high=high,
+                    n_trials=column.size,
+                )
+            )
     return pd.DataFrame(rows)
 
 
@@ -153,10 +197,16 @@ def distance_error_frame(host: dict, predictor: str, conditions: Sequence[str]) 
     frames = []
     for c, condition in enumerate(conditions):
         valid = host["prediction_valid"][c]
-        frames.append(pd.DataFrame({
-            "condition": condition, "predictor": predictor,
-            "distance": host["distance"][c][valid], "ade": host["prediction_ade"][c][valid],
-        }))
+        frames.append(
+            pd.DataFrame(
+                {
+                    "condition": condition,
+                    "predictor": predictor,
+                    "distance": host["distance"][c][valid],
+                    "ade": host["prediction_ade"][c][valid],
+                }
+            )
+        )
     return pd.concat(frames, ignore_index=True)
 
 
@@ -186,8 +236,9 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else np.nan
 
 
-def pairwise_tests_frame(trials: pd.DataFrame, metrics: Sequence[str], time_limit: float
-                         ) -> pd.DataFrame:
+def pairwise_tests_frame(
+    trials: pd.DataFrame, metrics: Sequence[str], time_limit: float
+) -> pd.DataFrame:
     """Pairwise predictor tests per condition and metric, Holm-corrected over the file.
 
     Mann-Whitney U (unpaired, the paper's test) and Wilcoxon signed-rank (paired by trial).
@@ -210,19 +261,39 @@ def pairwise_tests_frame(trials: pd.DataFrame, metrics: Sequence[str], time_limi
                     column = np.where(np.isfinite(column), column, time_limit)
                 values[name] = column
             for i, first in enumerate(names):
-                for second in names[i + 1:]:
+                for second in names[i + 1 :]:
                     u, p_u, r_u = stats.mann_whitney(values[first], values[second])
                     w, p_w, r_w = stats.wilcoxon_paired(values[first], values[second])
-                    rows.append(dict(
-                        condition=condition, metric=metric, first=first, second=second,
-                        mean_first=_finite_mean(values[first]),
-                        mean_second=_finite_mean(values[second]),
-                        mannwhitney_u=u, mannwhitney_p=p_u, rank_biserial=r_u,
-                        wilcoxon_w=w, wilcoxon_p=p_w, paired_rank_biserial=r_w,
-                    ))
-    columns = ["condition", "metric", "first", "second", "mean_first", "mean_second",
-               "mannwhitney_u", "mannwhitney_p", "rank_biserial", "wilcoxon_w", "wilcoxon_p",
-               "paired_rank_biserial"]
+                    rows.append(
+                        dict(
+                            condition=condition,
+                            metric=metric,
+                            first=first,
+                            second=second,
+                            mean_first=_finite_mean(values[first]),
+                            mean_second=_finite_mean(values[second]),
+                            mannwhitney_u=u,
+                            mannwhitney_p=p_u,
+                            rank_biserial=r_u,
+                            wilcoxon_w=w,
+                            wilcoxon_p=p_w,
+                            paired_rank_biserial=r_w,
+                        )
+                    )
+    columns = [
+        "condition",
+        "metric",
+        "first",
+        "second",
+        "mean_first",
+        "mean_second",
+        "mannwhitney_u",
+        "mannwhitney_p",
+        "rank_biserial",
+        "wilcoxon_w",
+        "wilcoxon_p",
+        "paired_rank_biserial",
+    ]
     table = pd.DataFrame(rows, columns=columns)
     table["mannwhitney_p_holm"] = stats.holm(table["mannwhitney_p"])
     table["wilcoxon_p_holm"] = stats.holm(table["wilcoxon_p"])
@@ -240,40 +311,55 @@ def correlation_frame(trials: pd.DataFrame) -> pd.DataFrame:
         for name, part in groups + [("all", frame)]:
             for target in ("safety", "time_to_goal"):
                 rho, p = stats.spearman(part["ade"], part[target])
-                rows.append(dict(condition=condition, predictor=name, error="ade",
-                                 target=target, spearman_rho=rho, p=p,
-                                 n=int((np.isfinite(part["ade"]) &
-                                        np.isfinite(part[target])).sum())))
+                rows.append(
+                    dict(
+                        condition=condition,
+                        predictor=name,
+                        error="ade",
+                        target=target,
+                        spearman_rho=rho,
+                        p=p,
+                        n=int((np.isfinite(part["ade"]) & np.isfinite(part[target])).sum()),
+                    )
+                )
     return pd.DataFrame(rows)
 
 
 def interval_cells(summary: pd.DataFrame, metric: str, digits: int = 2) -> list[str]:
     """``mean [low, high]`` strings of a summary column."""
-    return [f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-            for m, lo, hi in zip(summary[metric], summary[f"{metric}_low"],
-                                 summary[f"{metric}_high"])]
+    return [
+        f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+        for m, lo, hi in zip(summary[metric], summary[f"{metric}_low"], summary[f"{metric}_high"])
+    ]
 
 
 def prediction_table(summary: pd.DataFrame) -> pd.DataFrame:
     """The paper's Table I: online ADE/FDE per condition x predictor (95 % bootstrap CI)."""
-    return pd.DataFrame({
-        "condition": summary["condition"], "predictor": summary["predictor"],
-        "ADE min (m)": interval_cells(summary, "ade"), "FDE min (m)": interval_cells(summary, "fde"),
-        "ADE mean (m)": interval_cells(summary, "ade_mean"),
-        "FDE mean (m)": interval_cells(summary, "fde_mean"),
-        "ego ADE (m)": interval_cells(summary, "ego_ade"),
-    })
+    return pd.DataFrame(
+        {
+            "condition": summary["condition"],
+            "predictor": summary["predictor"],
+            "ADE min (m)": interval_cells(summary, "ade"),
+            "FDE min (m)": interval_cells(summary, "fde"),
+            "ADE mean (m)": interval_cells(summary, "ade_mean"),
+            "FDE mean (m)": interval_cells(summary, "fde_mean"),
+            "ego ADE (m)": interval_cells(summary, "ego_ade"),
+        }
+    )
 
 
 def navigation_table(summary: pd.DataFrame) -> pd.DataFrame:
     """Navigation summary per condition x predictor (95 % bootstrap CI)."""
-    return pd.DataFrame({
-        "condition": summary["condition"], "predictor": summary["predictor"],
-        "trials": summary["n_trials"],
-        "success": [f"{v:.1%}" for v in summary["success_rate"]],
-        "collision": [f"{v:.1%}" for v in summary["collision_rate"]],
-        "Safety (m)": interval_cells(summary, "safety"),
-        "Time to goal (s)": interval_cells(summary, "time_to_goal"),
-        "path (m)": interval_cells(summary, "path_length"),
-        "jerk (m/s³)": interval_cells(summary, "mean_jerk", 1),
-    })
+    return pd.DataFrame(
+        {
+            "condition": summary["condition"],
+            "predictor": summary["predictor"],
+            "trials": summary["n_trials"],
+            "success": [f"{v:.1%}" for v in summary["success_rate"]],
+            "collision": [f"{v:.1%}" for v in summary["collision_rate"]],
+            "Safety (m)": interval_cells(summary, "safety"),
+            "Time to goal (s)": interval_cells(summary, "time_to_goal"),
+            "path (m)": interval_cells(summary, "path_length"),
+            "jerk (m/s³)": interval_cells(summary, "mean_jerk", 1),
+        }
+    )

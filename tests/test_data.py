@@ -2,13 +2,21 @@ import numpy as np
 import pytest
 
 from crowdjax.data import (
-    DataError, bucket_size, bucketed_batches, load_split, read_file, resolve_data_dir,
+    DataError,
+    bucket_size,
+    bucketed_batches,
+    load_split,
+    read_file,
+    resolve_data_dir,
     windows_from_array,
 )
 
 REFERENCE_TEST_COUNTS = {  # SPEC section 2: windows / pedestrian-trajectories
-    "eth": (70, 181), "hotel": (301, 1053), "univ": (947, 24334),
-    "zara1": (602, 2253), "zara2": (921, 5833),
+    "eth": (70, 181),
+    "hotel": (301, 1053),
+    "univ": (947, 24334),
+    "zara1": (602, 2253),
+    "zara2": (921, 5833),
 }
 
 
@@ -49,7 +57,7 @@ def test_windowing_drops_one_person_windows_and_uses_unique_frames_across_gaps()
     # A gap in frame ids (frame 100 missing for everyone) is not a gap over unique frames.
     frames = [10 * i for i in range(10)] + [10 * i for i in range(11, 22)]
     tracks = {1: [(f, 1.0, f) for f in frames], 2: [(f, 2.0, f) for f in frames]}
-    windows, starts = windows_from_array(_rows(tracks))
+    _, starts = windows_from_array(_rows(tracks))
     assert starts == [0.0, 10.0]
     only_one = windows_from_array(_rows({1: tracks[1]}))
     assert only_one == ([], [])

@@ -26,8 +26,9 @@ def test_hand_computed_best_of_k_protocols():
 
 def test_padded_pedestrian_does_not_change_joint_choice():
     truth = jnp.zeros((1, 3, 2))
-    samples = jnp.array([[[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]],
-                         [[[0.0, 0.0], [2.0, 0.0], [100.0, 0.0]]]])  # (K=2, T=1, N=3, 2)
+    samples = jnp.array(
+        [[[[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]]], [[[0.0, 0.0], [2.0, 0.0], [100.0, 0.0]]]]
+    )  # (K=2, T=1, N=3, 2)
     with_pad = displacement_errors(samples, truth, jnp.array([True, True, False]))
     without = displacement_errors(samples[:, :, :2], truth[:, :2], jnp.array([True, True]))
     np.testing.assert_allclose(with_pad.ade_joint[:2], without.ade_joint)

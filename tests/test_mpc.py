@@ -44,10 +44,11 @@ def test_hand_computed_cost_terms():
     np.testing.assert_allclose(side, np.exp(-0.25 / (2 * 0.66**2)), rtol=1e-5)
 
 
-def _plan(humans, valid, weights=MpcWeights()):
+def _plan(humans, valid, weights=None):
     """humans: (M, H, N, 2) predicted; ego-prediction = straight at the goal."""
     straight = candidate_rollouts(jnp.zeros(2), GOAL, CONFIG).rollouts[0]
     ego = jnp.broadcast_to(straight, (humans.shape[0], *straight.shape))
+    weights = MpcWeights() if weights is None else weights
     return plan(jnp.zeros(2), GOAL, humans, humans[0, 0], ego, valid, weights, CONFIG, PARAMS)
 
 
@@ -76,8 +77,9 @@ def test_expectation_over_samples_is_the_mean():
     both = _plan(jnp.stack([blocker, far]), jnp.array([True]))
     one = _plan(blocker[None], jnp.array([True]))
     other = _plan(far[None], jnp.array([True]))
-    np.testing.assert_allclose(both.terms.danger, (one.terms.danger + other.terms.danger) / 2,
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        both.terms.danger, (one.terms.danger + other.terms.danger) / 2, rtol=1e-5
+    )
 
 
 def test_new_weights_do_not_retrace():

@@ -43,12 +43,22 @@ def test_evaluate_keeps_window_order(data_dir):
 
 def test_offline_command_writes_table_and_figure(data_dir, tmp_path):
     out = tmp_path / "out"
-    code = main(["offline", "--data", str(data_dir), "--scenes", "eth,hotel",
-                 "--predictors", "cv,cvn", "--out", str(out)])
+    code = main(
+        [
+            "offline",
+            "--data",
+            str(data_dir),
+            "--scenes",
+            "eth,hotel",
+            "--predictors",
+            "cv,cvn",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     table = pd.read_csv(out / "offline.csv")
-    assert list(table.columns) == ["scene", "predictor", "protocol", "ade", "fde",
-                                   "n_trajectories"]
+    assert list(table.columns) == ["scene", "predictor", "protocol", "ade", "fde", "n_trajectories"]
     assert set(table["protocol"]) == {"deterministic", "joint", "per-agent"}
     assert len(table) == 3 * 3  # (eth, hotel, avg) x (cv det, cvn joint, cvn per-agent)
     avg = table[(table.scene == "avg") & (table.predictor == "cv")].iloc[0]
@@ -62,9 +72,22 @@ def test_offline_command_writes_table_and_figure(data_dir, tmp_path):
 
 def test_same_seed_same_table(data_dir, tmp_path):
     for name in ("a", "b"):
-        main(["offline", "--data", str(data_dir), "--scenes", "eth", "--predictors", "cvn",
-              "--out", str(tmp_path / name)])
-    assert (tmp_path / "a" / "offline.csv").read_text() == (tmp_path / "b" / "offline.csv").read_text()
+        main(
+            [
+                "offline",
+                "--data",
+                str(data_dir),
+                "--scenes",
+                "eth",
+                "--predictors",
+                "cvn",
+                "--out",
+                str(tmp_path / name),
+            ]
+        )
+    assert (tmp_path / "a" / "offline.csv").read_text() == (
+        tmp_path / "b" / "offline.csv"
+    ).read_text()
 
 
 @pytest.mark.parametrize(

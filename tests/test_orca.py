@@ -132,22 +132,22 @@ def scenes(draw):
 @settings(max_examples=25, deadline=None)
 @given(scenes())
 @example(
-    scene=(np.array([[ 0.  ,  0.  ],
-            [ 0.  ,  0.  ],
-            [ 0.6 ,  0.  ],
-            [-0.75, -1.5 ],
-            [ 0.  ,  0.  ],
-            [ 0.3 , -0.3 ]], dtype=np.float32), np.array([[0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.]], dtype=np.float32), np.array([[0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.],
-            [0., 0.]], dtype=np.float32), np.array([False, False,  True,  True, False,  True]), np.array([0. , 0. , 0. , 0. , 0. , 0.5], dtype=np.float32)),
+    scene=(
+        np.array(
+            [[0.0, 0.0], [0.0, 0.0], [0.6, 0.0], [-0.75, -1.5], [0.0, 0.0], [0.3, -0.3]],
+            dtype=np.float32,
+        ),
+        np.array(
+            [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+            dtype=np.float32,
+        ),
+        np.array(
+            [[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+            dtype=np.float32,
+        ),
+        np.array([False, False, True, True, False, True]),
+        np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.5], dtype=np.float32),
+    ),
 ).via("discovered failure: the 3-D program's rounding exceeded max_speed by 5e-5")
 def test_finite_bounded_and_padding_inert(scene):
     positions, velocities, preferred, valid, max_speed = scene

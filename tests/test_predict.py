@@ -35,14 +35,17 @@ def test_cvn_angle_statistics_and_speed():
     assert futures.shape == (4000, 12, 2, 2)
     step = futures[:, 0] - track[7]  # (K, N, 2)
     true_step = track[8] - track[7]
-    angle = jnp.arctan2(step[..., 1], step[..., 0]) - jnp.arctan2(true_step[..., 1],
-                                                                   true_step[..., 0])
+    angle = jnp.arctan2(step[..., 1], step[..., 0]) - jnp.arctan2(
+        true_step[..., 1], true_step[..., 0]
+    )
     angle = np.degrees(np.angle(np.exp(1j * np.asarray(angle))))
     assert abs(angle.mean()) < 1.5
     assert 24.0 < angle.std() < 26.0
-    np.testing.assert_allclose(jnp.linalg.norm(step, axis=-1),
-                               jnp.broadcast_to(jnp.linalg.norm(true_step, axis=-1), (4000, 2)),
-                               rtol=1e-5)
+    np.testing.assert_allclose(
+        jnp.linalg.norm(step, axis=-1),
+        jnp.broadcast_to(jnp.linalg.norm(true_step, axis=-1), (4000, 2)),
+        rtol=1e-5,
+    )
     # Each sample is a straight line: step t is t times the first step.
     np.testing.assert_allclose(futures[:, -1] - track[7], 12 * step, rtol=1e-4, atol=1e-5)
     # Independent angles per agent.
@@ -71,4 +74,5 @@ def test_vmap_over_scenes_matches_loop():
     batched = jax.vmap(predictor.predict, in_axes=(None, 0, 0, 0))({}, keys, tracks[:, :8], valid)
     for i in range(4):
         np.testing.assert_allclose(
-            batched[i], predictor.predict({}, keys[i], tracks[i, :8], valid[i]), atol=1e-5)
+            batched[i], predictor.predict({}, keys[i], tracks[i, :8], valid[i]), atol=1e-5
+        )

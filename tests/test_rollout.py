@@ -20,18 +20,24 @@ def test_vmapped_batch_equals_a_loop_over_trials():
     predictor = get_predictor("cvn", num_samples=4)
     weights = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
     batched = make_batch(predictor, CONFIG, seed=7)(
-        {}, jnp.arange(3), jnp.array([0, 2]), weights, StudyParams())
+        {}, jnp.arange(3), jnp.array([0, 2]), weights, StudyParams()
+    )
     single = jax.jit(one_trial, static_argnums=(0, 1))
     for c, condition in enumerate([0, 2]):
         for w in range(2):
-            setting = jax.tree.map(lambda x: x[w], weights)
+            setting = jax.tree.map(lambda x, w=w: x[w], weights)
             for trial in range(3):
                 key = jax.random.fold_in(jax.random.key(7), trial)
-                alone = single(predictor, CONFIG, {}, key, jnp.asarray(condition), setting,
-                               StudyParams())
+                alone = single(
+                    predictor, CONFIG, {}, key, jnp.asarray(condition), setting, StudyParams()
+                )
                 for name in ("safety", "path_length", "ade", "success", "collision"):
-                    np.testing.assert_allclose(getattr(batched, name)[c, w, trial],
-                                               getattr(alone, name), rtol=1e-5, atol=1e-6)
+                    np.testing.assert_allclose(
+                        getattr(batched, name)[c, w, trial],
+                        getattr(alone, name),
+                        rtol=1e-5,
+                        atol=1e-6,
+                    )
 
 
 def test_paired_trials_share_scenes_across_predictors():
@@ -40,7 +46,8 @@ def test_paired_trials_share_scenes_across_predictors():
     for name in ("cv", "cvn"):
         predictor = get_predictor(name)
         results[name] = make_batch(predictor, CONFIG, seed=3)(
-            {}, jnp.arange(4), jnp.array([1]), stack_weights([MpcWeights()]), StudyParams())
+            {}, jnp.arange(4), jnp.array([1]), stack_weights([MpcWeights()]), StudyParams()
+        )
     cv, cvn = results["cv"], results["cvn"]
     # Same trial keys give the same scene: the first prediction tick sees identical positions,
     # so the distances robot-human at t = 0 agree, whatever the predictor.
@@ -51,19 +58,21 @@ def test_paired_trials_share_scenes_across_predictors():
 def test_new_weight_values_do_not_retrace():
     predictor = get_predictor("cv")
     batch = make_batch(predictor, TrialConfig(world=WorldConfig(num_steps=8)), seed=0)
-    first = batch({}, jnp.arange(2), jnp.array([0]), stack_weights([MpcWeights()]),
-                  StudyParams())
-    second = batch({}, jnp.arange(2), jnp.array([0]),
-                   stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
-                   StudyParams(cost=CostParams(danger_scale=0.3)))
+    first = batch({}, jnp.arange(2), jnp.array([0]), stack_weights([MpcWeights()]), StudyParams())
+    second = batch(
+        {},
+        jnp.arange(2),
+        jnp.array([0]),
+        stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
+        StudyParams(cost=CostParams(danger_scale=0.3)),
+    )
     assert batch._cache_size() == 1
     assert first.safety.shape == second.safety.shape == (1, 1, 2)
 
 
 def test_closed_loop_invariants_over_conditions():
     predictor = get_predictor("cvn", num_samples=5)
-    metrics = evaluate(predictor, {}, 6, CONDITIONS, stack_weights([MpcWeights()]), CONFIG,
-                       seed=11)
+    metrics = evaluate(predictor, {}, 6, CONDITIONS, stack_weights([MpcWeights()]), CONFIG, seed=11)
     assert bool(metrics.finite.all())
     speed = np.asarray(metrics.mean_speed)
     assert (speed <= 0.8 + 1e-5).all() and (speed > 0.5).all()
@@ -75,8 +84,7 @@ def test_closed_loop_invariants_over_conditions():
     assert np.isnan(time[~success]).all() and (time[success] >= 6.5).all()
     assert np.isfinite(np.asarray(metrics.ade)).all()
     # Collision flag agrees with Safety below zero.
-    np.testing.assert_array_equal(np.asarray(metrics.collision),
-                                  np.asarray(metrics.safety) < 0)
+    np.testing.assert_array_equal(np.asarray(metrics.collision), np.asarray(metrics.safety) < 0)
 
 
 def _hand_built_trial():
@@ -90,8 +98,17 @@ def _hand_built_trial():
     human = jnp.broadcast_to(jnp.array([0.4, 1.0]), (steps, 1, 2))
     distance = jnp.linalg.norm(robot - human[:, 0], axis=-1)
     velocity = jnp.where(active[:, None], jnp.array([1.0, 0.0]), 0.0)
-    world = StepOutput(robot, velocity, human, distance, active, ~active, jnp.ones(steps, bool),
-                       jnp.zeros((steps, 1), bool), None)
+    world = StepOutput(
+        robot,
+        velocity,
+        human,
+        distance,
+        active,
+        ~active,
+        jnp.ones(steps, bool),
+        jnp.zeros((steps, 1), bool),
+        None,
+    )
     tick_robot = jnp.stack([dt * jnp.minimum(4 * jnp.arange(ticks), 8), jnp.zeros(ticks)], -1)
     positions = jnp.stack([tick_robot, jnp.broadcast_to(jnp.array([0.4, 1.0]), (ticks, 2))], 1)
     samples = jnp.broadcast_to(positions[:, None, None], (ticks, 1, horizon, 2, 2))
@@ -99,7 +116,10 @@ def _hand_built_trial():
     record = TrialRecord(
         ControlRecord(world, jnp.zeros(steps, jnp.int32), velocity),
         TickRecord(positions, samples, 4 * jnp.arange(ticks)),
-        jnp.asarray(True), jnp.asarray(False), jnp.asarray(False))
+        jnp.asarray(True),
+        jnp.asarray(False),
+        jnp.asarray(False),
+    )
 
     class Scene:
         robot_position = jnp.zeros(2)
@@ -130,8 +150,14 @@ def test_metrics_on_a_hand_built_trial():
 @pytest.mark.parametrize("num_trials", [0, -3])
 def test_evaluate_rejects_empty_batches(num_trials):
     with pytest.raises(ValueError, match="num_trials"):
-        evaluate(get_predictor("cv"), {}, num_trials, CONDITIONS[:1],
-                 stack_weights([MpcWeights()]), CONFIG)
+        evaluate(
+            get_predictor("cv"),
+            {},
+            num_trials,
+            CONDITIONS[:1],
+            stack_weights([MpcWeights()]),
+            CONFIG,
+        )
 
 
 def test_unknown_condition_is_a_clear_error():

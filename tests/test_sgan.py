@@ -70,7 +70,9 @@ def tiny_batch(key, batch=3, agents=4, real=3):
     return np.asarray(positions, np.float32), np.asarray(valid)
 
 
-@pytest.mark.parametrize("config", VARIANTS)
+# Per-agent noise is drawn with shape (N, noise), so padding changes the draws themselves; that
+# variant's masks are checked with fixed noise in test_permuting_agents_permutes_outputs.
+@pytest.mark.parametrize("config", [v for v in VARIANTS if v.noise_mix != "agent"])
 def test_shapes_padding_and_permutation(config):
     params = init_generator(jax.random.PRNGKey(0), config)
     d_params = init_discriminator(jax.random.PRNGKey(1), config)
@@ -84,8 +86,6 @@ def test_shapes_padding_and_permutation(config):
     junk = 50.0 + walk(jax.random.PRNGKey(4), 20, 2)
     padded = jnp.concatenate([real, junk], axis=1)
     valid = jnp.array([True, True, True, False, False])
-    if config.noise_mix == "agent":  # per-agent noise depends on N: compare decoders instead
-        pytest.skip("per-agent noise draws differ with N; covered by the permutation case")
     out_padded = generate_jit(params, key, config, padded[:8], valid, 5)
     np.testing.assert_allclose(out_padded[:, :, :3], out, atol=1e-5)
     logits = discriminate_jit(d_params, config, real, relative(real), jnp.ones(3, bool))

@@ -20,7 +20,7 @@ def test_bootstrap_interval_is_seeded_and_covers_the_mean():
     assert first == second
     mean, low, high = first
     assert low < mean < high
-    t_mean, t_low, t_high = stats.mean_confidence_interval(values)
+    _, t_low, t_high = stats.mean_confidence_interval(values)
     assert abs(low - t_low) < 0.05 and abs(high - t_high) < 0.05
     assert stats.bootstrap_confidence_interval([np.nan, 2.0]) == (2.0, 2.0, 2.0)
 

@@ -10,24 +10,46 @@ from crowdjax.cli import main
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "sgan_eth"
 RUN_FILES = [
-    "trials.csv", "summary.csv", "tests.csv", "correlations.csv", "online_multistep.csv",
-    "table_prediction.md", "table_navigation.md", "online_multistep.png", "safety_vs_time.png",
-    "error_vs_distance.png", "error_vs_navigation.png", "scene_snapshot.png", "report.md",
+    "trials.csv",
+    "summary.csv",
+    "tests.csv",
+    "correlations.csv",
+    "online_multistep.csv",
+    "table_prediction.md",
+    "table_navigation.md",
+    "online_multistep.png",
+    "safety_vs_time.png",
+    "error_vs_distance.png",
+    "error_vs_navigation.png",
+    "scene_snapshot.png",
+    "report.md",
 ]
 
 
 def test_run_writes_every_output(tmp_path):
     out = tmp_path / "study"
-    code = main(["run", "--smoke", "--trials", "3", "--checkpoint", str(CHECKPOINT),
-                 "--out", str(out)])
+    code = main(
+        ["run", "--smoke", "--trials", "3", "--checkpoint", str(CHECKPOINT), "--out", str(out)]
+    )
     assert code == 0
     for name in RUN_FILES:
         assert (out / name).stat().st_size > 0, name
     trials = pd.read_csv(out / "trials.csv")
     assert len(trials) == 3 * 3 * 4
     assert set(trials.predictor) == {"cv", "cvn", "sgan-1", "sgan-20"}
-    for column in ["condition", "predictor", "trial", "success", "collision", "timeout",
-                   "safety", "time_to_goal", "path_length", "ade", "fde"]:
+    for column in [
+        "condition",
+        "predictor",
+        "trial",
+        "success",
+        "collision",
+        "timeout",
+        "safety",
+        "time_to_goal",
+        "path_length",
+        "ade",
+        "fde",
+    ]:
         assert column in trials.columns
     assert trials.finite.all()
     tests = pd.read_csv(out / "tests.csv")
@@ -40,17 +62,49 @@ def test_run_writes_every_output(tmp_path):
 
 def test_same_seed_same_tables(tmp_path):
     for name in ("a", "b"):
-        assert main(["run", "--smoke", "--trials", "2", "--predictors", "cvn",
-                     "--conditions", "distracted", "--out", str(tmp_path / name)]) == 0
+        assert (
+            main(
+                [
+                    "run",
+                    "--smoke",
+                    "--trials",
+                    "2",
+                    "--predictors",
+                    "cvn",
+                    "--conditions",
+                    "distracted",
+                    "--out",
+                    str(tmp_path / name),
+                ]
+            )
+            == 0
+        )
     for file in ("trials.csv", "summary.csv"):
         assert (tmp_path / "a" / file).read_text() == (tmp_path / "b" / file).read_text()
 
 
 def test_sweep_writes_pareto_and_choice(tmp_path):
     out = tmp_path / "sweep"
-    code = main(["sweep", "--smoke", "--trials", "2", "--predictors", "cv",
-                 "--conditions", "cooperative,aggressive", "--danger", "0.5,4",
-                 "--personal-space", "0", "--consistency", "0,1", "--out", str(out)])
+    code = main(
+        [
+            "sweep",
+            "--smoke",
+            "--trials",
+            "2",
+            "--predictors",
+            "cv",
+            "--conditions",
+            "cooperative,aggressive",
+            "--danger",
+            "0.5,4",
+            "--personal-space",
+            "0",
+            "--consistency",
+            "0,1",
+            "--out",
+            str(out),
+        ]
+    )
     assert code == 0
     sweep = pd.read_csv(out / "sweep.csv")
     assert len(sweep) == 2 * 4  # conditions x settings

@@ -17,7 +17,20 @@ from crowdjax.data.eth_ucy import (
 )
 
 __all__ = [
-    "Batch", "DataError", "FRAME_SECONDS", "OBS_LEN", "PRED_LEN", "SCENES", "SPLITS",
-    "WindowSet", "bucket_size", "bucketed_batches", "load_split", "pad_window", "read_file",
-    "resolve_data_dir", "split_files", "windows_from_array",
+    "FRAME_SECONDS",
+    "OBS_LEN",
+    "PRED_LEN",
+    "SCENES",
+    "SPLITS",
+    "Batch",
+    "DataError",
+    "WindowSet",
+    "bucket_size",
+    "bucketed_batches",
+    "load_split",
+    "pad_window",
+    "read_file",
+    "resolve_data_dir",
+    "split_files",
+    "windows_from_array",
 ]

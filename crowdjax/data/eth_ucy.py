@@ -92,7 +92,7 @@ def read_file(path: str | os.PathLike) -> np.ndarray:
         raise DataError(f"{path}: no observations")
     data = np.asarray(rows, dtype=np.float64)
     keys = data[:, :2]
-    unique, first_index, counts = np.unique(keys, axis=0, return_index=True, return_counts=True)
+    unique, counts = np.unique(keys, axis=0, return_counts=True)
     if len(unique) != len(keys):
         repeated = unique[counts > 1][0]
         line = int(np.flatnonzero((keys == repeated).all(axis=1))[1]) + 1

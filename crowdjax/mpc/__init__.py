@@ -5,6 +5,15 @@ from crowdjax.mpc.costs import consistency_cost, danger_cost, goal_cost, persona
 from crowdjax.mpc.plan import CostTerms, Plan, expected_costs, plan, total_cost
 
 __all__ = [
-    "Candidates", "CostTerms", "Plan", "candidate_rollouts", "consistency_cost", "danger_cost",
-    "expected_costs", "goal_cost", "personal_space_cost", "plan", "total_cost",
+    "Candidates",
+    "CostTerms",
+    "Plan",
+    "candidate_rollouts",
+    "consistency_cost",
+    "danger_cost",
+    "expected_costs",
+    "goal_cost",
+    "personal_space_cost",
+    "plan",
+    "total_cost",
 ]

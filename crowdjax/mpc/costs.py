@@ -45,8 +45,11 @@ def danger_cost(rollout, humans, valid, params: CostParams) -> jax.Array:
     squared = jnp.sum(offset * offset, axis=-1)
     nearest_squared = jnp.min(jnp.where(valid[None, :], squared, jnp.inf))
     nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
-    return jnp.where(jnp.isfinite(nearest_squared),
-                     jnp.exp(-(nearest - params.radius_sum) / params.danger_scale), 0.0)
+    return jnp.where(
+        jnp.isfinite(nearest_squared),
+        jnp.exp(-(nearest - params.radius_sum) / params.danger_scale),
+        0.0,
+    )
 
 
 def personal_space_cost(rollout, humans, human_headings, valid, params: CostParams) -> jax.Array:

@@ -97,8 +97,9 @@ def plan(
     """Choose the robot's velocity for the next control step (shapes as in
     :func:`expected_costs`; predictions on the control grid ``t + dt .. t + H dt``)."""
     candidates = candidate_rollouts(position, goal, config)
-    terms = expected_costs(candidates.rollouts, goal, human_samples, human_start, ego_samples,
-                           valid, config, params)
+    terms = expected_costs(
+        candidates.rollouts, goal, human_samples, human_start, ego_samples, valid, config, params
+    )
     total = total_cost(terms, weights)
     choice = jnp.argmin(total)
     return Plan(candidates.velocities[choice], choice, total, terms, candidates)

@@ -21,7 +21,8 @@ network weights for S-GAN); it is passed, never closed over.
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 

@@ -422,8 +422,9 @@ def agent_velocity(
     # 1e-6 relative (smaller excesses are RVO2's own rounding, kept for bit parity).
     speed_sq = _dot(result, result)
     too_fast = speed_sq > jnp.square(max_speed * (1.0 + 1e-6))
-    result = jnp.where(too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))),
-                       result)
+    result = jnp.where(
+        too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))), result
+    )
     return result, jnp.sum(active).astype(jnp.int32), failed
 
 

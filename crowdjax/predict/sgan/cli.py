@@ -9,16 +9,15 @@ from __future__ import annotations
 
 import argparse
 
-from crowdjax.predict.sgan.train import parse_train_args, run_train
+from crowdjax.predict.sgan.train import parse_train_args
 
 
 def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    """Add ``train`` to ``subparsers``; the parsed namespace's ``func(args)`` runs it."""
+    """Add the ``train`` arguments to ``subparsers`` (``crowdjax.cli`` sets what runs it)."""
     parser = subparsers.add_parser(
         "train",
         help="train (or resume) one leave-one-out S-GAN model",
         description="Train Social GAN on the leave-one-out split of --scene.",
     )
     parse_train_args(parser)
-    parser.set_defaults(func=run_train)
     return parser

@@ -66,7 +66,7 @@ def evaluate_all(
             results.setdefault(name, {})[scene] = evaluate_predictor(
                 predictor, params, windows, seed
             )
-    for name, per_scene in results.items():
+    for per_scene in results.values():
         per_scene["AVG"] = {
             k: float(np.mean([per_scene[s][k] for s in scenes]))
             for k in ("ade_joint", "fde_joint", "ade_agent", "fde_agent")

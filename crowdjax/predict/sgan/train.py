@@ -9,7 +9,7 @@ such cycle. Randomness: the epoch order comes from ``(seed, epoch)``, the step k
 ``fold_in(key(seed), batch number)``, so a run is deterministic on one device and a resumed run
 continues exactly where the killed one left off.
 
-Run: ``python -m crowdjax.predict.sgan.train --scene eth --data DIR --out checkpoints/sgan_eth``.
+Run: ``crowdjax train --scene eth --data DIR --out checkpoints/sgan_eth``.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ import functools
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -547,36 +546,20 @@ def configure_jax() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
-def run_train(args) -> int:
-    """The ``train`` command: train, write the curves, print the result."""
-    configure_jax()
-    config = config_from_args(args)
-    result = train_and_evaluate(config, args.out, progress=not args.no_progress)
-    from crowdjax.predict.sgan.curves import plot_curves
+def read_log(path) -> list[dict]:
+    """The rows of a run's ``log.jsonl``."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
 
-    plot_curves(
-        Path(args.out) / LOG_FILE, Path(args.out) / CURVES_FILE, title=f"S-GAN {args.scene}"
+
+def summary(result: dict) -> dict:
+    """The fields of ``train_and_evaluate``'s result that the command prints."""
+    keys = (
+        "status",
+        "iterations",
+        "epochs",
+        "validation",
+        "wall_minutes",
+        "batches_done",
+        "total_batches",
     )
-    summary = {
-        k: result.get(k)
-        for k in (
-            "status",
-            "iterations",
-            "epochs",
-            "validation",
-            "wall_minutes",
-            "batches_done",
-            "total_batches",
-        )
-    }
-    print(json.dumps(summary, indent=2))
-    return 0
-
-
-def main(argv=None) -> int:
-    parser = parse_train_args(argparse.ArgumentParser(description="Train Social GAN"))
-    return run_train(parser.parse_args(argv))
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    return {key: result.get(key) for key in keys}
