@@ -129,3 +129,14 @@ def test_run_errors_are_one_line(tmp_path, capsys, argv, message):
     assert code == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and message in error[0], error
+
+
+def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_path):
+    from crowdjax.predict import get_predictor
+
+    out = tmp_path / "sgan_eth"
+    argv = ["train", "--scene", "eth", "--data", str(data_dir), "--out", str(out), "--smoke"]
+    assert main([*argv, "--no-progress"]) == 0
+    assert (out / "curves.png").stat().st_size > 5_000
+    predictor = get_predictor("sgan-20", checkpoint=str(out))
+    assert predictor.num_samples == 20 and predictor.init(None) is not None
