@@ -73,10 +73,24 @@ def _study_progress():
     return progress
 
 
+def _weights(text: str):
+    from crowdjax.config import MpcWeights
+
+    values = _csv_list(text)
+    try:
+        numbers = [float(v) for v in values]
+    except ValueError:
+        numbers = []
+    if len(numbers) != 4:
+        raise argparse.ArgumentTypeError(f"expected four numbers a_g,a_d,a_p,a_c, got {text!r}")
+    return MpcWeights(*numbers)
+
+
 def run(args) -> None:
     from crowdjax.study import run_study
 
     out = Path(args.out)
+    override = None if args.weights is None else {name: args.weights for name in args.predictors}
     run_study(
         out,
         args.conditions,
@@ -85,6 +99,7 @@ def run(args) -> None:
         seed=args.seed,
         checkpoint=args.checkpoint,
         smoke=args.smoke,
+        weights_override=override,
         progress=_study_progress(),
     )
     print((out / "table_navigation.md").read_text())
@@ -196,6 +211,13 @@ def build_parser() -> argparse.ArgumentParser:
         "run", help="the simulated study: closed-loop trials, tables, tests, figures and a report"
     )
     _add_study_arguments(command, trials=100, out="out/study")
+    command.add_argument(
+        "--weights",
+        type=_weights,
+        default=None,
+        help="one MPC weight setting a_g,a_d,a_p,a_c for every predictor "
+        "(default: each predictor's swept setting, crowdjax/weights.json)",
+    )
     command.set_defaults(run=run)
 
     command = commands.add_parser(

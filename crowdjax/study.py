@@ -225,6 +225,19 @@ def run_study(
     )
 
 
+def _best_per_condition(summary: pd.DataFrame) -> list[str]:
+    """``condition: Safety best X (m), Time best Y (s)`` for the H2 line."""
+    parts = []
+    for condition, part in summary.groupby("condition", sort=False):
+        safest = part.loc[part.safety.idxmax()]
+        fastest = part.loc[part.time_to_goal.idxmin()]
+        parts.append(
+            f"{condition}: Safety {safest.predictor} ({safest.safety:.2f} m), "
+            f"Time {fastest.predictor} ({fastest.time_to_goal:.2f} s)"
+        )
+    return parts
+
+
 def _hypotheses(
     summary: pd.DataFrame, tests: pd.DataFrame, correlations: pd.DataFrame, alpha: float = 0.05
 ) -> list[str]:
@@ -255,17 +268,9 @@ def _hypotheses(
     navigation = tests[tests.metric.isin(["safety", "time_to_goal"])]
     hits = significant(navigation)
     lines.append(
-        f"- H2: {len(hits)} of {len(navigation)} pairwise Safety / Time-to-goal comparisons "
-        f"are significant after Holm correction (alpha {alpha}); "
-        + (
-            "; ".join(
-                f"{r.condition} {r.metric}: {r['first']} {r.mean_first:.3f} vs "
-                f"{r.second} {r.mean_second:.3f}"
-                for _, r in hits.iterrows()
-            )
-            if len(hits)
-            else "none are"
-        )
+        f"- H2: {len(hits)} of {len(navigation)} pairwise Safety / Time-to-goal comparisons are "
+        f"significant after Holm correction (alpha {alpha}). Best mean per condition: "
+        + "; ".join(_best_per_condition(summary))
         + "."
     )
     pooled = correlations[correlations.predictor == "all"]
