@@ -364,7 +364,11 @@ def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
                 line = np.concatenate([shot["history"][-1:, agent], sample[:, agent]])
                 axis.plot(line[:, 0], line[:, 1], color=colour, alpha=0.15, lw=0.8)
             axis.plot(
-                shot["history"][:, agent, 0], shot["history"][:, agent, 1], color=colour, lw=2
+                shot["history"][:, agent, 0],
+                shot["history"][:, agent, 1],
+                color=colour,
+                lw=2,
+                ls=":" if agent == 0 else "-",  # the robot's past, apart from its chosen plan
             )
             axis.scatter(
                 *shot["history"][-1, agent], color=colour, s=60 if agent == 0 else 40, zorder=3
@@ -375,15 +379,21 @@ def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
                 rollout[:, 0],
                 rollout[:, 1],
                 color="k" if chosen else "0.6",
-                lw=2.2 if chosen else 1.0,
+                lw=3.0 if chosen else 1.0,
                 zorder=4 if chosen else 2,
+                label="chosen rollout" if chosen else None,
             )
         axis.set_xlim(-0.8, workspace[0] + 0.8)
         axis.set_ylim(-0.8, workspace[1] + 0.8)
         axis.set_aspect("equal")
         axis.set_title(f"{name}, t = {shot['time']:.1f} s")
         axis.grid(alpha=0.3)
-    _finish(figure, path, "Predictions and MPC rollouts at the same instant (robot in black)")
+    axes[0, 0].legend(loc="upper right", fontsize=7)
+    _finish(
+        figure,
+        path,
+        "Histories (robot dotted), predictions (faded), rollouts (grey) and the chosen one (black)",
+    )
 
 
 def pareto_front(sweep, path) -> None:

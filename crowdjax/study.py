@@ -230,11 +230,13 @@ def _best_per_condition(summary: pd.DataFrame) -> list[str]:
     parts = []
     for condition, part in summary.groupby("condition", sort=False):
         safest = part.loc[part.safety.idxmax()]
-        fastest = part.loc[part.time_to_goal.idxmin()]
-        parts.append(
-            f"{condition}: Safety {safest.predictor} ({safest.safety:.2f} m), "
-            f"Time {fastest.predictor} ({fastest.time_to_goal:.2f} s)"
-        )
+        text = f"{condition}: Safety {safest.predictor} ({safest.safety:.2f} m)"
+        if part.time_to_goal.notna().any():
+            fastest = part.loc[part.time_to_goal.idxmin()]
+            text += f", Time {fastest.predictor} ({fastest.time_to_goal:.2f} s)"
+        else:
+            text += ", no trial reached the goal"
+        parts.append(text)
     return parts
 
 

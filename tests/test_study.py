@@ -140,3 +140,21 @@ def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_pat
     assert (out / "curves.png").stat().st_size > 5_000
     predictor = get_predictor("sgan-20", checkpoint=str(out))
     assert predictor.num_samples == 20 and predictor.init(None) is not None
+
+
+def test_report_reading_survives_conditions_where_nobody_arrives():
+    from crowdjax.study import _best_per_condition
+
+    summary = pd.DataFrame(
+        {
+            "condition": ["cooperative", "cooperative", "aggressive", "aggressive"],
+            "predictor": ["cv", "cvn", "cv", "cvn"],
+            "safety": [0.2, 0.3, 0.5, 0.4],
+            "time_to_goal": [float("nan"), float("nan"), 8.0, 7.5],
+        }
+    )
+    lines = _best_per_condition(summary)
+    assert lines == [
+        "cooperative: Safety cvn (0.30 m), no trial reached the goal",
+        "aggressive: Safety cv (0.50 m), Time cvn (7.50 s)",
+    ]
