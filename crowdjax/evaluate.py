@@ -41,7 +41,7 @@ def trial_key(seed: int, trial_index: jax.Array) -> jax.Array:
     return jax.random.fold_in(jax.random.key(seed), trial_index)
 
 
-def one_trial(
+def trial_record(
     predictor: Predictor,
     config: TrialConfig,
     params: Any,
@@ -49,8 +49,9 @@ def one_trial(
     condition: jax.Array,
     weights: MpcWeights,
     study: StudyParams,
-) -> TrialMetrics:
-    """Scene, closed loop and metrics of one trial."""
+):
+    """The scene and the closed-loop record of the trial with key ``key``: the key splits into
+    a scene key and a predictor key."""
     scene_key, predictor_key = jax.random.split(key)
     scene = make_scene(scene_key, condition, study.scenario, config.world)
     record = run_trial(
@@ -63,6 +64,20 @@ def one_trial(
         predictor=predictor,
         config=config,
     )
+    return scene, record
+
+
+def one_trial(
+    predictor: Predictor,
+    config: TrialConfig,
+    params: Any,
+    key: jax.Array,
+    condition: jax.Array,
+    weights: MpcWeights,
+    study: StudyParams,
+) -> TrialMetrics:
+    """Scene, closed loop and metrics of one trial."""
+    scene, record = trial_record(predictor, config, params, key, condition, weights, study)
     return trial_metrics(
         record, scene, study.sim.robot_radius, study.sim.orca.radius, config.world.dt
     )

@@ -14,16 +14,24 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
 from crowdjax import plots, tables
 from crowdjax.config import MpcWeights
-from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights, trial_key
+from crowdjax.evaluate import (
+    StudyParams,
+    condition_ids,
+    evaluate,
+    stack_weights,
+    trial_key,
+    trial_record,
+)
 from crowdjax.mpc import candidate_rollouts
 from crowdjax.predict import Predictor, get_predictor
-from crowdjax.rollout import TrialConfig, run_trial
-from crowdjax.sim.scenarios import CONDITIONS, make_scene
+from crowdjax.rollout import TrialConfig
+from crowdjax.sim.scenarios import CONDITIONS
 from crowdjax.sim.world import WorldConfig
 
 WEIGHTS_FILE = Path(__file__).with_name("weights.json")
@@ -85,18 +93,14 @@ def _snapshot(
     tick: int,
 ) -> dict:
     """The state of trial 0 of ``condition`` at prediction tick ``tick`` (for Fig. 6)."""
-    key = trial_key(seed, 0)
-    scene_key, predictor_key = jax.random.split(key)
-    scene = make_scene(scene_key, CONDITIONS.index(condition), study.scenario, config.world)
-    record = jax.jit(run_trial, static_argnames=("predictor", "config"))(
-        predictor_key,
-        scene,
-        study.sim,
-        weights,
-        study.cost,
+    scene, record = jax.jit(trial_record, static_argnums=(0, 1))(
+        predictor,
+        config,
         params,
-        predictor=predictor,
-        config=config,
+        trial_key(seed, 0),
+        jnp.asarray(CONDITIONS.index(condition)),
+        weights,
+        study,
     )
     record, scene = jax.device_get((record, scene))
     tick = min(tick, config.num_ticks - 1)
@@ -116,6 +120,40 @@ def _snapshot(
         valid=np.concatenate([[True], scene.human_valid]),
         time=step * config.world.dt,
     )
+
+
+def _evaluate_with_progress(
+    name: str,
+    predictor: Predictor,
+    params,
+    num_trials: int,
+    conditions: Sequence[str],
+    weights: MpcWeights,
+    config: TrialConfig,
+    seed: int,
+    progress: Callable[[str, int, int], None] | None,
+) -> dict:
+    """One predictor's batched trials as host arrays, reporting ``progress(name, done, total)``."""
+    done = [0]
+
+    def on_chunk(count):
+        done[0] += count
+        if progress is not None:
+            progress(name, done[0], num_trials)
+
+    on_chunk(0)
+    metrics = evaluate(
+        predictor,
+        params,
+        num_trials,
+        conditions,
+        weights,
+        config,
+        StudyParams(),
+        seed,
+        progress=on_chunk,
+    )
+    return tables.study_host_arrays(metrics)
 
 
 def run_study(
@@ -146,27 +184,17 @@ def run_study(
         params = predictor.init(jax.random.key(seed))
         weights = chosen.get(name, MpcWeights())
         used[name] = weights
-        done = [0]
-
-        def on_chunk(count, name=name, done=done):
-            done[0] += count
-            if progress is not None:
-                progress(name, done[0], num_trials)
-
-        on_chunk(0)
-
-        metrics = evaluate(
+        host = _evaluate_with_progress(
+            name,
             predictor,
             params,
             num_trials,
             conditions,
             stack_weights([weights]),
             config,
-            study,
             seed,
-            progress=on_chunk,
+            progress,
         )
-        host = tables.study_host_arrays(metrics)
         trial_frames.append(tables.trials_frame(host, name, conditions, [weights_label(weights)]))
         multistep_frames.append(tables.online_multistep_frame(host, name, conditions))
         distance_frames.append(tables.distance_error_frame(host, name, conditions))
@@ -430,27 +458,18 @@ def run_sweep(
     frames, chosen = [], {}
     for name, predictor in prepare(predictors, conditions, num_trials, checkpoint):
         params = predictor.init(jax.random.key(seed))
-        done = [0]
-
-        def on_chunk(count, name=name, done=done):
-            done[0] += count
-            if progress is not None:
-                progress(name, done[0], num_trials)
-
-        on_chunk(0)
-
-        metrics = evaluate(
+        host = _evaluate_with_progress(
+            name,
             predictor,
             params,
             num_trials,
             conditions,
             stack_weights(settings),
             config,
-            StudyParams(),
             seed,
-            progress=on_chunk,
+            progress,
         )
-        trials = tables.trials_frame(tables.study_host_arrays(metrics), name, conditions, labels)
+        trials = tables.trials_frame(host, name, conditions, labels)
         summary = (
             trials.groupby(["condition", "predictor", "weights"], sort=False)
             .agg(
