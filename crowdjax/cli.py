@@ -210,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     command = commands.add_parser(
         "run", help="the simulated study: closed-loop trials, tables, tests, figures and a report"
     )
-    _add_study_arguments(command, trials=100, out="out/study")
+    _add_study_arguments(command, trials=200, out="out/study")
     command.add_argument(
         "--weights",
         type=_weights,
