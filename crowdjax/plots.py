@@ -21,32 +21,49 @@ def _colour(name: str, index: int) -> str:
     return PREDICTOR_COLOURS.get(name, f"C{index % 10}")
 
 
+def _multistep(
+    frame,
+    path,
+    panel: str,
+    ylabel: str,
+    title: str,
+    seconds_per_step: float,
+    titles: dict | None = None,
+) -> None:
+    """Error per future step with its 95 % band: one panel per value of ``panel``, one line per
+    predictor. ``frame`` columns: ``<panel>, predictor, step, mean, low, high`` (metres)."""
+    panels = list(dict.fromkeys(frame[panel]))
+    predictors = list(dict.fromkeys(frame["predictor"]))
+    figure, axes = _panels(len(panels), size=(3.3, 3.2))
+    for axis, value in zip(axes[0], panels):
+        for index, name in enumerate(predictors):
+            rows = frame[(frame[panel] == value) & (frame["predictor"] == name)]
+            seconds = rows["step"].to_numpy() * seconds_per_step
+            colour = _colour(name, index)
+            axis.plot(seconds, rows["mean"], color=colour, label=name, lw=1.8)
+            axis.fill_between(seconds, rows["low"], rows["high"], color=colour, alpha=0.25, lw=0)
+        axis.set_title((titles or {}).get(value, value))
+        axis.set_xlabel("prediction time (s)")
+        axis.grid(alpha=0.3)
+    axes[0, 0].set_ylabel(ylabel)
+    axes[0, 0].legend(loc="upper left", fontsize=8)
+    _finish(figure, path, title)
+
+
 def offline_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
     """The paper's Fig. 2: error per future step, one panel per scene, one line per predictor.
 
     ``frame`` columns: ``scene, predictor, step, mean, low, high`` (metres; min over samples).
     """
-    scenes = list(dict.fromkeys(frame["scene"]))
-    predictors = list(dict.fromkeys(frame["predictor"]))
-    figure, axes = plt.subplots(
-        1, len(scenes), figsize=(3.2 * len(scenes), 3.2), sharey=False, squeeze=False
+    _multistep(
+        frame,
+        path,
+        "scene",
+        "displacement error (m)",
+        "Offline multistep error on ETH/UCY (min over samples, 95 % CI)",
+        seconds_per_step,
+        SCENE_TITLES,
     )
-    for axis, scene in zip(axes[0], scenes):
-        for index, name in enumerate(predictors):
-            rows = frame[(frame["scene"] == scene) & (frame["predictor"] == name)]
-            seconds = rows["step"].to_numpy() * seconds_per_step
-            colour = _colour(name, index)
-            axis.plot(seconds, rows["mean"], color=colour, label=name, lw=1.8)
-            axis.fill_between(seconds, rows["low"], rows["high"], color=colour, alpha=0.25, lw=0)
-        axis.set_title(SCENE_TITLES.get(scene, scene))
-        axis.set_xlabel("prediction time (s)")
-        axis.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("displacement error (m)")
-    axes[0, -1].legend(loc="upper left", fontsize=8)
-    figure.suptitle("Offline multistep error on ETH/UCY (min over samples, 95 % CI)", fontsize=10)
-    figure.tight_layout()
-    figure.savefig(path, dpi=130)
-    plt.close(figure)
 
 
 # --- simulated conditions (crowdjax.sim) ------------------------------------------------------
@@ -241,22 +258,14 @@ def online_multistep(frame, path, seconds_per_step: float = 0.4) -> None:
 
     ``frame`` columns: ``condition, predictor, step, mean, low, high``.
     """
-    conditions = list(dict.fromkeys(frame["condition"]))
-    predictors = list(dict.fromkeys(frame["predictor"]))
-    figure, axes = _panels(len(conditions))
-    for axis, condition in zip(axes[0], conditions):
-        for index, name in enumerate(predictors):
-            rows = frame[(frame.condition == condition) & (frame.predictor == name)]
-            seconds = rows["step"].to_numpy() * seconds_per_step
-            colour = _colour(name, index)
-            axis.plot(seconds, rows["mean"], color=colour, label=name, lw=1.8)
-            axis.fill_between(seconds, rows["low"], rows["high"], color=colour, alpha=0.25, lw=0)
-        axis.set_title(condition)
-        axis.set_xlabel("prediction time (s)")
-        axis.grid(alpha=0.3)
-    axes[0, 0].set_ylabel("displacement error (m), min over samples")
-    axes[0, 0].legend(fontsize=8)
-    _finish(figure, path, "Online multistep prediction error on the simulated humans (95 % CI)")
+    _multistep(
+        frame,
+        path,
+        "condition",
+        "displacement error (m), min over samples",
+        "Online multistep prediction error on the simulated humans (95 % CI)",
+        seconds_per_step,
+    )
 
 
 def safety_vs_time(trials, path, time_limit: float) -> None:
