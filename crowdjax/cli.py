@@ -172,8 +172,8 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     command.add_argument("--out", default=out, help="output folder")
     command.add_argument(
         "--checkpoint",
-        default="checkpoints/sgan_eth",
-        help="S-GAN checkpoint directory (default: the committed ETH model)",
+        default=None,
+        help="S-GAN checkpoint directory (default: the committed checkpoints/sgan_eth)",
     )
     command.add_argument("--seed", type=int, default=0)
     command.add_argument(

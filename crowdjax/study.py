@@ -39,9 +39,20 @@ DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 WEIGHT_FIELDS = ("goal", "danger", "personal_space", "consistency")
 
 
-def build_predictor(name: str, checkpoint: str) -> Predictor:
-    """A predictor by name; ``sgan-*`` loads ``checkpoint`` (a checkpoint directory)."""
+def default_checkpoint() -> str:
+    """The committed ETH model (as in the paper): ``checkpoints/sgan_eth`` under the working
+    directory, else next to the installed package (an editable install from a clone)."""
+    for root in (Path.cwd(), Path(__file__).resolve().parents[1]):
+        if (root / "checkpoints" / "sgan_eth").is_dir():
+            return str(root / "checkpoints" / "sgan_eth")
+    return "checkpoints/sgan_eth"
+
+
+def build_predictor(name: str, checkpoint: str | None) -> Predictor:
+    """A predictor by name; ``sgan-*`` loads ``checkpoint`` (a checkpoint directory; default
+    :func:`default_checkpoint`)."""
     if name.startswith("sgan"):
+        checkpoint = checkpoint or default_checkpoint()
         if not Path(checkpoint).is_dir():
             raise FileNotFoundError(
                 f"S-GAN checkpoint not found: {checkpoint} (pass --checkpoint DIR)"
@@ -51,7 +62,7 @@ def build_predictor(name: str, checkpoint: str) -> Predictor:
 
 
 def prepare(
-    predictors: Sequence[str], conditions: Sequence[str], num_trials: int, checkpoint: str
+    predictors: Sequence[str], conditions: Sequence[str], num_trials: int, checkpoint: str | None
 ) -> list[tuple[str, Predictor]]:
     """Check the whole request and build every predictor before any trial runs, so that a bad
     name, a missing checkpoint or an empty batch fails at once, not after hours of work."""
@@ -162,7 +173,7 @@ def run_study(
     predictors: Sequence[str] = DEFAULT_PREDICTORS,
     num_trials: int = 100,
     seed: int = 0,
-    checkpoint: str = "checkpoints/sgan_eth",
+    checkpoint: str | None = None,
     smoke: bool = False,
     weights_override: dict[str, MpcWeights] | None = None,
     progress: Callable[[str, int, int], None] | None = None,
@@ -442,7 +453,7 @@ def run_sweep(
     num_trials: int = 20,
     grid: dict = DEFAULT_GRID,
     seed: int = 1,
-    checkpoint: str = "checkpoints/sgan_eth",
+    checkpoint: str | None = None,
     smoke: bool = False,
     save_weights: Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,

@@ -158,3 +158,10 @@ def test_report_reading_survives_conditions_where_nobody_arrives():
         "cooperative: Safety cvn (0.30 m), no trial reached the goal",
         "aggressive: Safety cv (0.50 m), Time cvn (7.50 s)",
     ]
+
+
+def test_default_checkpoint_is_found_from_any_directory(tmp_path, monkeypatch):
+    from crowdjax.study import default_checkpoint
+
+    monkeypatch.chdir(tmp_path)
+    assert Path(default_checkpoint()) == CHECKPOINT
