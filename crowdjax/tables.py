@@ -363,3 +363,38 @@ def navigation_table(summary: pd.DataFrame) -> pd.DataFrame:
             "jerk (m/s³)": interval_cells(summary, "mean_jerk", 1),
         }
     )
+
+
+def condition_trials(scenes, final, outputs, sim_params, conditions, trial: int = 0) -> list[dict]:
+    """The rows of :func:`crowdjax.plots.simulated_conditions` from a ``scenarios.simulate``
+    call (leading axes ``(C, K)``): trial ``trial`` of every condition, its trial ending at the
+    first ``done`` step."""
+    scenes, final, outputs = jax.device_get((scenes, final, outputs))
+    contact = float(sim_params.robot_radius) + float(sim_params.orca.radius)
+    rows = []
+    for c, name in enumerate(conditions):
+        scene, last, out = jax.tree.map(
+            lambda x, c=c: np.asarray(x)[c, trial], (scenes, final, outputs)
+        )
+        end = int(np.argmax(out.done)) + 1 if out.done.any() else len(out.done)
+        rows.append(
+            {
+                "name": name,
+                "robot_start": scene.robot_position,
+                "robot_goal": scene.robot_goal,
+                "robot_path": out.robot_position,
+                "human_start": scene.human_position,
+                "human_paths": out.human_positions,
+                "human_valid": scene.human_valid,
+                "human_kind": scene.behaviour.kind,
+                "human_goal": scene.behaviour.goal,
+                "turn_point": scene.behaviour.turn_point,
+                "min_distance": out.min_distance,
+                "end": end,
+                "success": bool(last.success),
+                "collided": bool(np.any(out.min_distance[:end] < contact)),
+                "robot_radius": float(sim_params.robot_radius),
+                "human_radius": float(sim_params.orca.radius),
+            }
+        )
+    return rows

@@ -13,9 +13,8 @@ import os
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from crowdjax import plots
+from crowdjax import plots, tables
 from crowdjax.sim import scenarios, world
 
 
@@ -42,34 +41,7 @@ def main(argv=None) -> None:
         policy=world.straight_to_goal(),
         config=config,
     )
-    scenes, final, outputs = jax.device_get((scenes, final, outputs))
-    trials = []
-    for c, name in enumerate(scenarios.CONDITIONS):
-        scene, last, out = jax.tree.map(
-            lambda x, c=c: np.asarray(x[c, 0]), (scenes, final, outputs)
-        )
-        end = int(np.argmax(out.done)) + 1 if out.done.any() else len(out.done)
-        contact = float(sim_params.robot_radius) + float(sim_params.orca.radius)
-        trials.append(
-            {
-                "name": name,
-                "robot_start": scene.robot_position,
-                "robot_goal": scene.robot_goal,
-                "robot_path": out.robot_position,
-                "human_start": scene.human_position,
-                "human_paths": out.human_positions,
-                "human_valid": scene.human_valid,
-                "human_kind": scene.behaviour.kind,
-                "human_goal": scene.behaviour.goal,
-                "turn_point": scene.behaviour.turn_point,
-                "min_distance": out.min_distance,
-                "end": end,
-                "success": bool(last.success),
-                "collided": bool(np.any(out.min_distance[:end] < contact)),
-                "robot_radius": float(sim_params.robot_radius),
-                "human_radius": float(sim_params.orca.radius),
-            }
-        )
+    trials = tables.condition_trials(scenes, final, outputs, sim_params, scenarios.CONDITIONS)
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "conditions.png")
     plots.simulated_conditions(trials, path, dt=config.dt)

@@ -328,32 +328,14 @@ def test_mixed_behaviours_replay_padding_and_a_stateful_policy():
 
 
 def test_conditions_figure(tmp_path):
-    from crowdjax import plots
+    from crowdjax import plots, tables
 
     scenes, final, outputs = default_run()
-    trials = []
-    for c, name in enumerate(scenarios.CONDITIONS):
-        scene, last, out = jax.tree.map(
-            lambda x, c=c: np.asarray(x)[c, 0], (scenes, final, outputs)
-        )
-        trials.append(
-            {
-                "name": name,
-                "robot_start": scene.robot_position,
-                "robot_goal": scene.robot_goal,
-                "robot_path": out.robot_position,
-                "human_start": scene.human_position,
-                "human_paths": out.human_positions,
-                "human_valid": scene.human_valid,
-                "human_kind": scene.behaviour.kind,
-                "human_goal": scene.behaviour.goal,
-                "turn_point": scene.behaviour.turn_point,
-                "min_distance": out.min_distance,
-                "end": int(last.step),
-                "success": bool(last.success),
-                "collided": bool(last.collided),
-            }
-        )
+    trials = tables.condition_trials(
+        scenes, final, outputs, world.SimParams(), scenarios.CONDITIONS
+    )
+    assert [t["name"] for t in trials] == list(scenarios.CONDITIONS)
+    assert all(t["end"] <= CONFIG.num_steps for t in trials)
     path = tmp_path / "conditions.png"
     plots.simulated_conditions(trials, path, dt=CONFIG.dt)
     assert path.stat().st_size > 10_000
