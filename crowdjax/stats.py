@@ -1,9 +1,12 @@
-"""Statistics: confidence intervals, pairwise tests, corrections, effect sizes (NumPy + SciPy).
+"""Statistics: confidence intervals, pairwise tests (rank, McNemar, Kolmogorov-Smirnov),
+corrections, effect sizes, quantiles (NumPy + SciPy).
 
 Every function takes plain NumPy arrays (host side).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from scipy import stats as scipy_stats
@@ -108,3 +111,121 @@ def spearman(first, second):
         return np.nan, np.nan
     result = scipy_stats.spearmanr(first[keep], second[keep])
     return float(result.statistic), float(result.pvalue)
+
+
+class McNemarResult(NamedTuple):
+    """Exact McNemar test of paired binary outcomes (see :func:`mcnemar_exact`)."""
+
+    b: int  # pairs with ``first`` true and ``second`` false
+    c: int  # pairs with ``first`` false and ``second`` true
+    n: int  # pairs compared (both outcomes finite)
+    p: float  # two-sided exact p-value; NaN when ``n == 0``
+    rate_first: float  # proportion of ``first`` true over the ``n`` pairs
+    rate_second: float  # proportion of ``second`` true over the ``n`` pairs
+    difference: float  # rate_first - rate_second = (b - c) / n
+    odds_ratio: float  # b / c (inf when c = 0 < b; NaN when b = c = 0)
+    reason: str  # why ``p`` is NaN, "" otherwise
+
+
+def mcnemar_exact(first, second) -> McNemarResult:
+    """Two-sided exact McNemar test of paired binary outcomes (the same trials, two predictors).
+
+    Of the ``n`` pairs, ``b`` have ``first`` true and ``second`` false and ``c`` the reverse
+    (the discordant pairs; concordant pairs carry no information on the difference). Under
+    H0 (equal marginal rates) ``b ~ Binomial(b + c, 1/2)``, so
+
+        p = min(1, 2 · P[X <= min(b, c)]),  X ~ Binomial(b + c, 1/2),
+
+    the two-sided binomial test (``scipy.stats.binomtest(min(b, c), b + c, 0.5)``), and
+    ``p = 1`` when ``b + c = 0``. Effect sizes: the difference of proportions
+    ``(b - c) / n = rate_first - rate_second`` and the conditional odds ratio ``b / c``.
+
+    ``first`` and ``second`` are same-length arrays over the same trials (bool, or numbers with
+    nonzero meaning true); a pair where either value is NaN is dropped. With no pair left,
+    ``p`` and the effects are NaN and ``reason`` says so (no exception).
+    """
+    first = np.asarray(first, dtype=np.float64)
+    second = np.asarray(second, dtype=np.float64)
+    if first.shape != second.shape:
+        raise ValueError(f"paired outcomes need equal shapes, got {first.shape} and {second.shape}")
+    keep = np.isfinite(first) & np.isfinite(second)
+    first, second = first[keep] != 0, second[keep] != 0
+    n = int(first.size)
+    b = int(np.sum(first & ~second))
+    c = int(np.sum(~first & second))
+    if n == 0:
+        nan = float("nan")
+        return McNemarResult(b, c, n, nan, nan, nan, nan, nan, "no pair with both outcomes")
+    discordant = b + c
+    if discordant == 0:
+        p = 1.0
+    else:
+        p = min(1.0, 2.0 * float(scipy_stats.binom.cdf(min(b, c), discordant, 0.5)))
+    odds_ratio = float("nan") if discordant == 0 else (float("inf") if c == 0 else b / c)
+    return McNemarResult(
+        b=b,
+        c=c,
+        n=n,
+        p=p,
+        rate_first=float(first.mean()),
+        rate_second=float(second.mean()),
+        difference=(b - c) / n,
+        odds_ratio=odds_ratio,
+        reason="",
+    )
+
+
+class DistributionTestResult(NamedTuple):
+    """Two-sample Kolmogorov-Smirnov test (see :func:`distribution_test`)."""
+
+    statistic: float  # D = sup_x |F_first(x) - F_second(x)| in [0, 1]; NaN when untestable
+    p: float  # two-sided p-value; NaN when untestable
+    n_first: int  # finite values of ``first`` used
+    n_second: int  # finite values of ``second`` used
+    reason: str  # why ``p`` is NaN, "" otherwise
+
+
+def distribution_test(first, second) -> DistributionTestResult:
+    """Two-sided two-sample Kolmogorov-Smirnov test (``scipy.stats.ks_2samp``, method auto).
+
+    ``D = sup_x |F_1(x) - F_2(x)|`` with ``F_i`` the empirical distribution functions; ``D`` is
+    also the effect size (0: identical samples, 1: disjoint). The test is unpaired: NaNs are
+    dropped from each sample separately. An empty sample gives NaN ``D`` and ``p`` with a
+    ``reason`` (no exception); one value per sample is allowed (``p = 1``).
+    """
+    first = np.asarray(first, dtype=np.float64).ravel()
+    second = np.asarray(second, dtype=np.float64).ravel()
+    first, second = first[np.isfinite(first)], second[np.isfinite(second)]
+    if first.size == 0 or second.size == 0:
+        return DistributionTestResult(
+            np.nan, np.nan, int(first.size), int(second.size), "a sample has no finite value"
+        )
+    result = scipy_stats.ks_2samp(first, second, alternative="two-sided")
+    return DistributionTestResult(
+        float(result.statistic), float(result.pvalue), int(first.size), int(second.size), ""
+    )
+
+
+def quantiles(values, qs=(0.05, 0.25, 0.5, 0.75, 0.95)) -> np.ndarray:
+    """Sample quantiles of the finite ``values`` (NaNs dropped), one per ``qs`` entry.
+
+    Linear interpolation between order statistics (``numpy.quantile``'s default, Hyndman-Fan
+    type 7): ``Q(q) = x_(k) + (h - k)(x_(k+1) - x_(k))`` with ``h = (n - 1) q`` and
+    ``k = floor(h)`` (0-based). All NaN when no value is finite.
+    """
+    values = np.asarray(values, dtype=np.float64).ravel()
+    values = values[np.isfinite(values)]
+    qs = np.asarray(qs, dtype=np.float64)
+    if values.size == 0:
+        return np.full(qs.shape, np.nan)
+    return np.quantile(values, qs)
+
+
+def fraction_below(values, threshold: float) -> float:
+    """``#{x < threshold} / #{x finite}`` over the finite ``values`` (NaNs dropped from both);
+    NaN when no value is finite."""
+    values = np.asarray(values, dtype=np.float64).ravel()
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return np.nan
+    return float(np.mean(values < threshold))
