@@ -214,7 +214,9 @@ def summary_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     """Mean and bootstrap 95 % interval per condition x predictor (x weights) and metric.
 
     Rates (success, collision, timeout) are means of the flags; ``time_to_goal`` is averaged
-    over successful trials only; every other metric over all trials.
+    over successful trials only; every other metric over all trials. The last columns are
+    :func:`safety_quantiles_frame`'s (5/50/95 % Safety quantiles and the fraction of trials with
+    Safety below 0.2 m).
     """
     from crowdjax.stats import bootstrap_confidence_interval
 
@@ -228,6 +230,39 @@ def summary_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
             mean, low, high = bootstrap_confidence_interval(frame[metric].to_numpy(), seed=seed)
             row[metric], row[f"{metric}_low"], row[f"{metric}_high"] = mean, low, high
         rows.append(row)
+    summary = pd.DataFrame(rows)
+    quantiles = safety_quantiles_frame(trials).drop(columns="n_trials")
+    return summary.merge(quantiles, on=keys, how="left", sort=False)
+
+
+SAFETY_QUANTILES = (0.05, 0.5, 0.95)
+SAFETY_THRESHOLD = 0.2  # metres of clearance (Safety = distance minus both radii)
+
+
+def safety_quantiles_frame(
+    trials: pd.DataFrame,
+    qs: Sequence[float] = SAFETY_QUANTILES,
+    threshold: float = SAFETY_THRESHOLD,
+) -> pd.DataFrame:
+    """Safety's tail per condition x predictor (x weights, where the frame has them).
+
+    Columns ``safety_q05``, ``safety_q50``, ``safety_q95`` (one ``safety_q{100 q}`` per ``qs``
+    entry: linear-interpolation sample quantiles, :func:`crowdjax.stats.quantiles`) and
+    ``safety_below = #{safety < threshold} / n`` over all trials, successful or not, with
+    ``safety_threshold`` (m) beside it; NaN Safety values are dropped from both counts.
+    """
+    from crowdjax import stats
+
+    keys = [key for key in ("condition", "predictor", "weights") if key in trials.columns]
+    rows = []
+    for group, frame in trials.groupby(keys, sort=False):
+        safety = frame["safety"].to_numpy(float)
+        row = dict(zip(keys, group), n_trials=len(frame))
+        for q, value in zip(qs, stats.quantiles(safety, qs)):
+            row[f"safety_q{100 * q:02g}"] = value
+        row["safety_below"] = stats.fraction_below(safety, threshold)
+        row["safety_threshold"] = threshold
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -236,67 +271,175 @@ def _finite_mean(values: np.ndarray) -> float:
     return float(finite.mean()) if finite.size else np.nan
 
 
+BINARY_TEST_METRICS = ("success", "collision")
+DISTRIBUTION_TEST_METRICS = ("safety", "time_to_goal")
+PAIRWISE_COLUMNS = [
+    "condition",
+    "metric",
+    "test",
+    "first",
+    "second",
+    "n_first",
+    "n_second",
+    "mean_first",
+    "mean_second",
+    "mannwhitney_u",
+    "mannwhitney_p",
+    "rank_biserial",
+    "wilcoxon_w",
+    "wilcoxon_p",
+    "paired_rank_biserial",
+    "mcnemar_b",
+    "mcnemar_c",
+    "rate_difference",
+    "odds_ratio",
+    "ks_statistic",
+    "p",
+    "note",
+]
+
+
+def _metric_values(frame: pd.DataFrame, name: str, metric: str, time_limit: float) -> np.ndarray:
+    """One predictor's ``metric`` in trial order; a failed trial's ``time_to_goal`` is the limit."""
+    column = frame[frame.predictor == name].sort_values("trial")[metric].to_numpy(float)
+    if metric == "time_to_goal":
+        column = np.where(np.isfinite(column), column, time_limit)
+    return column
+
+
+def _paired_flags(frame: pd.DataFrame, first: str, second: str, metric: str):
+    """Two predictors' flags aligned on the trial index (a trial only one has is NaN)."""
+    series = []
+    for name in (first, second):
+        part = frame[frame.predictor == name]
+        if part["trial"].duplicated().any():
+            raise ValueError(
+                f"{name}: repeated trial indices in one condition; McNemar pairs trials by index "
+                "and needs one weight setting per predictor"
+            )
+        series.append(part.set_index("trial")[metric].astype(float))
+    index = series[0].index.union(series[1].index)
+    return tuple(s.reindex(index).to_numpy(float) for s in series)
+
+
 def pairwise_tests_frame(
-    trials: pd.DataFrame, metrics: Sequence[str], time_limit: float
+    trials: pd.DataFrame,
+    metrics: Sequence[str],
+    time_limit: float,
+    binary_metrics: Sequence[str] = (),
+    distribution_metrics: Sequence[str] = (),
 ) -> pd.DataFrame:
     """Pairwise predictor tests per condition and metric, Holm-corrected over the file.
 
-    Mann-Whitney U (unpaired, the paper's test) and Wilcoxon signed-rank (paired by trial).
+    One row per condition x metric x predictor pair x test; the ``test`` column says which:
+
+    - ``rank`` (every metric of ``metrics``): Mann-Whitney U (unpaired, the paper's test;
+      ``mannwhitney_*``, ``rank_biserial``) and Wilcoxon signed-rank (paired by trial;
+      ``wilcoxon_*``, ``paired_rank_biserial``); ``p`` repeats ``mannwhitney_p``.
+    - ``mcnemar`` (every flag of ``binary_metrics``, e.g. :data:`BINARY_TEST_METRICS`): exact
+      McNemar test on trials paired by the ``trial`` index (:func:`crowdjax.stats.mcnemar_exact`);
+      ``mcnemar_b`` = trials where only ``first`` has the flag, ``mcnemar_c`` = only ``second``,
+      ``rate_difference = (b - c) / n`` = ``mean_first - mean_second`` (the rates over the
+      ``n_first = n_second = n`` pairs), ``odds_ratio = b / c``.
+    - ``ks`` (every metric of ``distribution_metrics``, e.g. :data:`DISTRIBUTION_TEST_METRICS`):
+      two-sample Kolmogorov-Smirnov (:func:`crowdjax.stats.distribution_test`, unpaired);
+      ``ks_statistic`` = D, the largest gap between the two empirical CDFs.
+
+    ``p`` is the row's test p-value and ``note`` says why it is NaN (empty otherwise); columns
+    of other tests are NaN. Holm families: one per test, each over every row of that test in the
+    file (all conditions, metrics and pairs): ``p_holm`` adjusts ``p`` within the row's
+    ``test``; ``mannwhitney_p_holm`` and ``wilcoxon_p_holm`` are the rank rows' two families as
+    before (NaN on McNemar and KS rows, which leave them unchanged). The families are separate
+    because they answer separate questions (location, rate, whole distribution); a claim that
+    pools them should Holm-correct the pooled ``p`` itself. With the default empty
+    ``binary_metrics`` and ``distribution_metrics`` the rows are the rank rows only.
+
     Failed trials: ``time_to_goal`` of a trial that did not reach its goal enters as the time
-    limit (the worst value; a right-censored time that rank tests order correctly); Safety and
-    every other metric enter for every trial, successful or not; NaN values (e.g. an FDE with no
-    full-horizon prediction) drop the trial (the pair for Wilcoxon).
+    limit (the worst value; a right-censored time that rank tests order correctly; the KS rows
+    use the same values, so their D includes the difference in success); Safety and every
+    other metric enter for every trial, successful or not; NaN values (e.g. an FDE with no
+    full-horizon prediction) drop the trial (the pair for Wilcoxon and McNemar).
     """
     from crowdjax import stats
 
     rows = []
     for condition, frame in trials.groupby("condition", sort=False):
         names = list(dict.fromkeys(frame["predictor"]))
+        pairs = [(first, second) for i, first in enumerate(names) for second in names[i + 1 :]]
         for metric in metrics:
-            values = {}
-            for name in names:
-                column = frame[frame.predictor == name].sort_values("trial")[metric]
-                column = column.to_numpy(float)
-                if metric == "time_to_goal":
-                    column = np.where(np.isfinite(column), column, time_limit)
-                values[name] = column
-            for i, first in enumerate(names):
-                for second in names[i + 1 :]:
-                    u, p_u, r_u = stats.mann_whitney(values[first], values[second])
-                    w, p_w, r_w = stats.wilcoxon_paired(values[first], values[second])
-                    rows.append(
-                        dict(
-                            condition=condition,
-                            metric=metric,
-                            first=first,
-                            second=second,
-                            mean_first=_finite_mean(values[first]),
-                            mean_second=_finite_mean(values[second]),
-                            mannwhitney_u=u,
-                            mannwhitney_p=p_u,
-                            rank_biserial=r_u,
-                            wilcoxon_w=w,
-                            wilcoxon_p=p_w,
-                            paired_rank_biserial=r_w,
-                        )
+            values = {name: _metric_values(frame, name, metric, time_limit) for name in names}
+            for first, second in pairs:
+                u, p_u, r_u = stats.mann_whitney(values[first], values[second])
+                w, p_w, r_w = stats.wilcoxon_paired(values[first], values[second])
+                rows.append(
+                    dict(
+                        condition=condition,
+                        metric=metric,
+                        test="rank",
+                        first=first,
+                        second=second,
+                        n_first=int(np.isfinite(values[first]).sum()),
+                        n_second=int(np.isfinite(values[second]).sum()),
+                        mean_first=_finite_mean(values[first]),
+                        mean_second=_finite_mean(values[second]),
+                        mannwhitney_u=u,
+                        mannwhitney_p=p_u,
+                        rank_biserial=r_u,
+                        wilcoxon_w=w,
+                        wilcoxon_p=p_w,
+                        paired_rank_biserial=r_w,
+                        p=p_u,
+                        note="" if np.isfinite(p_u) else "a sample has no finite value",
                     )
-    columns = [
-        "condition",
-        "metric",
-        "first",
-        "second",
-        "mean_first",
-        "mean_second",
-        "mannwhitney_u",
-        "mannwhitney_p",
-        "rank_biserial",
-        "wilcoxon_w",
-        "wilcoxon_p",
-        "paired_rank_biserial",
-    ]
-    table = pd.DataFrame(rows, columns=columns)
+                )
+        for metric in binary_metrics:
+            for first, second in pairs:
+                result = stats.mcnemar_exact(*_paired_flags(frame, first, second, metric))
+                rows.append(
+                    dict(
+                        condition=condition,
+                        metric=metric,
+                        test="mcnemar",
+                        first=first,
+                        second=second,
+                        n_first=result.n,
+                        n_second=result.n,
+                        mean_first=result.rate_first,
+                        mean_second=result.rate_second,
+                        mcnemar_b=result.b,
+                        mcnemar_c=result.c,
+                        rate_difference=result.difference,
+                        odds_ratio=result.odds_ratio,
+                        p=result.p,
+                        note=result.reason,
+                    )
+                )
+        for metric in distribution_metrics:
+            values = {name: _metric_values(frame, name, metric, time_limit) for name in names}
+            for first, second in pairs:
+                result = stats.distribution_test(values[first], values[second])
+                rows.append(
+                    dict(
+                        condition=condition,
+                        metric=metric,
+                        test="ks",
+                        first=first,
+                        second=second,
+                        n_first=result.n_first,
+                        n_second=result.n_second,
+                        mean_first=_finite_mean(values[first]),
+                        mean_second=_finite_mean(values[second]),
+                        ks_statistic=result.statistic,
+                        p=result.p,
+                        note=result.reason,
+                    )
+                )
+    table = pd.DataFrame(rows, columns=PAIRWISE_COLUMNS)
     table["mannwhitney_p_holm"] = stats.holm(table["mannwhitney_p"])
     table["wilcoxon_p_holm"] = stats.holm(table["wilcoxon_p"])
+    table["p_holm"] = np.nan
+    for _, index in table.groupby("test", sort=False).groups.items():
+        table.loc[index, "p_holm"] = stats.holm(table.loc[index, "p"])
     return table
 
 

@@ -1,4 +1,5 @@
 import numpy as np
+import pandas as pd
 import pytest
 from scipy import stats as scipy_stats
 
@@ -130,3 +131,138 @@ def test_quantiles_and_fraction_below():
     assert np.isnan(stats.quantiles([np.nan], (0.5, 0.9))).all()
     assert stats.fraction_below(values, 2.0) == pytest.approx(2 / 5)  # strict: 2.0 not below
     assert np.isnan(stats.fraction_below([np.nan], 1.0))
+
+
+def _trials(flags: dict, conditions=("open",)) -> pd.DataFrame:
+    """A trials frame of hand-set per-trial values ``{predictor: {column: (B,)}}`` via
+    :func:`crowdjax.tables.trials_frame` (one condition, one weight setting)."""
+    from crowdjax import tables
+
+    frames = []
+    for name, columns in flags.items():
+        count = len(next(iter(columns.values())))
+        host = {column: np.zeros((1, 1, count)) for column in tables.TRIAL_COLUMNS}
+        for column, value in columns.items():
+            host[column] = np.asarray(value, dtype=np.float64).reshape(1, 1, count)
+        frames.append(tables.trials_frame(host, name, list(conditions), ["w"]))
+    return pd.concat(frames, ignore_index=True)
+
+
+TRUE, FALSE = [1.0], [0.0]
+HAND_TRIALS = {
+    # trials 0-2: only x succeeds; 3-7: both; 8-9: only y; 10-11: neither -> b = 3, c = 2.
+    "x": dict(
+        success=TRUE * 8 + FALSE * 4,
+        collision=FALSE * 12,
+        safety=np.linspace(0.0, 1.1, 12),
+        time_to_goal=[5.0] * 8 + [np.nan] * 4,
+    ),
+    "y": dict(
+        success=FALSE * 3 + TRUE * 7 + FALSE * 2,
+        collision=TRUE * 10 + FALSE * 2,  # x vs y: b = 0, c = 10
+        safety=np.linspace(0.5, 1.6, 12),
+        time_to_goal=[np.nan] * 3 + [7.0] * 7 + [np.nan] * 2,
+    ),
+    "z": dict(  # the same flags as x: no discordant pair
+        success=TRUE * 8 + FALSE * 4,
+        collision=FALSE * 12,
+        safety=np.linspace(0.0, 1.1, 12)[::-1],
+        time_to_goal=[5.0] * 8 + [np.nan] * 4,
+    ),
+}
+
+
+def test_pairwise_tests_frame_mcnemar_and_ks_rows():
+    from crowdjax import tables
+
+    # Trials shuffled within each predictor: pairing is by the trial index, not the row order.
+    trials = _trials(HAND_TRIALS).sample(frac=1.0, random_state=0)
+    trials = trials.sort_values("predictor", kind="stable")
+    metrics = ["safety", "time_to_goal"]
+    rank_only = tables.pairwise_tests_frame(trials, metrics, time_limit=20.0)
+    table = tables.pairwise_tests_frame(
+        trials,
+        metrics,
+        time_limit=20.0,
+        binary_metrics=tables.BINARY_TEST_METRICS,
+        distribution_metrics=tables.DISTRIBUTION_TEST_METRICS,
+    )
+    assert (rank_only.test == "rank").all() and len(rank_only) == 2 * 3
+    assert table.test.value_counts().to_dict() == {"rank": 6, "mcnemar": 6, "ks": 6}
+    # The rank rows and their Holm family are unchanged by the extra rows.
+    rank = table[table.test == "rank"].reset_index(drop=True)
+    pd.testing.assert_frame_equal(rank, rank_only, check_dtype=False)
+    np.testing.assert_allclose(rank.p_holm, rank.mannwhitney_p_holm)
+
+    mcnemar = table[table.test == "mcnemar"].set_index(["metric", "first", "second"])
+    expected = {
+        ("success", "x", "y"): (3, 2, scipy_stats.binomtest(2, 5, 0.5).pvalue),
+        ("collision", "x", "y"): (0, 10, 2 * 0.5**10),
+        ("success", "x", "z"): (0, 0, 1.0),
+        ("collision", "y", "z"): (10, 0, 2 * 0.5**10),
+    }
+    for key, (b, c, p) in expected.items():
+        row = mcnemar.loc[key]
+        assert (row.mcnemar_b, row.mcnemar_c, row.n_first) == (b, c, 12), key
+        assert row.p == pytest.approx(p), key
+        assert row.rate_difference == pytest.approx((b - c) / 12)
+        assert row.mean_first - row.mean_second == pytest.approx(row.rate_difference)
+    assert mcnemar.loc[("success", "x", "y")].mean_first == pytest.approx(8 / 12)
+    assert np.isnan(mcnemar.mannwhitney_p).all() and np.isnan(mcnemar.mannwhitney_p_holm).all()
+    np.testing.assert_allclose(mcnemar.p_holm, stats.holm(mcnemar.p))
+
+    ks = table[table.test == "ks"].set_index(["metric", "first", "second"])
+    x, y = HAND_TRIALS["x"], HAND_TRIALS["y"]
+    reference = scipy_stats.ks_2samp(x["safety"], y["safety"])
+    row = ks.loc[("safety", "x", "y")]
+    assert (row.ks_statistic, row.p) == pytest.approx((reference.statistic, reference.pvalue))
+    # Failed trials enter time_to_goal at the time limit, as in the rank rows.
+    censored = [np.nan_to_num(np.asarray(v["time_to_goal"]), nan=20.0) for v in (x, y)]
+    reference = scipy_stats.ks_2samp(*censored)
+    row = ks.loc[("time_to_goal", "x", "y")]
+    assert (row.ks_statistic, row.p) == pytest.approx((reference.statistic, reference.pvalue))
+    assert ks.loc[("safety", "x", "z")].ks_statistic == 0.0  # same values, other order
+    np.testing.assert_allclose(ks.p_holm, stats.holm(ks.p))
+
+
+def test_pairwise_mcnemar_drops_unpaired_trials_and_reports_empty():
+    from crowdjax import tables
+
+    trials = _trials({"x": dict(success=[1.0, 1.0, 0.0]), "y": dict(success=[0.0, 1.0, 0.0])})
+    trials = trials[~((trials.predictor == "y") & (trials.trial == 0))]  # y lacks trial 0
+    table = tables.pairwise_tests_frame(trials, [], 20.0, binary_metrics=["success"])
+    row = table.iloc[0]
+    assert (row.mcnemar_b, row.mcnemar_c, row.n_first, row.p) == (0, 0, 2, 1.0)
+    empty = _trials({"x": dict(success=[np.nan]), "y": dict(success=[1.0])})
+    row = tables.pairwise_tests_frame(empty, [], 20.0, binary_metrics=["success"]).iloc[0]
+    assert np.isnan(row.p) and np.isnan(row.p_holm) and "no pair" in row.note
+
+
+def test_safety_quantiles_in_summary():
+    from crowdjax import tables
+
+    trials = _trials(HAND_TRIALS)
+    quantiles = tables.safety_quantiles_frame(trials)
+    assert list(quantiles.columns) == [
+        "condition",
+        "predictor",
+        "weights",
+        "n_trials",
+        "safety_q05",
+        "safety_q50",
+        "safety_q95",
+        "safety_below",
+        "safety_threshold",
+    ]
+    row = quantiles.set_index("predictor").loc["x"]
+    safety = HAND_TRIALS["x"]["safety"]  # 0.0, 0.1, ..., 1.1
+    np.testing.assert_allclose(
+        [row.safety_q05, row.safety_q50, row.safety_q95], np.quantile(safety, [0.05, 0.5, 0.95])
+    )
+    assert row.safety_below == pytest.approx(2 / 12)  # 0.0 and 0.1 (0.2 is not below)
+    assert quantiles.set_index("predictor").loc["y"].safety_below == 0.0
+    summary = tables.summary_frame(trials)
+    assert len(summary) == 3 and summary.success_rate.iloc[0] == pytest.approx(8 / 12)
+    pd.testing.assert_frame_equal(
+        summary[quantiles.columns[4:]], quantiles[quantiles.columns[4:]], check_dtype=False
+    )
