@@ -1,7 +1,8 @@
 """Social GAN (Gupta et al., CVPR 2018) in Flax linen, written for one scene.
 
 Notation (one scene, time first): ``T = obs_len`` observed steps, ``P = pred_len`` predicted
-steps, ``N`` agents (padded; ``valid (N,)`` marks the real ones). Positions ``x`` are metres;
+steps, ``N`` agents (padded; ``valid (N,)`` marks the real ones; an optional ``(T, N)`` step mask
+lets agents enter the history late, see :func:`generate_with_noise`). Positions ``x`` are metres;
 displacements ``Δx[t] = x[t] - x[t-1]`` (``Δx[0] = 0`` for a window's first step, the
 Social-GAN convention) are metres per 0.4 s step. Add batch and sample axes with ``vmap``.
 
@@ -151,17 +152,58 @@ def relative(positions: jax.Array) -> jax.Array:
     return jnp.concatenate([jnp.zeros_like(positions[:1]), jnp.diff(positions, axis=0)], axis=0)
 
 
+def observed_suffix(valid: jax.Array, steps: int) -> jax.Array:
+    """The per-step observation mask ``(T, N)`` of a history of ``steps`` positions.
+
+    ``valid (N,)``: every step of a valid agent is observed. ``valid (T, N)``: only the
+    contiguous run of observed steps that ends at the last step counts (an agent with
+    ``valid[-1] = False`` is absent; an observed step before a gap is ignored).
+    """
+    valid = jnp.asarray(valid, bool)
+    if valid.ndim == 1:
+        return jnp.broadcast_to(valid, (steps,) + valid.shape)
+    if valid.ndim != 2 or valid.shape[0] != steps:
+        raise ValueError(f"valid must be (N,) or ({steps}, N), got shape {valid.shape}")
+    return jnp.flip(jnp.cumprod(jnp.flip(valid, 0), axis=0), 0).astype(bool)
+
+
+def masked_relative(positions: jax.Array, observed: jax.Array) -> jax.Array:
+    """Displacements ``x[t] - x[t-1]`` where both steps are observed, else zero: an agent's
+    first observed step gets a zero displacement (Social-GAN's ``obs_rel[0] = 0``).
+    ``(T, N, 2), (T, N) -> (T, N, 2)``; with every step observed this is :func:`relative`."""
+    previous = jnp.concatenate([jnp.zeros_like(observed[:1]), observed[:-1]], axis=0)
+    shifted = jnp.concatenate([positions[:1], positions[:-1]], axis=0)
+    both = (observed & previous)[..., None]
+    return jnp.where(both, positions - shifted, 0.0)
+
+
 class Encoder(nn.Module):
-    """``LSTM(Linear_{2->emb}(Δx))`` final hidden state. ``(T, N, 2) -> (N, h)``."""
+    """``LSTM(Linear_{2->emb}(Δx))`` final hidden state. ``(T, N, 2) -> (N, h)``.
+
+    ``mask (T, N)`` (optional): steps where it is False leave an agent's LSTM state unchanged
+    (zero before its first observed step), as if the agent's sequence had only its observed
+    steps.
+    """
 
     embedding_dim: int
     hidden_dim: int
 
     @nn.compact
-    def __call__(self, displacements: jax.Array) -> jax.Array:
+    def __call__(self, displacements: jax.Array, mask: jax.Array | None = None) -> jax.Array:
         embedded = nn.Dense(self.embedding_dim, name="spatial_embedding")(displacements)
-        rnn = nn.RNN(nn.OptimizedLSTMCell(self.hidden_dim), time_major=True, return_carry=True)
-        (_, hidden), _ = rnn(embedded)
+        if mask is None:
+            mask = jnp.ones(displacements.shape[:-1], bool)
+        cell = nn.OptimizedLSTMCell(self.hidden_dim)
+        carry = cell.initialize_carry(jax.random.key(0), embedded.shape[1:])
+
+        def step(cell, carry, inputs):
+            x, keep = inputs
+            updated, _ = cell(carry, x)
+            carry = jax.tree.map(lambda n, o: jnp.where(keep[..., None], n, o), updated, carry)
+            return carry, None
+
+        scan = nn.scan(step, variable_broadcast="params", split_rngs={"params": False})
+        (_, hidden), _ = scan(cell, carry, (embedded, mask))
         return hidden
 
 
@@ -209,9 +251,10 @@ class Generator(nn.Module):
             length=cfg.pred_len,
         )(cfg)
 
-    def context(self, observed_displacements, last_positions, valid):
-        """Encoder and pooling, run once per scene. ``(T, N, 2), (N, 2), (N,) -> (N, C)``."""
-        hidden = self.encoder(observed_displacements)
+    def context(self, observed_displacements, last_positions, valid, step_mask=None):
+        """Encoder and pooling, run once per scene. ``(T, N, 2), (N, 2), (N,) -> (N, C)``;
+        ``step_mask (T, N)`` (optional): the encoder skips unobserved steps (see Encoder)."""
+        hidden = self.encoder(observed_displacements, step_mask)
         if self.config.pooling == "pool_net":
             pooled = self.pool(hidden, last_positions, valid)
             hidden = jnp.concatenate([hidden, pooled], axis=-1)
@@ -225,8 +268,8 @@ class Generator(nn.Module):
         _, displacements = self.decoder(carry, None)
         return displacements
 
-    def __call__(self, observed_displacements, last_positions, valid, noise):
-        context = self.context(observed_displacements, last_positions, valid)
+    def __call__(self, observed_displacements, last_positions, valid, noise, step_mask=None):
+        context = self.context(observed_displacements, last_positions, valid, step_mask)
         return self.decode(context, noise, observed_displacements[-1], last_positions, valid)
 
 
@@ -320,6 +363,92 @@ def sample_displacements(
         )
 
     return jax.vmap(one)(noise)
+
+
+def with_pred_len(config: SGANConfig, pred_len: int | None) -> SGANConfig:
+    """``config`` with the decoder run for ``pred_len`` steps (None: the model's own).
+
+    The decoder's step count is static (``nn.scan`` length) and no weight depends on it, so a
+    model trained for 8 steps can be run for 4 or 12."""
+    if pred_len is None or pred_len == config.pred_len:
+        return config
+    if isinstance(pred_len, bool) or not isinstance(pred_len, int) or pred_len < 1:
+        raise ValueError(f"pred_len must be a positive integer, got {pred_len!r}")
+    return dataclasses.replace(config, pred_len=pred_len)
+
+
+def broadcast_noise(noise: jax.Array, config: SGANConfig, num_agents: int) -> jax.Array:
+    """``(S, noise_dim)`` (one z per sample, shared by the scene) or ``(S, N, noise_dim)``
+    -> ``(S, N, noise_dim)``."""
+    noise = jnp.asarray(noise)
+    if noise.ndim not in (2, 3) or noise.shape[-1] != config.noise_dim:
+        raise ValueError(
+            f"noise must be (S, {config.noise_dim}) or (S, N, {config.noise_dim}), "
+            f"got shape {noise.shape}"
+        )
+    if noise.ndim == 2:
+        noise = noise[:, None, :]
+    return jnp.broadcast_to(noise, (noise.shape[0], num_agents, config.noise_dim))
+
+
+def futures_from_displacements(
+    params,
+    config: SGANConfig,
+    displacements: jax.Array,
+    last_positions: jax.Array,
+    valid: jax.Array,
+    noise: jax.Array,
+    step_mask: jax.Array | None = None,
+    pred_len: int | None = None,
+) -> jax.Array:
+    """Absolute futures ``(S, P, N, 2)`` for given noise; encoder and pooling once.
+
+    ``displacements (T, N, 2)``, ``last_positions (N, 2)``, ``valid (N,)`` agents present at
+    the last step (pooling), ``noise`` as :func:`broadcast_noise`, ``step_mask (T, N)`` the
+    encoder's observed steps (None: all), ``pred_len`` decoder steps (None: the model's)."""
+    model = Generator(with_pred_len(config, pred_len))
+    variables = {"params": params}
+    context = model.apply(
+        variables, displacements, last_positions, valid, step_mask, method=Generator.context
+    )
+    noise = broadcast_noise(noise, config, valid.shape[0])
+
+    def one(z):
+        return model.apply(
+            variables, context, z, displacements[-1], last_positions, valid, method=Generator.decode
+        )
+
+    return last_positions + jnp.cumsum(jax.vmap(one)(noise), axis=1)
+
+
+def generate_with_noise(
+    params,
+    config: SGANConfig,
+    observed: jax.Array,
+    valid: jax.Array,
+    noise: jax.Array,
+    pred_len: int | None = None,
+) -> jax.Array:
+    """Futures of one scene for given noise vectors, with Social-GAN's input convention.
+
+    Args:
+      observed: ``(T, N, 2)`` absolute positions, metres, oldest first (any ``T >= 1``).
+      valid: ``(N,)`` bool (every step of a valid agent observed) or ``(T, N)`` per-step mask
+        (see :func:`observed_suffix`). Each agent's first observed step has a zero
+        displacement (``obs_rel[0] = 0``) and the encoder skips the steps before it, so an agent
+        observed for its last ``L`` steps gets exactly the futures the model gives on those ``L``
+        positions alone. Pooling uses the agents observed at the last step.
+      noise: ``(S, noise_dim)`` (one z per sample for the whole scene: Social-GAN's global
+        mixing, ``user_noise``) or ``(S, N, noise_dim)``.
+      pred_len: decoder steps (None: ``config.pred_len``).
+
+    Returns ``(S, pred_len, N, 2)`` absolute positions, ``observed[-1] + cumsum(Δx̂)``.
+    """
+    mask = observed_suffix(valid, observed.shape[0])
+    displacements = masked_relative(observed, mask)
+    return futures_from_displacements(
+        params, config, displacements, observed[-1], mask[-1], noise, mask, pred_len
+    )
 
 
 def discriminate(params, config: SGANConfig, positions, displacements, valid) -> jax.Array:

@@ -3,16 +3,32 @@
 History convention. The generator was trained on ``obs_len = 8`` displacements whose first entry
 is zero (Social-GAN: ``Δx[0] = 0``, ``Δx[t] = x[t] - x[t-1]``).
 
-* A history of ``obs_len`` positions (8) is used exactly that way: zero first displacement.
-* A history of ``obs_len + 1`` positions (9, what the simulator feeds) gives ``obs_len`` true
-  displacements ``x[t] - x[t-1]``, t = 1..8, which are used as they are (the first one is
-  real instead of zero); the last position ``x[8]`` is the end of observation for pooling and for
-  the predicted future.
+* ``valid (N,)``: every history step of a valid agent is observed, and the history has
+  ``obs_len`` or ``obs_len + 1`` positions (any other length is an error at trace time).
 
-Any other length is an error at trace time. Encoder and pooling run once per call; only the
-decoder is vmapped over the ``num_samples`` noise draws, so the predictor stays cheap inside
-``jit``/``vmap``/``lax.scan``. Padded agents (``valid = False``) are excluded from pooling and
-never change real agents' futures; their own futures are meaningless.
+  - ``obs_len`` positions (8) are used exactly that way: zero first displacement.
+  - ``obs_len + 1`` positions (9, what the simulator feeds) give ``obs_len`` true displacements
+    ``x[t] - x[t-1]``, t = 1..8, used as they are (the first one is real instead of zero); the
+    last position ``x[8]`` is the end of observation for pooling and for the predicted future.
+
+* ``valid (T, N)`` bool, ``1 <= T <= obs_len + 1``: a per-step observation mask, for a history
+  that grows (agents enter late, the scene has just begun). Each agent's observed steps are the
+  contiguous run ending at the last step (see :func:`~crowdjax.predict.sgan.model.observed_suffix`;
+  ``valid[-1] = False``: the agent is absent). The encoder skips an agent's unobserved leading
+  steps (its LSTM state stays at the initial zeros) and the first observed step gets a zero
+  displacement, so an agent observed for its last ``L <= obs_len`` steps gets the futures of the
+  model run on those ``L`` positions alone; with ``T = obs_len + 1`` the encoder runs over steps
+  ``1..T-1`` as above, so a fully observed agent gets 8 true displacements, exactly as with
+  ``valid (N,)``. Pooling uses the agents present at the last step.
+
+``pred_len`` (default: the model's own) may be any positive number of steps: the decoder just runs
+that many (the authors run their 8-step model for 4 steps in the closed loop). ``noise``:
+``"random"`` draws ``num_samples`` noise vectors from the model's distribution (one key split per
+sample); ``"ones"`` uses the all-ones vector, the released S-GAN-1's "mode" (every sample equal).
+
+Encoder and pooling run once per call; only the decoder is vmapped over the noise vectors, so the
+predictor stays cheap inside ``jit``/``vmap``/``lax.scan``. Padded agents (``valid = False``) are
+excluded from pooling and never change real agents' futures; their own futures are meaningless.
 """
 
 from __future__ import annotations
@@ -21,61 +37,107 @@ import jax
 import jax.numpy as jnp
 
 from crowdjax.predict.base import Predictor, register
-from crowdjax.predict.sgan.checkpoint import load_checkpoint
+from crowdjax.predict.sgan.checkpoint import Checkpoint, load_checkpoint
 from crowdjax.predict.sgan.model import (
     SGANConfig,
-    generate_from_displacements,
+    futures_from_displacements,
     init_generator,
-    relative,
+    masked_relative,
+    observed_suffix,
+    sample_noise,
+    with_pred_len,
 )
 
+NOISE_MODES = ("random", "ones")
 
-def history_displacements(config: SGANConfig, history: jax.Array) -> jax.Array:
-    """``(obs_len, N, 2)`` displacements from an 8- or 9-position history (see module doc)."""
+
+def history_inputs(
+    config: SGANConfig, history: jax.Array, valid: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Encoder inputs of a history (see the module doc): displacements ``(T', N, 2)`` and the
+    observed-step mask ``(T', N)``, ``T' = min(T, obs_len)``; ``mask[-1]`` is the agents
+    present at the last step."""
     steps = history.shape[0]
-    if steps == config.obs_len:
-        return relative(history)
+    if jnp.ndim(valid) == 1:
+        if steps not in (config.obs_len, config.obs_len + 1):
+            raise ValueError(
+                f"S-GAN needs a history of {config.obs_len} or {config.obs_len + 1} positions, "
+                f"got {steps}"
+            )
+    elif jnp.shape(valid) != history.shape[:2]:
+        raise ValueError(
+            f"valid must be (N,) or (T, N) = {history.shape[:2]}, got shape {jnp.shape(valid)}"
+        )
+    elif not 1 <= steps <= config.obs_len + 1:
+        raise ValueError(
+            f"S-GAN with a per-step mask needs 1 to {config.obs_len + 1} positions, got {steps}"
+        )
+    mask = observed_suffix(valid, steps)
+    displacements = masked_relative(history, mask)
     if steps == config.obs_len + 1:
-        return jnp.diff(history, axis=0)
-    raise ValueError(
-        f"S-GAN needs a history of {config.obs_len} or {config.obs_len + 1} positions, got {steps}"
-    )
+        displacements, mask = displacements[1:], mask[1:]
+    return displacements, mask
 
 
 def sgan_predictor(
-    name: str, num_samples: int, checkpoint: str | None = None, pred_len: int = 12
+    name: str,
+    num_samples: int,
+    checkpoint: str | Checkpoint | None = None,
+    pred_len: int | None = None,
+    noise: str = "random",
 ) -> Predictor:
-    """An S-GAN predictor; ``checkpoint`` is a checkpoint directory (None: random weights)."""
-    if checkpoint is not None:
+    """An S-GAN predictor.
+
+    ``checkpoint``: a checkpoint directory, a Social-GAN PyTorch file (``.pt``), a loaded
+    :class:`Checkpoint`, or None (random weights of the default config). ``pred_len``: decoder
+    steps (None: the model's own). ``noise``: ``"random"`` or ``"ones"`` (see module doc).
+    """
+    if noise not in NOISE_MODES:
+        raise ValueError(f"{name}: noise={noise!r}; expected one of {NOISE_MODES}")
+    if isinstance(checkpoint, Checkpoint):
+        config, weights = checkpoint.config, checkpoint.params
+    elif checkpoint is not None:
         loaded = load_checkpoint(checkpoint)
         config, weights = loaded.config, loaded.params
     else:
         config, weights = SGANConfig(), None
-    if pred_len != config.pred_len:
-        raise ValueError(f"{name}: the model predicts {config.pred_len} steps, asked {pred_len}")
+    try:
+        horizon = with_pred_len(config, pred_len).pred_len
+    except ValueError as error:
+        raise ValueError(f"{name}: {error}") from None
 
     def init(key: jax.Array):
         if weights is not None:
             return weights
         return init_generator(key, config)
 
+    def draw_noise(key, num_agents):
+        if noise == "ones":
+            return jnp.ones((num_samples, num_agents, config.noise_dim))
+        keys = jax.random.split(key, num_samples)
+        return jax.vmap(lambda k: sample_noise(k, config, num_agents))(keys)
+
     def predict(params, key, history, valid):
-        displacements = history_displacements(config, history)
-        displacements = jnp.where(valid[None, :, None], displacements, 0.0)
-        return generate_from_displacements(
-            params, key, config, displacements, history[-1], valid, num_samples
+        displacements, mask = history_inputs(config, history, valid)
+        z = draw_noise(key, history.shape[1])
+        return futures_from_displacements(
+            params, config, displacements, history[-1], mask[-1], z, mask, horizon
         )
 
-    return Predictor(name, num_samples, pred_len, init, predict)
+    return Predictor(name, num_samples, horizon, init, predict)
 
 
 @register("sgan-1")
-def sgan_1(checkpoint: str | None = None, pred_len: int = 12) -> Predictor:
-    """S-GAN with one sample."""
-    return sgan_predictor("sgan-1", 1, checkpoint, pred_len)
+def sgan_1(
+    checkpoint: str | Checkpoint | None = None, pred_len: int | None = None, noise: str = "random"
+) -> Predictor:
+    """S-GAN with one sample (``noise="ones"``: the released S-GAN-1, the mode)."""
+    return sgan_predictor("sgan-1", 1, checkpoint, pred_len, noise)
 
 
 @register("sgan-20")
-def sgan_20(checkpoint: str | None = None, pred_len: int = 12) -> Predictor:
+def sgan_20(
+    checkpoint: str | Checkpoint | None = None, pred_len: int | None = None, noise: str = "random"
+) -> Predictor:
     """S-GAN with 20 samples of the same model."""
-    return sgan_predictor("sgan-20", 20, checkpoint, pred_len)
+    return sgan_predictor("sgan-20", 20, checkpoint, pred_len, noise)
