@@ -8,6 +8,9 @@ A checkpoint is a directory::
     train_state.msgpack the last training state (G and D params, optimiser states) for resume
     train_state.json    counters and the training config of that state
 
+:func:`load_checkpoint` also takes a Social-GAN PyTorch file (the original code's ``.pt``) and
+converts it in memory; ``crowdjax import-sgan`` writes such a file as a directory.
+
 Every file is written atomically (a temporary file in the same directory, then ``os.replace``).
 Loading checks the format, the config fields and every weight's path and shape against a model
 built from the config, and raises ``CheckpointError`` naming the file on any mismatch.
@@ -160,8 +163,14 @@ def load_config(directory) -> SGANConfig:
 
 
 def load_checkpoint(directory) -> Checkpoint:
-    """Load ``(config, generator params, provenance)`` from a checkpoint directory."""
+    """Load ``(config, generator params, provenance)`` from a checkpoint directory, or from a
+    Social-GAN PyTorch file (``.pt``, converted in memory; needs PyTorch, see
+    :mod:`crowdjax.predict.sgan.torch_import`)."""
     directory = Path(directory)
+    if directory.is_file():
+        from crowdjax.predict.sgan.torch_import import convert_checkpoint
+
+        return convert_checkpoint(directory)
     config = load_config(directory)
     template = jax.eval_shape(lambda: init_generator(jax.random.PRNGKey(0), config))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
