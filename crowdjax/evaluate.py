@@ -20,7 +20,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.metrics import TrialMetrics, trial_metrics
+from crowdjax.metrics import TrialMetrics, snapshot, trial_metrics
+from crowdjax.mpc.controller import ControllerInput
 from crowdjax.predict import Predictor
 from crowdjax.rollout import TrialConfig, run_trial
 from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, make_scene
@@ -78,9 +79,39 @@ def one_trial(
 ) -> TrialMetrics:
     """Scene, closed loop and metrics of one trial."""
     scene, record = trial_record(predictor, config, params, key, condition, weights, study)
-    return trial_metrics(
-        record, scene, study.sim.robot_radius, study.sim.orca.radius, config.world.dt
+    metrics = trial_metrics(
+        record,
+        scene,
+        study.sim.robot_radius,
+        study.sim.human_radius,
+        config.world.dt,
+        config.history_stride,
+        config.mpc_horizon,
+        config.score_window,
     )
+    return metrics._replace(snapshot=_snapshot(record, scene, study, config))
+
+
+def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
+    """The recorded prediction ``config.snapshot_record`` and the candidates planned then."""
+    index = min(config.snapshot_record, config.num_records - 1)
+    step = record.ticks.step[index]
+    previous = record.control.velocity[jnp.maximum(step - 1, 0)]
+    positions = record.ticks.positions[index]
+    inputs = ControllerInput(
+        robot_position=positions[0],
+        robot_velocity=jnp.where(step > 0, previous, 0.0),
+        goal=scene.robot_goal,
+        human_position=positions[1:],
+        human_velocity=jnp.zeros_like(positions[1:]),
+        human_valid=scene.human_valid,
+        human_samples=jnp.zeros((1, 1, *positions[1:].shape)),
+        ego_samples=jnp.zeros((1, 1, 2)),
+        robot_radius=jnp.asarray(study.sim.robot_radius, jnp.float32),
+        human_radius=jnp.asarray(study.sim.human_radius, jnp.float32),
+    )
+    rollouts = config.controller.rollouts(inputs)
+    return snapshot(record, scene, rollouts, index, config.history_length)
 
 
 @functools.lru_cache(maxsize=32)
@@ -106,9 +137,9 @@ def make_batch(predictor: Predictor, config: TrialConfig, seed: int) -> Callable
 
 def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
     """A generous estimate of one trial's live arrays: the stored samples of every tick
-    (float32 ``(ticks, K, J, 1 + N, 2)``), their errors and the temporaries of the metrics."""
+    (float32 ``(records, K, J, 1 + N, 2)``), their errors and the temporaries of the metrics."""
     agents = config.world.max_humans + 1
-    samples = config.num_ticks * predictor.num_samples * predictor.pred_len * agents * 2
+    samples = config.num_records * predictor.num_samples * predictor.pred_len * agents * 2
     return 4 * 4 * samples
 
 

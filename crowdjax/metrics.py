@@ -16,7 +16,7 @@ and masks, and the tables take the means.
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -79,17 +79,26 @@ class TrialMetrics(NamedTuple):
     metres; ``mean_speed`` m/s, ``mean_acceleration`` m/s², ``mean_jerk`` m/s³ (means of the
     norms of the finite differences of the commanded velocity over the active steps).
 
-    Online prediction error, against what each human did next in the same trial: at tick ``τ``
-    the predictor's samples ``x̂[k, j, i]`` for ``j = 1..12`` (0.4 s grid) are compared with the
-    human's position at tick ``τ + j``, counted only if that tick lies inside the trial (at or
-    before its last active step). ``ade`` = mean over predictions (``τ``, ``i``) of
-    ``min_k`` (mean over available ``j`` of ``e``); ``ade_mean`` the same with the mean over
-    samples; ``fde``/``fde_mean`` over predictions whose whole 12-step future is available, at
-    ``j = 12``. ``steps_min``/``steps_mean`` ``(12,)``: per-step error summed over predictions,
-    with ``steps_count (12,)`` so trials pool exactly. ``ego_*``: the same for the robot's own
-    predicted future. ``distance (ticks, N)``, ``prediction_ade (ticks, N)`` and
-    ``prediction_valid (ticks, N)``: per prediction, the robot-human distance at prediction
-    time and its min-over-samples ADE (the paper's Fig. 4).
+    Online prediction error, against what each human did next in the same trial. A prediction
+    made at control step ``s`` gives samples ``x̂[k, j, i]`` on the history grid (``j = 1..J``,
+    ``stride`` control steps apart); its truth at step ``j`` is the human's position at control
+    step ``s + j · stride``, available when that step is inside the trial. A prediction counts
+    only if its history held at least two observed positions (no invented history, a velocity
+    to go on). Scored at two horizons over the same predictions for ADE and FDE:
+
+    * the predictor's full horizon ``J``: ``ade``/``fde`` (min over samples), ``ade_mean``/
+      ``fde_mean`` (mean over samples);
+    * the MPC's horizon ``J_mpc = ceil(longest rollout time / grid)``: ``ade_mpc``/``fde_mpc``.
+
+    Per-trial values average the predictions made at times ``t`` with ``t + horizon <=
+    score_window`` (``TrialConfig.score_window``, no later than the fastest possible trial ends),
+    so they average the same prediction times in every trial that lasts that long, whatever its
+    length. ``steps_min``/``steps_mean`` ``(J,)``: per-step error summed over every available
+    prediction of the trial (window or not), with ``steps_count (J,)`` so trials pool exactly.
+    ``ego_*``: the same for the robot's own predicted future. ``distance (P, N)``,
+    ``prediction_ade (P, N)`` and ``prediction_valid (P, N)``: per recorded prediction, the
+    robot-human distance at prediction time and its min-over-samples ADE at the MPC horizon (the
+    paper's Fig. 4), every available prediction.
     """
 
     success: jax.Array
@@ -105,6 +114,8 @@ class TrialMetrics(NamedTuple):
     fde: jax.Array
     ade_mean: jax.Array
     fde_mean: jax.Array
+    ade_mpc: jax.Array
+    fde_mpc: jax.Array
     ego_ade: jax.Array
     ego_fde: jax.Array
     steps_min: jax.Array
@@ -116,61 +127,120 @@ class TrialMetrics(NamedTuple):
     prediction_ade: jax.Array
     prediction_valid: jax.Array
     finite: jax.Array
+    snapshot: Any = None  # a :class:`Snapshot` (set by the batch, for the scene figure)
+
+
+class Snapshot(NamedTuple):
+    """One recorded prediction of a trial, for the paper's Fig. 6 (agent 0 the robot)."""
+
+    history: jax.Array  # (L, 1 + N, 2) metres: recorded positions up to the prediction
+    history_valid: jax.Array  # (L,) bool: entries that exist (the history grows from t = 0)
+    samples: jax.Array  # (K, J, 1 + N, 2) metres: the predictor's samples
+    rollouts: jax.Array  # (C, H, 2) metres: the controller's candidates at that step
+    choice: jax.Array  # () int32: the chosen candidate
+    step: jax.Array  # () int32: control step of the prediction
+    agent_valid: jax.Array  # (1 + N,) bool: the robot and the scene's real humans
+
+
+def snapshot(record, scene, rollouts: jax.Array, index: int, length: int) -> Snapshot:
+    """The :class:`Snapshot` of recorded prediction ``index`` with ``length`` history entries."""
+    ticks = record.ticks
+    begin = index - length + 1
+    entries = jnp.arange(begin, index + 1)
+    step = ticks.step[index]
+    return Snapshot(
+        history=ticks.positions[jnp.maximum(entries, 0)],
+        history_valid=entries >= 0,
+        samples=ticks.samples[index],
+        rollouts=rollouts,
+        choice=record.control.choice[step],
+        step=step,
+        agent_valid=jnp.concatenate([jnp.ones((1,), bool), scene.human_valid]),
+    )
 
 
 def _safe_divide(total, count):
     return jnp.where(count > 0, total / jnp.maximum(count, 1), jnp.nan)
 
 
-def online_prediction_errors(tick_positions, samples, tick_steps, end_step, agent_valid):
-    """Errors of every prediction of a trial against the trial's own future.
+MIN_OBSERVED = 2  # observed history positions a scored prediction needs (one displacement)
+
+
+def online_prediction_errors(truth_positions, ticks, stride: int, end_step, agent_valid):
+    """Errors of every recorded prediction of a trial against the trial's own future.
 
     Args:
-      tick_positions: ``(S, A, 2)`` positions of every agent at each tick.
-      samples: ``(S, K, J, A, 2)`` predicted positions on the tick grid.
-      tick_steps: ``(S,)`` control step of each tick.
+      truth_positions: ``(T + 1, A, 2)`` positions of every agent after ``0..T`` control steps.
+      ticks: the :class:`~crowdjax.rollout.TickRecord` (``P`` recorded predictions).
+      stride: control steps per step of the prediction grid.
       end_step: number of active control steps of the trial.
       agent_valid: ``(A,)`` agents to score.
 
-    Returns ``errors (S, K, J, A)`` and ``available (S, J, A)``.
+    Returns ``errors (P, K, J, A)`` and ``available (P, J, A)``.
     """
-    num_ticks, _, horizon = samples.shape[:3]
-    target = jnp.arange(num_ticks)[:, None] + jnp.arange(1, horizon + 1)[None, :]  # (S, J)
-    inside = target < num_ticks
-    truth = tick_positions[jnp.minimum(target, num_ticks - 1)]  # (S, J, A, 2)
-    target_step = jnp.where(inside, tick_steps[jnp.minimum(target, num_ticks - 1)], 10**9)
-    available = inside & (target_step <= end_step) & (tick_steps[:, None] < end_step)
+    horizon = ticks.samples.shape[2]
+    target = ticks.step[:, None] + stride * jnp.arange(1, horizon + 1)[None, :]  # (P, J)
+    truth = truth_positions[jnp.minimum(target, truth_positions.shape[0] - 1)]  # (P, J, A, 2)
+    made = (ticks.step < end_step) & (ticks.observed >= MIN_OBSERVED)
+    available = (target <= end_step) & made[:, None]
     available = available[:, :, None] & agent_valid[None, None, :]
-    errors = safe_norm(samples - truth[:, None])
+    errors = safe_norm(ticks.samples - truth[:, None])
     return jnp.where(available[:, None], errors, 0.0), available
 
 
-def _error_summary(errors, available):
-    """ADE/FDE (min and mean over samples) and per-step sums of ``errors (S, K, J, A)``."""
-    count = available.sum(axis=1)  # (S, A) available steps per prediction
-    per_sample_ade = errors.sum(axis=2) / jnp.maximum(count, 1)[:, None]  # (S, K, A)
-    scored = count > 0
-    full = available[:, -1]  # (S, A) whole horizon available
-    ade_min = per_sample_ade.min(axis=1)
-    fde_min = errors[:, :, -1].min(axis=1)
-    steps_min = errors.min(axis=1)  # (S, J, A)
+def _horizon_errors(errors, available, horizon: int, in_window):
+    """Per-prediction ADE/FDE over the first ``horizon`` steps, where all of them exist.
+
+    Returns ``(scored (P, A), ade (P, K, A), fde (P, K, A))``; ``in_window (P,)`` restricts
+    ``scored``."""
+    scored = available[:, horizon - 1] & in_window[:, None]
+    ade = errors[:, :, :horizon].mean(axis=2)
+    fde = errors[:, :, horizon - 1]
+    return scored, ade, fde
+
+
+def _mean_over(values, mask):
+    return _safe_divide(jnp.sum(jnp.where(mask, values, 0.0)), mask.sum())
+
+
+def _error_summary(errors, available, steps, grid_steps: int, mpc_horizon: int, window_steps):
+    """Per-trial errors (module docstring of :class:`TrialMetrics`) of ``errors (P, K, J, A)``."""
+    horizon = errors.shape[2]
+    full_window = steps + grid_steps * horizon <= window_steps
+    mpc_window = steps + grid_steps * mpc_horizon <= window_steps
+    scored, ade, fde = _horizon_errors(errors, available, horizon, full_window)
+    scored_mpc, ade_mpc, fde_mpc = _horizon_errors(errors, available, mpc_horizon, mpc_window)
+    all_mpc, ade_all_mpc, _ = _horizon_errors(errors, available, mpc_horizon, steps >= 0)
+    steps_min = errors.min(axis=1)  # (P, J, A)
     return dict(
-        ade=_safe_divide(jnp.sum(jnp.where(scored, ade_min, 0.0)), scored.sum()),
-        ade_mean=_safe_divide(
-            jnp.sum(jnp.where(scored, per_sample_ade.mean(1), 0.0)), scored.sum()
-        ),
-        fde=_safe_divide(jnp.sum(jnp.where(full, fde_min, 0.0)), full.sum()),
-        fde_mean=_safe_divide(jnp.sum(jnp.where(full, errors[:, :, -1].mean(1), 0.0)), full.sum()),
+        ade=_mean_over(ade.min(axis=1), scored),
+        fde=_mean_over(fde.min(axis=1), scored),
+        ade_mean=_mean_over(ade.mean(axis=1), scored),
+        fde_mean=_mean_over(fde.mean(axis=1), scored),
+        ade_mpc=_mean_over(ade_mpc.min(axis=1), scored_mpc),
+        fde_mpc=_mean_over(fde_mpc.min(axis=1), scored_mpc),
         steps_min=jnp.sum(jnp.where(available, steps_min, 0.0), axis=(0, 2)),
         steps_mean=jnp.sum(jnp.where(available, errors.mean(axis=1), 0.0), axis=(0, 2)),
         steps_count=available.sum(axis=(0, 2)),
-        prediction_ade=jnp.where(scored, ade_min, jnp.nan),
-        prediction_valid=scored,
+        prediction_ade=jnp.where(all_mpc, ade_all_mpc.min(axis=1), jnp.nan),
+        prediction_valid=all_mpc,
     )
 
 
-def trial_metrics(record, scene, robot_radius: float, human_radius: float, dt: float):
-    """:class:`TrialMetrics` of one :class:`crowdjax.rollout.TrialRecord` and its scene."""
+def trial_metrics(
+    record,
+    scene,
+    robot_radius,
+    human_radius,
+    dt: float,
+    stride: int,
+    mpc_horizon: int,
+    score_window: float,
+):
+    """:class:`TrialMetrics` of one :class:`crowdjax.rollout.TrialRecord` and its scene.
+
+    ``stride`` control steps per prediction-grid step; ``mpc_horizon`` grid steps of the MPC's
+    horizon; ``score_window`` seconds (see :class:`TrialMetrics`)."""
     world = record.control.world
     active = world.active  # (T,)
     end_step = active.sum()
@@ -185,11 +255,19 @@ def trial_metrics(record, scene, robot_radius: float, human_radius: float, dt: f
     humans = jnp.concatenate([jnp.zeros((1,), bool), scene.human_valid])
     ego = jnp.zeros_like(humans).at[0].set(True)
     ticks = record.ticks
-    errors, available = online_prediction_errors(
-        ticks.positions, ticks.samples, ticks.step, end_step, humans | ego
+    truth = jnp.concatenate(
+        [
+            jnp.concatenate([scene.robot_position[None], scene.human_position])[None],
+            jnp.concatenate([world.robot_position[:, None], world.human_positions], axis=1),
+        ]
     )
-    human_summary = _error_summary(errors, available & humans)
-    ego_summary = _error_summary(errors, available & ego)
+    errors, available = online_prediction_errors(truth, ticks, stride, end_step, humans | ego)
+    window_steps = round(score_window / dt)
+    summary = dict(
+        steps=ticks.step, grid_steps=stride, mpc_horizon=mpc_horizon, window_steps=window_steps
+    )
+    human_summary = _error_summary(errors, available & humans, **summary)
+    ego_summary = _error_summary(errors, available & ego, **summary)
     distance = safe_norm(ticks.positions[:, 1:] - ticks.positions[:, :1])  # (S, N)
     return TrialMetrics(
         success=record.success,
@@ -207,6 +285,8 @@ def trial_metrics(record, scene, robot_radius: float, human_radius: float, dt: f
         fde=human_summary["fde"],
         ade_mean=human_summary["ade_mean"],
         fde_mean=human_summary["fde_mean"],
+        ade_mpc=human_summary["ade_mpc"],
+        fde_mpc=human_summary["fde_mpc"],
         ego_ade=ego_summary["ade"],
         ego_fde=ego_summary["fde"],
         steps_min=human_summary["steps_min"],

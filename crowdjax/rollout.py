@@ -1,35 +1,40 @@
 """One closed-loop trial: observe -> predict -> plan -> step humans -> step robot.
 
-The robot's controller is the sampling MPC (:mod:`crowdjax.mpc`) over a motion predictor
-(:mod:`crowdjax.predict`). Time runs on two grids:
+The robot's controller is a plug-in (:class:`crowdjax.mpc.controller.Controller`) over a motion
+predictor (:mod:`crowdjax.predict`); both are static data of :class:`TrialConfig`, so every
+profile of a study (:mod:`crowdjax.profiles`) runs through this one loop. Time runs on three
+grids:
 
-* the control grid, ``dt = 0.1`` s: the MPC plans and the world steps (:mod:`crowdjax.sim`);
-* the prediction grid, ``steps_per_prediction · dt = 0.4`` s: at every 4th control step (a
-  "tick") the agents' positions are appended to a 9-position history (8 displacements) and the
-  predictor samples futures of every agent, the robot included as agent 0 (its predicted future
-  is the ego-prediction). The following 4 control steps plan on those samples, linearly
-  interpolated to the times ``c · dt + h · dt``, ``h = 1..H``, after the tick
-  (:func:`crowdjax.predict.resample.resample_samples`).
+* the control grid, ``dt`` (0.1 s): the controller plans and the world steps (:mod:`crowdjax.sim`);
+* the history grid, ``history_stride · dt`` (0.4 s, ETH/UCY's): the predictor sees the agents'
+  positions every ``history_stride`` control steps, ``history_length`` of them ending now, and
+  predicts on the same grid; the robot is agent 0 (its predicted future is the ego-prediction);
+* the prediction cadence, every ``steps_per_prediction`` control steps (a "tick"): the predictor
+  runs, and the following control steps plan on its samples, linearly interpolated to the
+  controller's rollout times (:func:`crowdjax.predict.resample.resample_samples`).
 
-Before 9 positions exist the history is padded by repeating the first position (zero
-displacements: constant-velocity models predict standing still at t = 0; no mask).
+No history is invented: before ``history_length`` positions exist, the history grows from the
+first observation (t = 0) and the missing steps are masked (``valid (T, N)``), as the authors'
+released code does. A prediction made from fewer than two observed positions has no velocity to
+go on; the metrics leave it out (:mod:`crowdjax.metrics`).
 
 The loop is nested: a ``lax.while_loop`` over ticks (predict once) of a ``lax.scan`` over
 ``steps_per_prediction`` control steps (plan and step), so the predictor runs once per tick
-without ``lax.cond``, and a trial stops at the first tick that begins after it ended (success
-or timeout); the records keep their full time-first length, later steps marked inactive.
+without ``lax.cond``, and a trial stops at the first tick that begins after it ended; the records
+keep their full time-first length, later steps marked inactive. Predictions are recorded every
+``record_every`` ticks (one per history step: the online error is scored on the history grid).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from crowdjax.config import CostParams, MpcConfig, MpcWeights
-from crowdjax.mpc import plan
+from crowdjax.mpc.controller import Controller, ControllerInput, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.sim.world import Scene, SimParams, StepOutput, WorldConfig, initial_state, world_step
@@ -40,14 +45,25 @@ class TrialConfig:
     """Static shape of a closed-loop trial."""
 
     world: WorldConfig = dataclasses.field(default_factory=WorldConfig)
-    mpc: MpcConfig = dataclasses.field(default_factory=MpcConfig)
-    steps_per_prediction: int = 4  # control steps per prediction tick (0.4 s / 0.1 s)
+    controller: Controller = dataclasses.field(default_factory=sampling_mpc)
+    steps_per_prediction: int = 4  # control steps per prediction tick (the cadence)
+    history_stride: int = 4  # control steps per history step (0.4 s / 0.1 s)
     history_length: int = 9  # positions fed to the predictor (8 displacements)
+    # Per-trial online errors average the predictions whose horizon ends by this time (s): at
+    # most the fastest possible trial (straight to the goal at full speed), so that every trial
+    # is scored on the same prediction times (:class:`crowdjax.metrics.TrialMetrics`).
+    score_window: float = 6.8
+    snapshot_record: int = 6  # the recorded prediction kept for the scene figure (2.4 s)
 
     def __post_init__(self):
         if self.world.num_steps % self.steps_per_prediction:
             raise ValueError(
                 f"num_steps={self.world.num_steps} is not a multiple of "
+                f"steps_per_prediction={self.steps_per_prediction}"
+            )
+        if self.history_stride % self.steps_per_prediction:
+            raise ValueError(
+                f"history_stride={self.history_stride} is not a multiple of "
                 f"steps_per_prediction={self.steps_per_prediction}"
             )
 
@@ -56,12 +72,32 @@ class TrialConfig:
         return self.world.num_steps // self.steps_per_prediction
 
     @property
-    def prediction_seconds(self) -> float:
-        return self.steps_per_prediction * self.world.dt
+    def record_every(self) -> int:
+        """Ticks between recorded predictions (one per history step)."""
+        return self.history_stride // self.steps_per_prediction
+
+    @property
+    def num_records(self) -> int:
+        return -(-self.num_ticks // self.record_every)
+
+    @property
+    def grid_seconds(self) -> float:
+        """The history and prediction grid (s)."""
+        return self.history_stride * self.world.dt
+
+    @property
+    def mpc_horizon(self) -> int:
+        """The controller's horizon in prediction-grid steps (rounded up)."""
+        return math.ceil(self.controller.horizon / self.grid_seconds - 1e-9)
+
+    @property
+    def buffer_length(self) -> int:
+        """Control steps of positions kept for the history."""
+        return (self.history_length - 1) * self.history_stride + 1
 
 
 class ControlRecord(NamedTuple):
-    """Per control step, stacked ``(T, ...)``: the world's record and the MPC's choice."""
+    """Per control step, stacked ``(T, ...)``: the world's record and the controller's choice."""
 
     world: StepOutput
     choice: jax.Array  # () int32 chosen candidate
@@ -69,11 +105,12 @@ class ControlRecord(NamedTuple):
 
 
 class TickRecord(NamedTuple):
-    """Per prediction tick, stacked ``(num_ticks, ...)``; agent 0 is the robot."""
+    """Per recorded prediction, stacked ``(num_records, ...)``; agent 0 is the robot."""
 
-    positions: jax.Array  # (1 + N, 2) metres at the tick
-    samples: jax.Array  # (K, pred_len, 1 + N, 2) metres, predicted on the 0.4 s grid
-    step: jax.Array  # () int32 control step of the tick
+    positions: jax.Array  # (1 + N, 2) metres at prediction time
+    samples: jax.Array  # (K, pred_len, 1 + N, 2) metres, predicted on the history grid
+    step: jax.Array  # () int32 control step of the prediction
+    observed: jax.Array  # () int32 observed positions in the history (1..history_length)
 
 
 class TrialRecord(NamedTuple):
@@ -89,12 +126,20 @@ def agent_positions(state) -> jax.Array:
     return jnp.concatenate([state.robot_position[None], state.human_position])
 
 
+class LoopState(NamedTuple):
+    """The carry of the control loop."""
+
+    world: Any  # WorldState
+    buffer: jax.Array  # (buffer_length, 1 + N, 2) positions of the last control steps
+    observed: jax.Array  # (buffer_length,) bool: the buffer step was observed (t >= 0)
+
+
 def run_trial(
     key: jax.Array,
     scene: Scene,
     sim_params: SimParams,
-    weights: MpcWeights,
-    cost_params: CostParams,
+    weights: Any,
+    cost_params: Any,
     predictor_params: Any,
     *,
     predictor: Predictor,
@@ -104,56 +149,72 @@ def run_trial(
 
     ``key`` drives the predictor: tick ``τ`` uses ``fold_in(key, τ)``.
     """
-    mpc_config: MpcConfig = config.mpc
+    controller = config.controller
     dt = config.world.dt
     valid = jnp.concatenate([jnp.ones((1,), bool), scene.human_valid])
     world = initial_state(scene)
-    history = jnp.broadcast_to(agent_positions(world), (config.history_length, *valid.shape, 2))
-    horizon_seconds = dt * jnp.arange(1, mpc_config.horizon + 1, dtype=jnp.float32)
+    start = agent_positions(world)
+    loop = LoopState(
+        world,
+        jnp.broadcast_to(start, (config.buffer_length, *start.shape)),
+        jnp.arange(config.buffer_length) == config.buffer_length - 1,
+    )
+    rollout_times = jnp.asarray(controller.rollout_times, jnp.float32)
 
-    def control_step(carry, offset, samples, origin):
-        state = carry
+    def control_step(loop: LoopState, offset, samples, origin):
+        state = loop.world
         futures = resample_samples(
-            origin, samples, config.prediction_seconds, offset * dt + horizon_seconds
+            origin, samples, config.grid_seconds, offset * dt + rollout_times
         )  # (K, H, 1 + N, 2)
-        decision = plan(
-            state.robot_position,
-            scene.robot_goal,
-            futures[:, :, 1:],
-            state.human_position,
-            futures[:, :, 0],
-            scene.human_valid,
-            weights,
-            mpc_config,
-            cost_params,
+        inputs = ControllerInput(
+            robot_position=state.robot_position,
+            robot_velocity=state.robot_velocity,
+            goal=scene.robot_goal,
+            human_position=state.human_position,
+            human_velocity=state.human_velocity,
+            human_valid=scene.human_valid,
+            human_samples=futures[:, :, 1:],
+            ego_samples=futures[:, :, 0],
+            robot_radius=jnp.asarray(sim_params.robot_radius, jnp.float32),
+            human_radius=jnp.asarray(sim_params.human_radius, jnp.float32),
         )
+        decision = controller.plan(weights, cost_params, inputs)
         command = jnp.where(state.done, 0.0, decision.velocity)
         state, output = world_step(scene, state, command, sim_params, config.world)
-        return state, ControlRecord(output, decision.choice.astype(jnp.int32), command)
-
-    def tick(tick_index, state, history):
         now = agent_positions(state)
-        history = jnp.concatenate([history[1:], now[None]])
-        samples = predictor.predict(
-            predictor_params, jax.random.fold_in(key, tick_index), history, valid
-        )
-        state, control = jax.lax.scan(
-            lambda s, c: control_step(s, c, samples, now),
+        loop = LoopState(
             state,
+            jnp.concatenate([loop.buffer[1:], now[None]]),
+            jnp.concatenate([loop.observed[1:], jnp.ones((1,), bool)]),
+        )
+        return loop, ControlRecord(output, decision.choice.astype(jnp.int32), command)
+
+    def tick(tick_index, loop: LoopState):
+        now = agent_positions(loop.world)
+        history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
+        observed = loop.observed[:: config.history_stride]
+        history_valid = observed[:, None] & valid[None, :]
+        samples = predictor.predict(
+            predictor_params, jax.random.fold_in(key, tick_index), history, history_valid
+        )
+        loop, control = jax.lax.scan(
+            lambda s, c: control_step(s, c, samples, now),
+            loop,
             jnp.arange(config.steps_per_prediction),
         )
-        return (
-            state,
-            history,
-            TickRecord(now, samples, tick_index * config.steps_per_prediction),
-            control,
+        record = TickRecord(
+            now,
+            samples,
+            tick_index * config.steps_per_prediction,
+            observed.sum().astype(jnp.int32),
         )
+        return loop, record, control
 
     # Buffers for the whole trial, filled tick by tick; steps after the end stay "inactive".
-    tick_shape, control_shape = jax.eval_shape(lambda: tick(jnp.asarray(0), world, history)[2:])
-    ticks = jax.tree.map(lambda x: jnp.zeros((config.num_ticks, *x.shape), x.dtype), tick_shape)
+    tick_shape, control_shape = jax.eval_shape(lambda: tick(jnp.asarray(0), loop)[1:])
+    ticks = jax.tree.map(lambda x: jnp.zeros((config.num_records, *x.shape), x.dtype), tick_shape)
     ticks = ticks._replace(
-        step=jnp.arange(config.num_ticks, dtype=jnp.int32) * config.steps_per_prediction
+        step=jnp.arange(config.num_records, dtype=jnp.int32) * config.history_stride
     )
     control = jax.tree.map(
         lambda x: jnp.zeros((config.world.num_steps, *x.shape[1:]), x.dtype), control_shape
@@ -166,35 +227,32 @@ def run_trial(
     )
 
     def still_running(carry):
-        tick_index, state = carry[0], carry[1]
-        return (tick_index < config.num_ticks) & ~state.done
+        tick_index, loop = carry[0], carry[1]
+        return (tick_index < config.num_ticks) & ~loop.world.done
 
     def body(carry):
-        tick_index, state, history, ticks, control = carry
-        state, history, tick_record, control_record = tick(tick_index, state, history)
-        ticks = jax.tree.map(lambda buffer, x: buffer.at[tick_index].set(x), ticks, tick_record)
+        tick_index, loop, ticks, control = carry
+        loop, tick_record, control_record = tick(tick_index, loop)
+        slot = tick_index // config.record_every
+        keep = (tick_index % config.record_every) == 0
+        ticks = jax.tree.map(
+            lambda buffer, x: buffer.at[slot].set(jnp.where(keep, x, buffer[slot])),
+            ticks,
+            tick_record,
+        )
         begin = tick_index * config.steps_per_prediction
         control = jax.tree.map(
             lambda buffer, x: jax.lax.dynamic_update_slice_in_dim(buffer, x, begin, axis=0),
             control,
             control_record,
         )
-        return tick_index + 1, state, history, ticks, control
+        return tick_index + 1, loop, ticks, control
 
     with jax.named_scope("run_trial"):
         # Stops at the first tick that starts with the trial over (all trials of a vmapped
         # batch over): the rest of the time limit costs nothing.
-        last_tick, final, _, ticks, control = jax.lax.while_loop(
-            still_running, body, (jnp.asarray(0), world, history, ticks, control)
+        _, final, ticks, control = jax.lax.while_loop(
+            still_running, body, (jnp.asarray(0), loop, ticks, control)
         )
-    # The positions at the end, for the truth of the last predictions.
-    ticks = ticks._replace(
-        positions=ticks.positions.at[jnp.minimum(last_tick, config.num_ticks - 1)].set(
-            jnp.where(
-                last_tick < config.num_ticks,
-                agent_positions(final),
-                ticks.positions[config.num_ticks - 1],
-            )
-        )
-    )
-    return TrialRecord(control, ticks, final.success, final.collided, final.timeout)
+    world = final.world
+    return TrialRecord(control, ticks, world.success, world.collided, world.timeout)

@@ -8,35 +8,25 @@ inside ``vmap``); every predictor sees the same trial keys, so the comparison is
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pandas as pd
 
 from crowdjax import plots, tables
-from crowdjax.config import MpcWeights
-from crowdjax.evaluate import (
-    StudyParams,
-    condition_ids,
-    evaluate,
-    stack_weights,
-    trial_key,
-    trial_record,
-)
-from crowdjax.mpc import candidate_rollouts
+from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights
 from crowdjax.predict import Predictor, get_predictor
+from crowdjax.predict.sgan.checkpoint import atomic_write
+from crowdjax.profiles import Profile, differences_markdown, get_profile, released_checkpoint
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import CONDITIONS
-from crowdjax.sim.world import WorldConfig
 
-WEIGHTS_FILE = Path(__file__).with_name("weights.json")
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
-WEIGHT_FIELDS = ("goal", "danger", "personal_space", "consistency")
 
 
 def default_checkpoint() -> str:
@@ -48,21 +38,35 @@ def default_checkpoint() -> str:
     return "checkpoints/sgan_eth"
 
 
-def build_predictor(name: str, checkpoint: str | None) -> Predictor:
-    """A predictor by name; ``sgan-*`` loads ``checkpoint`` (a checkpoint directory; default
-    :func:`default_checkpoint`)."""
+def profile_checkpoint(profile: Profile, checkpoint: str | None) -> str:
+    """The S-GAN checkpoint of a study: ``checkpoint`` if given, else the profile's default
+    (ours, or the authors' file for ``released``)."""
+    if checkpoint is not None:
+        found = checkpoint
+    elif profile.checkpoint == "released":
+        found = released_checkpoint()
+    else:
+        found = default_checkpoint()
+    if not Path(found).exists():
+        raise FileNotFoundError(f"S-GAN checkpoint not found: {found} (pass --checkpoint PATH)")
+    return found
+
+
+def build_predictor(name: str, profile: Profile, checkpoint: str | None) -> Predictor:
+    """A predictor by name, configured as ``profile`` wires it; ``sgan-*`` loads a checkpoint
+    (:func:`profile_checkpoint`)."""
+    options = dict(profile.wiring(name).options)
     if name.startswith("sgan"):
-        checkpoint = checkpoint or default_checkpoint()
-        if not Path(checkpoint).is_dir():
-            raise FileNotFoundError(
-                f"S-GAN checkpoint not found: {checkpoint} (pass --checkpoint DIR)"
-            )
-        return get_predictor(name, checkpoint=checkpoint)
-    return get_predictor(name)
+        options["checkpoint"] = profile_checkpoint(profile, checkpoint)
+    return get_predictor(name, **options)
 
 
 def prepare(
-    predictors: Sequence[str], conditions: Sequence[str], num_trials: int, checkpoint: str | None
+    profile: Profile,
+    predictors: Sequence[str],
+    conditions: Sequence[str],
+    num_trials: int,
+    checkpoint: str | None,
 ) -> list[tuple[str, Predictor]]:
     """Check the whole request and build every predictor before any trial runs, so that a bad
     name, a missing checkpoint or an empty batch fails at once, not after hours of work."""
@@ -71,65 +75,63 @@ def prepare(
     if not predictors:
         raise ValueError("no predictor given")
     condition_ids(conditions)
-    return [(name, build_predictor(name, checkpoint)) for name in predictors]
+    return [(name, build_predictor(name, profile, checkpoint)) for name in predictors]
 
 
-def load_chosen_weights(path: Path = WEIGHTS_FILE) -> dict[str, MpcWeights]:
-    """The weight setting chosen per predictor by the committed sweep (``weights.json``)."""
-    if not Path(path).exists():
-        return {}
-    chosen = json.loads(Path(path).read_text())["chosen"]
-    return {name: MpcWeights(**values) for name, values in chosen.items()}
+def load_weights_file(path: Path, profile: Profile) -> dict:
+    """Weight settings per predictor from a JSON file ``{"chosen": {name: {field: value}}}``
+    (what ``crowdjax sweep`` writes), as the profile's weight pytrees."""
+    try:
+        chosen = json.loads(Path(path).read_text())["chosen"]
+    except (OSError, ValueError, KeyError) as error:
+        raise ValueError(f"cannot read weights file {path}: {error}") from None
+    settings = {}
+    for name, values in chosen.items():
+        kind = type(profile.wiring(name).weights)
+        try:
+            settings[name] = kind(**{k: float(v) for k, v in values.items()})
+        except TypeError as error:
+            raise ValueError(f"weights file {path}, predictor {name}: {error}") from None
+    return settings
 
 
-def weights_label(weights: MpcWeights) -> str:
-    return " ".join(f"{field[0]}={float(getattr(weights, field)):g}" for field in WEIGHT_FIELDS)
+def weight_fields(weights) -> tuple[str, ...]:
+    return tuple(field.name for field in dataclasses.fields(weights))
+
+
+def weights_label(weights) -> str:
+    return " ".join(
+        f"{field}={float(getattr(weights, field)):g}" for field in weight_fields(weights)
+    )
 
 
 def trial_config(smoke: bool, timeout_seconds: float | None = None) -> TrialConfig:
-    """The paper profile; ``smoke`` shortens trials to 8.8 s (just enough to reach the goal)
-    for CI-sized runs."""
-    seconds = 8.8 if smoke else (timeout_seconds or 30.0)
-    return TrialConfig(world=WorldConfig(num_steps=round(seconds / 0.1 / 4) * 4))
+    """The ``crowdjax`` profile's trial; ``smoke`` shortens trials to 8.8 s (just enough to
+    reach the goal) for CI-sized runs."""
+    profile = get_profile("crowdjax")
+    config = profile.trial_config("cv", smoke)
+    if timeout_seconds is not None:
+        steps = round(timeout_seconds / config.world.dt / 4) * 4
+        config = dataclasses.replace(
+            config, world=dataclasses.replace(config.world, num_steps=steps)
+        )
+    return config
 
 
-def _snapshot(
-    predictor: Predictor,
-    params,
-    config: TrialConfig,
-    study: StudyParams,
-    weights: MpcWeights,
-    seed: int,
-    condition: str,
-    tick: int,
-) -> dict:
-    """The state of trial 0 of ``condition`` at prediction tick ``tick`` (for Fig. 6)."""
-    scene, record = jax.jit(trial_record, static_argnums=(0, 1))(
-        predictor,
-        config,
-        params,
-        trial_key(seed, 0),
-        jnp.asarray(CONDITIONS.index(condition)),
-        weights,
-        study,
-    )
-    record, scene = jax.device_get((record, scene))
-    tick = min(tick, config.num_ticks - 1)
-    first = max(0, tick - config.history_length + 1)
-    history = record.ticks.positions[first : tick + 1]
-    history = np.concatenate(
-        [np.repeat(history[:1], config.history_length - len(history), 0), history]
-    )
-    step = tick * config.steps_per_prediction
-    robot = history[-1, 0]
-    rollouts = np.asarray(candidate_rollouts(robot, scene.robot_goal, config.mpc).rollouts)
+def study_params(profile: Profile) -> StudyParams:
+    return StudyParams(scenario=profile.scenario, sim=profile.sim, cost=profile.cost)
+
+
+def _snapshot(host: dict, config: TrialConfig) -> dict:
+    """The scene figure's state of trial 0 of the first condition (from the batch's records)."""
+    first = {key: value[0, 0, 0] for key, value in host.items() if key.startswith("snapshot_")}
     return dict(
-        history=history,
-        samples=record.ticks.samples[tick],
-        rollouts=rollouts,
-        choice=int(record.control.choice[step]),
-        valid=np.concatenate([[True], scene.human_valid]),
-        time=step * config.world.dt,
+        history=first["snapshot_history"][first["snapshot_history_valid"]],
+        samples=first["snapshot_samples"],
+        rollouts=first["snapshot_rollouts"],
+        choice=int(first["snapshot_choice"]),
+        valid=first["snapshot_agent_valid"],
+        time=int(first["snapshot_step"]) * config.world.dt,
     )
 
 
@@ -139,8 +141,9 @@ def _evaluate_with_progress(
     params,
     num_trials: int,
     conditions: Sequence[str],
-    weights: MpcWeights,
+    weights,
     config: TrialConfig,
+    study: StudyParams,
     seed: int,
     progress: Callable[[str, int, int], None] | None,
 ) -> dict:
@@ -160,7 +163,7 @@ def _evaluate_with_progress(
         conditions,
         weights,
         config,
-        StudyParams(),
+        study,
         seed,
         progress=on_chunk,
     )
@@ -175,25 +178,33 @@ def run_study(
     seed: int = 0,
     checkpoint: str | None = None,
     smoke: bool = False,
-    weights_override: dict[str, MpcWeights] | None = None,
+    weights_override: dict | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    profile: Profile | str = "crowdjax",
+    weights_file: Path | None = None,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
-    Files in ``out``: ``trials.csv``, ``summary.csv``, ``tests.csv``, ``correlations.csv``,
-    ``table_prediction.md``, ``table_navigation.md``, ``online_multistep.csv`` and the figures
-    ``online_multistep.png``, ``safety_vs_time.png``, ``error_vs_distance.png``,
-    ``error_vs_navigation.png``, ``scene_snapshot.png``, and ``report.md``.
+    Weights: the profile's committed setting per predictor, replaced by ``weights_file``'s,
+    replaced by ``weights_override``'s. Files in ``out``: ``trials.csv``, ``summary.csv``,
+    ``tests.csv``, ``correlations.csv``, ``table_prediction.md``, ``table_navigation.md``,
+    ``online_multistep.csv`` and the figures ``online_multistep.png``, ``safety_vs_time.png``,
+    ``error_vs_distance.png``, ``error_vs_navigation.png``, ``scene_snapshot.png``, and
+    ``report.md``.
     """
+    profile = get_profile(profile) if isinstance(profile, str) else profile
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = trial_config(smoke)
-    study = StudyParams()
-    chosen = {**load_chosen_weights(), **(weights_override or {})}
+    study = study_params(profile)
+    from_file = load_weights_file(weights_file, profile) if weights_file else {}
+    chosen = {**from_file, **(weights_override or {})}
     trial_frames, multistep_frames, distance_frames, snapshots, used = [], [], [], {}, {}
-    for name, predictor in prepare(predictors, conditions, num_trials, checkpoint):
+    timeout = profile.world.timeout
+    for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):
+        config = profile.trial_config(name, smoke)
+        timeout = config.world.timeout
         params = predictor.init(jax.random.key(seed))
-        weights = chosen.get(name, MpcWeights())
+        weights = chosen.get(name, profile.wiring(name).weights)
         used[name] = weights
         host = _evaluate_with_progress(
             name,
@@ -203,30 +214,28 @@ def run_study(
             conditions,
             stack_weights([weights]),
             config,
+            study,
             seed,
             progress,
         )
         trial_frames.append(tables.trials_frame(host, name, conditions, [weights_label(weights)]))
         multistep_frames.append(tables.online_multistep_frame(host, name, conditions))
         distance_frames.append(tables.distance_error_frame(host, name, conditions))
-        snapshots[name] = _snapshot(
-            predictor,
-            params,
-            config,
-            study,
-            weights,
-            seed,
-            conditions[0],
-            tick=6 if not smoke else 4,
-        )
+        snapshots[name] = _snapshot(host, config)
         if not host["finite"].all():
             raise FloatingPointError(
                 f"{name}: non-finite state in {int((~host['finite']).sum())} trials"
             )
     trials = pd.concat(trial_frames, ignore_index=True)
     summary = tables.summary_frame(trials, seed=seed)
-    test_metrics = ["safety", "time_to_goal", "path_length", "ade", "fde"]
-    tests = tables.pairwise_tests_frame(trials, test_metrics, config.world.timeout)
+    test_metrics = ["safety", "time_to_goal", "path_length", "ade", "fde", "ade_mpc"]
+    tests = tables.pairwise_tests_frame(
+        trials,
+        test_metrics,
+        timeout,
+        tables.BINARY_TEST_METRICS,
+        tables.DISTRIBUTION_TEST_METRICS,
+    )
     correlations = tables.correlation_frame(trials)
     multistep = pd.concat(multistep_frames, ignore_index=True)
     distance = pd.concat(distance_frames, ignore_index=True)
@@ -243,7 +252,7 @@ def run_study(
     )
     (out / "table_navigation.md").write_text("# Navigation\n\n" + navigation_md)
     plots.online_multistep(multistep, out / "online_multistep.png")
-    plots.safety_vs_time(trials, out / "safety_vs_time.png", config.world.timeout)
+    plots.safety_vs_time(trials, out / "safety_vs_time.png", timeout)
     plots.error_vs_distance(distance, out / "error_vs_distance.png")
     plots.error_vs_navigation(trials, out / "error_vs_navigation.png")
     plots.scene_snapshot(snapshots, out / "scene_snapshot.png")
@@ -255,9 +264,11 @@ def run_study(
         used,
         num_trials,
         seed,
-        config,
+        profile,
+        timeout,
         prediction_md,
         navigation_md,
+        weights_file,
     )
     return dict(
         trials=trials, summary=summary, tests=tests, correlations=correlations, report=report
@@ -306,6 +317,7 @@ def _hypotheses(
             )
     else:
         lines.append("- H1: needs both `cv` and `sgan-20`.")
+    tests = tests[tests.test == "rank"] if "test" in tests else tests
     navigation = tests[tests.metric.isin(["safety", "time_to_goal"])]
     hits = significant(navigation)
     lines.append(
@@ -334,12 +346,34 @@ def write_report(
     weights: dict,
     num_trials: int,
     seed: int,
-    config: TrialConfig,
+    profile: Profile,
+    timeout: float,
     prediction_md: str,
     navigation_md: str,
+    weights_file: Path | None = None,
 ) -> str:
     """``report.md``: tables, figures and the reading of H1-H3."""
     weight_lines = "\n".join(f"- `{name}`: {weights_label(w)}" for name, w in weights.items())
+    source = f"from `{Path(weights_file).name}`" if weights_file else "the profile's committed"
+    rates = tests[tests.test == "mcnemar"]
+    rate_rows = rates[
+        [
+            "condition",
+            "metric",
+            "first",
+            "second",
+            "mean_first",
+            "mean_second",
+            "mcnemar_b",
+            "mcnemar_c",
+            "rate_difference",
+            "p_holm",
+        ]
+    ]
+    spread = tests[tests.test == "ks"][
+        ["condition", "metric", "first", "second", "ks_statistic", "p_holm"]
+    ]
+    tests = tests[tests.test == "rank"]
     significant = tests[tests["mannwhitney_p_holm"] < 0.05]
     shown = significant[
         [
@@ -356,11 +390,16 @@ def write_report(
     ]
     text = f"""# crowdjax study report
 
-{num_trials} trials per condition and predictor, seed {seed}, time limit
-{config.world.timeout:.0f} s, the same trial keys (scenes and noise) for every predictor.
-MPC weights (a_g, a_d, a_p, a_c) per predictor:
+Profile `{profile.name}`: {profile.summary}. {num_trials} trials per condition and
+predictor, seed {seed}, time limit {timeout:.0f} s, the same trial keys (scenes and noise) for
+every predictor. Weights per predictor ({source} setting):
 
 {weight_lines}
+
+How this profile differs from the others (generated from the profile definitions,
+`crowdjax.profiles`):
+
+{differences_markdown()}
 
 ## Reading of the hypotheses
 
@@ -388,6 +427,21 @@ trials; 95 % bootstrap intervals.
 All tests: `tests.csv`. A trial that did not reach the goal enters the Time-to-goal tests with
 the time limit (the worst value); Safety enters for every trial.
 
+## Success and collision rates (exact McNemar on the paired trials)
+
+`mcnemar_b`: trials where only `first` had the event; `mcnemar_c`: only `second`; Holm over
+this family.
+
+{tables.to_markdown(rate_rows) if len(rate_rows) else "None."}
+
+## Distributions (two-sample Kolmogorov-Smirnov; Holm over this family)
+
+Means can tie where distributions do not: the Safety quantiles and the fraction of trials
+closer than 0.2 m are in `summary.csv` (`safety_q05`, `safety_q50`, `safety_q95`,
+`safety_below`).
+
+{tables.to_markdown(spread) if len(spread) else "None."}
+
 ## Prediction error and navigation (H3)
 
 ![error vs navigation](error_vs_navigation.png)
@@ -411,12 +465,37 @@ DEFAULT_GRID = dict(
     personal_space=(0.0, 0.1, 0.4),
     consistency=(0.0, 1.0, 4.0, 16.0),
 )
+RELEASED_GRID = dict(
+    q_goal=(1.0, 5.0, 25.0),
+    q_obs=(0.2, 1.0, 5.0),
+    q_wind=(0.0, 5.0, 25.0),
+)
 
 
-def weight_grid(grid: dict) -> list[MpcWeights]:
-    """Every combination of the values in ``grid`` (field -> values)."""
-    values = [grid[field] for field in WEIGHT_FIELDS]
-    return [MpcWeights(*combination) for combination in itertools.product(*values)]
+def weight_grid(grid: dict, base) -> list:
+    """Every combination of the values in ``grid`` (field -> values); the fields ``grid`` does
+    not name keep ``base``'s value (a weights pytree of the profile's controller)."""
+    unknown = [field for field in grid if field not in weight_fields(base)]
+    if unknown:
+        raise ValueError(
+            f"unknown weight {unknown[0]!r} for {type(base).__name__}; expected some of "
+            f"{', '.join(weight_fields(base))}"
+        )
+    fields = list(grid)
+    return [
+        base.replace(**dict(zip(fields, map(float, combination))))
+        for combination in itertools.product(*(grid[field] for field in fields))
+    ]
+
+
+def grid_edges(grid: dict, chosen) -> list[str]:
+    """The swept fields (two or more values) whose chosen value is the grid's smallest or
+    largest: where the grid should be extended."""
+    edges = []
+    for field, values in grid.items():
+        if len(values) > 1 and float(getattr(chosen, field)) in (min(values), max(values)):
+            edges.append(f"{field}={float(getattr(chosen, field)):g}")
+    return edges
 
 
 def pareto_mask(safety: np.ndarray, time: np.ndarray) -> np.ndarray:
@@ -451,23 +530,27 @@ def run_sweep(
     conditions: Sequence[str] = CONDITIONS,
     predictors: Sequence[str] = DEFAULT_PREDICTORS,
     num_trials: int = 20,
-    grid: dict = DEFAULT_GRID,
+    grid: dict | None = None,
     seed: int = 1,
     checkpoint: str | None = None,
     smoke: bool = False,
-    save_weights: Path | None = None,
     progress: Callable[[str, int, int], None] | None = None,
+    profile: Profile | str = "crowdjax",
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
     predictor; writes ``sweep.csv``, ``sweep.md``, ``pareto.png`` and ``chosen_weights.json``
-    (and ``save_weights`` if given, the file ``run`` reads its defaults from)."""
+    (``crowdjax run --weights-file`` reads it). The default grid is :data:`DEFAULT_GRID` for
+    the ``crowdjax`` profile and :data:`RELEASED_GRID` for ``released``."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    grid = grid or (DEFAULT_GRID if profile.name == "crowdjax" else RELEASED_GRID)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = trial_config(smoke)
-    settings = weight_grid(grid)
-    labels = [weights_label(w) for w in settings]
-    frames, chosen = [], {}
-    for name, predictor in prepare(predictors, conditions, num_trials, checkpoint):
+    study = study_params(profile)
+    frames, chosen, edges = [], {}, {}
+    for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):
+        config = profile.trial_config(name, smoke)
+        settings = weight_grid(grid, profile.wiring(name).weights)
+        labels = [weights_label(w) for w in settings]
         params = predictor.init(jax.random.key(seed))
         host = _evaluate_with_progress(
             name,
@@ -477,6 +560,7 @@ def run_sweep(
             conditions,
             stack_weights(settings),
             config,
+            study,
             seed,
             progress,
         )
@@ -495,6 +579,7 @@ def run_sweep(
         summary["time_to_goal"] = summary["time_to_goal"].fillna(config.world.timeout)
         best = choose_setting(summary)
         chosen[name] = settings[labels.index(best.name)]
+        edges[name] = grid_edges(grid, chosen[name])
         summary["chosen"] = summary["weights"] == best.name
         summary["pareto"] = False
         for condition in conditions:
@@ -505,26 +590,29 @@ def run_sweep(
         frames.append(summary)
     sweep = pd.concat(frames, ignore_index=True)
     sweep.to_csv(out / "sweep.csv", index=False)
-    (out / "sweep.md").write_text("# MPC weight sweep\n\n" + tables.to_markdown(sweep))
+    edge_lines = "\n".join(
+        f"- `{name}`: chosen value on the grid's edge for {', '.join(found)}"
+        for name, found in edges.items()
+        if found
+    )
+    (out / "sweep.md").write_text(
+        f"# MPC weight sweep (profile `{profile.name}`)\n\n"
+        + (edge_lines + "\n\n" if edge_lines else "Every chosen value lies inside its grid.\n\n")
+        + tables.to_markdown(sweep)
+    )
     plots.pareto_front(sweep, out / "pareto.png")
     document = dict(
         note=(
-            f"chosen by `crowdjax sweep` ({num_trials} trials per condition and setting, "
-            f"seed {seed}, conditions {', '.join(conditions)})"
+            f"chosen by `crowdjax sweep --profile {profile.name}` ({num_trials} trials per "
+            f"condition and setting, seed {seed}, conditions {', '.join(conditions)}, "
+            f"predictors {', '.join(chosen)})"
         ),
+        profile=profile.name,
+        edges={name: found for name, found in edges.items()},
         chosen={
-            name: {field: float(getattr(w, field)) for field in WEIGHT_FIELDS}
+            name: {field: float(getattr(w, field)) for field in weight_fields(w)}
             for name, w in chosen.items()
         },
     )
-    for path in [out / "chosen_weights.json"] + ([Path(save_weights)] if save_weights else []):
-        merged = document
-        if path != out / "chosen_weights.json" and Path(path).exists():
-            previous = json.loads(Path(path).read_text())
-            merged = dict(
-                note=document["note"], chosen={**previous.get("chosen", {}), **document["chosen"]}
-            )
-        temporary = Path(path).with_suffix(".tmp")
-        temporary.write_text(json.dumps(merged, indent=2) + "\n")
-        temporary.replace(path)
+    atomic_write(out / "chosen_weights.json", (json.dumps(document, indent=2) + "\n").encode())
     return sweep

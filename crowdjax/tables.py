@@ -125,17 +125,34 @@ TRIAL_COLUMNS = [
     "fde",
     "ade_mean",
     "fde_mean",
+    "ade_mpc",
+    "fde_mpc",
     "ego_ade",
     "ego_fde",
     "finite",
 ]
 NAVIGATION_METRICS = ["safety", "time_to_goal", "path_length", "mean_speed", "mean_jerk"]
-PREDICTION_METRICS = ["ade", "fde", "ade_mean", "fde_mean", "ego_ade", "ego_fde"]
+PREDICTION_METRICS = [
+    "ade",
+    "fde",
+    "ade_mean",
+    "fde_mean",
+    "ade_mpc",
+    "fde_mpc",
+    "ego_ade",
+    "ego_fde",
+]
 
 
 def study_host_arrays(metrics) -> dict:
     """The one ``device_get`` of a study's :class:`~crowdjax.metrics.TrialMetrics`."""
-    return {name: np.asarray(value) for name, value in jax.device_get(metrics)._asdict().items()}
+    host = {}
+    for name, value in jax.device_get(metrics)._asdict().items():
+        if hasattr(value, "_asdict"):  # the scene snapshot: its fields as ``snapshot_*``
+            host.update({f"{name}_{k}": np.asarray(v) for k, v in value._asdict().items()})
+        elif value is not None:
+            host[name] = np.asarray(value)
+    return host
 
 
 def trials_frame(
@@ -486,6 +503,8 @@ def prediction_table(summary: pd.DataFrame) -> pd.DataFrame:
             "FDE min (m)": interval_cells(summary, "fde"),
             "ADE mean (m)": interval_cells(summary, "ade_mean"),
             "FDE mean (m)": interval_cells(summary, "fde_mean"),
+            "ADE min, MPC horizon (m)": interval_cells(summary, "ade_mpc"),
+            "FDE min, MPC horizon (m)": interval_cells(summary, "fde_mpc"),
             "ego ADE (m)": interval_cells(summary, "ego_ade"),
         }
     )
@@ -513,7 +532,7 @@ def condition_trials(scenes, final, outputs, sim_params, conditions, trial: int 
     call (leading axes ``(C, K)``): trial ``trial`` of every condition, its trial ending at the
     first ``done`` step."""
     scenes, final, outputs = jax.device_get((scenes, final, outputs))
-    contact = float(sim_params.robot_radius) + float(sim_params.orca.radius)
+    contact = float(sim_params.robot_radius) + float(sim_params.human_radius)
     rows = []
     for c, name in enumerate(conditions):
         scene, last, out = jax.tree.map(
@@ -537,7 +556,7 @@ def condition_trials(scenes, final, outputs, sim_params, conditions, trial: int 
                 "success": bool(last.success),
                 "collided": bool(np.any(out.min_distance[:end] < contact)),
                 "robot_radius": float(sim_params.robot_radius),
-                "human_radius": float(sim_params.orca.radius),
+                "human_radius": float(sim_params.human_radius),
             }
         )
     return rows

@@ -89,9 +89,10 @@ def test_closed_loop_invariants_over_conditions():
 
 def _hand_built_trial():
     """Robot walks +x at 1 m/s for 8 steps of 0.1 s from the origin; one human stands at
-    (0.4, 1.0); the predictor (1 sample) says the human stays put, except 0.3 m off in +y at
-    every step of the first prediction; the robot is predicted to stand still."""
-    steps, ticks, horizon = 12, 3, 12
+    (0.4, 1.0); the predictor (1 sample, 2 steps of 0.4 s) says the human stays put, except
+    0.5 m off in +y in the first prediction (made from one observed position) and 0.3 m off in
+    the second; the robot is predicted to stand still."""
+    steps, ticks, horizon = 12, 3, 2
     dt = 0.1
     active = jnp.arange(steps) < 8
     robot = jnp.stack([dt * jnp.minimum(jnp.arange(1, steps + 1), 8), jnp.zeros(steps)], -1)
@@ -112,10 +113,10 @@ def _hand_built_trial():
     tick_robot = jnp.stack([dt * jnp.minimum(4 * jnp.arange(ticks), 8), jnp.zeros(ticks)], -1)
     positions = jnp.stack([tick_robot, jnp.broadcast_to(jnp.array([0.4, 1.0]), (ticks, 2))], 1)
     samples = jnp.broadcast_to(positions[:, None, None], (ticks, 1, horizon, 2, 2))
-    samples = samples.at[0, :, :, 1, 1].add(0.3)
+    samples = samples.at[0, :, :, 1, 1].add(0.5).at[1, :, :, 1, 1].add(0.3)
     record = TrialRecord(
         ControlRecord(world, jnp.zeros(steps, jnp.int32), velocity),
-        TickRecord(positions, samples, 4 * jnp.arange(ticks)),
+        TickRecord(positions, samples, 4 * jnp.arange(ticks), jnp.array([1, 2, 3])),
         jnp.asarray(True),
         jnp.asarray(False),
         jnp.asarray(False),
@@ -123,6 +124,7 @@ def _hand_built_trial():
 
     class Scene:
         robot_position = jnp.zeros(2)
+        human_position = jnp.array([[0.4, 1.0]])
         human_valid = jnp.array([True])
 
     return record, Scene
@@ -130,21 +132,28 @@ def _hand_built_trial():
 
 def test_metrics_on_a_hand_built_trial():
     record, scene = _hand_built_trial()
-    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1)
+    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 10.0)
     # Closest approach at x = 0.4: distance 1.0, minus both radii.
     np.testing.assert_allclose(metrics.safety, 0.4, rtol=1e-6)
     np.testing.assert_allclose(metrics.time_to_goal, 0.8, rtol=1e-6)
     np.testing.assert_allclose(metrics.path_length, 0.8, rtol=1e-5)
     np.testing.assert_allclose(metrics.mean_speed, 1.0, rtol=1e-6)
-    # Predictions at ticks 0 (error 0.3 at its available steps) and 1 (error 0); tick 2 starts
-    # at step 8 = the end, so it is not scored. Tick 0's future: ticks 1, 2 (steps 4, 8 <= 8).
-    np.testing.assert_allclose(metrics.ade, (0.3 + 0.0) / 2, rtol=1e-5)
-    np.testing.assert_array_equal(metrics.steps_count[:3], [2, 1, 0])
-    np.testing.assert_allclose(metrics.steps_min[:2], [0.3, 0.3], rtol=1e-5)
-    assert np.isnan(metrics.fde)  # no prediction has its whole 12-step future in the trial
-    # Ego: predicted to stand still; it moved 0.4 m per tick.
-    np.testing.assert_allclose(metrics.ego_ade, ((0.4 + 0.8) / 2 + 0.4) / 2, rtol=1e-5)
+    # Prediction 0 has one observed position: never scored. Prediction 1 (step 4): its first
+    # step (step 8) is inside the trial, its second (step 12) is not; prediction 2 starts at
+    # the end. So the MPC horizon (1 step) scores prediction 1 alone, and the full horizon
+    # (2 steps) has no prediction: ADE and FDE come from the same (empty) set.
+    np.testing.assert_allclose(metrics.ade_mpc, 0.3, rtol=1e-5)
+    np.testing.assert_allclose(metrics.fde_mpc, 0.3, rtol=1e-5)
+    assert np.isnan(metrics.ade) and np.isnan(metrics.fde)
+    np.testing.assert_array_equal(metrics.steps_count, [1, 0])
+    np.testing.assert_allclose(metrics.steps_min[0], 0.3, rtol=1e-5)
+    # Ego: predicted to stand still at x = 0.4; it was at 0.8 at step 8.
+    np.testing.assert_allclose(metrics.ego_steps_min[0], 0.4, rtol=1e-5)
     assert not bool(metrics.collision)
+    # A scoring window that ends before prediction 1's horizon (0.4 + 0.4 s) scores nothing.
+    narrow = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.7)
+    assert np.isnan(narrow.ade_mpc)
+    np.testing.assert_array_equal(narrow.steps_count, [1, 0])  # per-step sums keep everything
 
 
 @pytest.mark.parametrize("num_trials", [0, -3])

@@ -49,15 +49,22 @@ def test_run_writes_every_output(tmp_path):
         "path_length",
         "ade",
         "fde",
+        "ade_mpc",
+        "fde_mpc",
     ]:
         assert column in trials.columns
     assert trials.finite.all()
     tests = pd.read_csv(out / "tests.csv")
-    assert len(tests) == 3 * 5 * 6  # conditions x metrics x predictor pairs
-    assert (tests.mannwhitney_p_holm >= tests.mannwhitney_p - 1e-12).all()
+    counts = tests.groupby("test").size()
+    assert counts["rank"] == 3 * 6 * 6  # conditions x metrics x predictor pairs
+    assert counts["mcnemar"] == 3 * 2 * 6  # success and collision
+    assert counts["ks"] == 3 * 2 * 6  # Safety and Time to goal
+    rank = tests[tests.test == "rank"]
+    assert (rank.mannwhitney_p_holm >= rank.mannwhitney_p - 1e-12).all()
     report = (out / "report.md").read_text()
     assert "H1" in report and "H2" in report and "H3" in report
     assert "![safety vs time](safety_vs_time.png)" in report
+    assert "| `world.num_steps` | 300 | 490 |" in report  # the profile differences table
 
 
 def test_same_seed_same_tables(tmp_path):

@@ -10,7 +10,9 @@ Shapes (time-first, one scene; add batch axes with ``vmap``):
 
 * ``history``: ``(obs_len, N, 2)`` metres, absolute positions on the predictor's time grid
   (0.4 s for ETH/UCY and the predictors of the study), oldest first.
-* ``valid``: ``(N,)`` bool; padded agents are ignored and never change real agents' results.
+* ``valid``: ``(N,)`` bool, or ``(obs_len, N)`` bool per history step (a growing history: an
+  agent's observed steps are a suffix ending now; the unobserved ones are ignored). Padded
+  agents (``valid[-1]`` false) are ignored and never change real agents' results.
 * ``futures``: ``(num_samples, pred_len, N, 2)`` metres, absolute positions at the
   ``pred_len`` steps after the last observation.
 
@@ -25,6 +27,14 @@ from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
+
+
+def step_mask(valid: jax.Array, obs_len: int) -> jax.Array:
+    """``valid`` as a per-step mask ``(obs_len, N)`` (a ``(N,)`` mask: every step observed)."""
+    if valid.ndim == 1:
+        return jnp.broadcast_to(valid[None], (obs_len, valid.shape[0]))
+    return valid
 
 
 class Predictor(NamedTuple):

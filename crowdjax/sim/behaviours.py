@@ -91,14 +91,22 @@ def desired_velocities(
     positions: jax.Array,
     step: jax.Array,
     dt: float,
+    arrival_time: jax.Array | float | None = None,
 ) -> jax.Array:
     """Each human's wish for this step ``(N, 2)`` m/s: the preferred velocity of a goal seeker
-    (fed to ORCA), the velocity of a non-reactive walker (applied as is)."""
+    (fed to ORCA), the velocity of a non-reactive walker (applied as is).
+
+    Walkers land on their targets (``towards`` with ``dt``); a goal seeker slows down to
+    ``distance / arrival_time`` near its goal (``arrival_time = dt``, the default, lands on it;
+    CrowdNav's ORCA humans use 1 s: unit preferred speed beyond 1 m, proportional within)."""
     target = jnp.where(
         (params.kind == DISTRACTED_WALKER)[:, None],
         jnp.where((state.phase == 0)[:, None], params.turn_point, params.start),
         params.goal,
     )
     walking = towards(positions, target, params.preferred_speed, dt)
+    if arrival_time is not None:
+        seeking = towards(positions, target, params.preferred_speed, arrival_time)
+        walking = jnp.where((params.kind == GOAL_SEEKER)[:, None], seeking, walking)
     replay = (replay_frame(params, step + 1) - positions) / dt
     return jnp.where((params.kind == REPLAY)[:, None], replay, walking)

@@ -10,7 +10,7 @@ One step (``world_step``) of a trial, given the robot's velocity command ``u``:
 4. ``p <- p + v dt`` for humans and robot (replayed humans land on their recorded frame);
 5. success when ``|p_robot - goal| < goal_tolerance``; timeout after ``num_steps`` steps; a
    collision when a valid human is closer than ``robot_radius + human radius``, recorded and the
-   trial goes on. A finished trial is frozen: further steps return the state unchanged (unless
+   trial goes on (``config.end_on_collision``: it ends there, a failure). A finished trial is frozen: further steps return the state unchanged (unless
    ``config.freeze_when_done`` is false; the flags stay set).
 
 ``rollout`` scans ``world_step`` for ``config.num_steps`` under a robot policy, a pair of pure
@@ -43,6 +43,18 @@ class WorldConfig:
     dt: float = 0.1  # s, control step
     replay_length: int = 1  # R: frames of a replayed trajectory
     freeze_when_done: bool = True  # a finished trial stops (False: the world runs on, for plots)
+    end_on_collision: bool = False  # a collision ends the trial (a failure) instead of going on
+    # The robot's velocity as the ORCA humans see it: "command" (this step's command: humans
+    # react to what the robot does now) or "current" (the last applied one: everyone acts on the
+    # pre-step state, as in CrowdNav).
+    robot_seen_velocity: str = "command"
+
+    def __post_init__(self):
+        if self.robot_seen_velocity not in ("command", "current"):
+            raise ValueError(
+                f"robot_seen_velocity must be 'command' or 'current', got "
+                f"{self.robot_seen_velocity!r}"
+            )
 
     @property
     def timeout(self) -> float:
@@ -56,6 +68,12 @@ class SimParams:
 
     orca: OrcaParams = struct.field(default_factory=OrcaParams)  # humans' ORCA, () or (N,)
     robot_radius: jax.Array | float = 0.3  # () metres
+    human_radius: jax.Array | float = 0.3  # () or (N,) metres: body radius (contact, Safety)
+    # Added to every body radius inside ORCA (``orca.radius`` is replaced by the body radii):
+    # CrowdNav's humans keep 0.01 + a 0.15 m safety space.
+    orca_margin: jax.Array | float = 0.0  # () metres
+    # A goal seeker's preferred speed near its goal is ``distance / arrival_time``.
+    arrival_time: jax.Array | float = 0.1  # () s: 0.1 = dt lands on the goal in one step
     robot_max_speed: jax.Array | float = 0.8  # () m/s: commands are clipped to this speed
     goal_tolerance: jax.Array | float = 0.3  # () metres: success radius around the goal
 
@@ -86,10 +104,11 @@ class WorldState:
     success: jax.Array  # () bool: robot reached its goal
     timeout: jax.Array  # () bool: time limit reached without success
     collided: jax.Array  # () bool: a robot-human collision has happened
+    stopped: jax.Array  # () bool: the collision ended the trial (``end_on_collision``)
 
     @property
     def done(self) -> jax.Array:
-        return self.success | self.timeout
+        return self.success | self.timeout | self.stopped
 
 
 class Observation(NamedTuple):
@@ -146,6 +165,7 @@ def initial_state(scene: Scene) -> WorldState:
         success=jnp.asarray(False),
         timeout=jnp.asarray(False),
         collided=jnp.asarray(False),
+        stopped=jnp.asarray(False),
     )
 
 
@@ -175,8 +195,10 @@ def robot_human_distances(scene: Scene, state: WorldState) -> jax.Array:
     return jnp.where(scene.human_valid, distance, jnp.inf)
 
 
-def _orca_params_with_robot(orca: OrcaParams, robot_radius, num_humans: int) -> OrcaParams:
-    """Per-agent ORCA parameters over ``[humans..., robot]``; only the robot's radius matters."""
+def _orca_params_with_robot(params: SimParams, num_humans: int) -> OrcaParams:
+    """Per-agent ORCA parameters over ``[humans..., robot]``: radii are the body radii plus
+    ``orca_margin``; of the robot only its radius matters."""
+    orca = params.orca
 
     def extend(value, robot_value):
         value = jnp.broadcast_to(jnp.asarray(value, jnp.float32), (num_humans,))
@@ -185,7 +207,9 @@ def _orca_params_with_robot(orca: OrcaParams, robot_radius, num_humans: int) -> 
     return OrcaParams(
         neighbor_dist=extend(orca.neighbor_dist, 0.0),
         time_horizon=extend(orca.time_horizon, 1.0),
-        radius=extend(orca.radius, robot_radius),
+        radius=extend(
+            params.human_radius + params.orca_margin, params.robot_radius + params.orca_margin
+        ),
         max_speed=extend(orca.max_speed, 0.0),
         max_neighbors=orca.max_neighbors,
     )
@@ -209,10 +233,11 @@ def world_step(
 
         phase = behaviours.update_phase(scene.behaviour, state.behaviour, state.human_position)
         desired = behaviours.desired_velocities(
-            scene.behaviour, phase, state.human_position, state.step, dt
+            scene.behaviour, phase, state.human_position, state.step, dt, params.arrival_time
         )
         positions = jnp.concatenate([state.human_position, state.robot_position[None]])
-        velocities = jnp.concatenate([state.human_velocity, command[None]])
+        seen = command if config.robot_seen_velocity == "command" else state.robot_velocity
+        velocities = jnp.concatenate([state.human_velocity, seen[None]])
         preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
         valid = jnp.concatenate([scene.human_valid, jnp.ones((1,), bool)])
         orca, info = orca_velocities(
@@ -220,7 +245,7 @@ def world_step(
             velocities,
             preferred,
             valid,
-            _orca_params_with_robot(params.orca, params.robot_radius, num_humans),
+            _orca_params_with_robot(params, num_humans),
             dt,
             num_deciding=num_humans,
         )
@@ -247,11 +272,14 @@ def world_step(
             success=success,
             timeout=state.timeout | (~success & (step >= config.num_steps)),
             collided=state.collided,
+            stopped=state.stopped,
         )
         distances = robot_human_distances(scene, new)
-        human_radius = jnp.broadcast_to(jnp.asarray(params.orca.radius), (num_humans,))
+        human_radius = jnp.broadcast_to(jnp.asarray(params.human_radius), (num_humans,))
         touching = jnp.any(distances < params.robot_radius + human_radius)
-        new = new.replace(collided=state.collided | touching)
+        collided = state.collided | touching
+        stopped = (collided & ~success) if config.end_on_collision else jnp.asarray(False)
+        new = new.replace(collided=collided, stopped=stopped, timeout=new.timeout & ~stopped)
 
         was_done = state.done
         if config.freeze_when_done:

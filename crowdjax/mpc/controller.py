@@ -1,0 +1,153 @@
+"""The robot controller as a plug-in of the closed loop: a named, static pair of pure functions.
+
+A controller plans one control step from what the robot sees and the predictor's samples::
+
+    decision = controller.plan(weights, cost_params, inputs)       # Decision
+    rollouts = controller.rollouts(inputs)                          # (K, H, 2), for figures
+
+``inputs`` (:class:`ControllerInput`) carries the predictions already resampled to the
+controller's own rollout times ``controller.rollout_times`` (seconds after now), so the loop
+(:mod:`crowdjax.rollout`) never needs to know which MPC runs. ``weights`` is the swept pytree of
+that controller (``MpcWeights`` for the sampling MPC of this package, ``ReleasedWeights`` for
+the authors' released MPC); ``cost_params`` the fixed scales (``CostParams``; unused by the
+released MPC, whose scales are part of its weights).
+
+Controllers are built by cached factories from frozen configs, so the same config gives the
+same (hashable) controller and a compiled batch is reused.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from crowdjax.config import MpcConfig, MpcWeights
+from crowdjax.mpc.candidates import candidate_rollouts
+from crowdjax.mpc.plan import plan
+
+
+class ControllerInput(NamedTuple):
+    """What a controller sees at one control step (one trial; metres, m/s)."""
+
+    robot_position: jax.Array  # (2,)
+    robot_velocity: jax.Array  # (2,) the last applied command
+    goal: jax.Array  # (2,)
+    human_position: jax.Array  # (N, 2)
+    human_velocity: jax.Array  # (N, 2)
+    human_valid: jax.Array  # (N,) bool
+    human_samples: jax.Array  # (M, H, N, 2) predicted humans at the rollout times
+    ego_samples: jax.Array  # (M, H, 2) predicted robot (ego-prediction) at the rollout times
+    robot_radius: jax.Array  # ()
+    human_radius: jax.Array  # () or (N,)
+
+
+class Decision(NamedTuple):
+    velocity: jax.Array  # (2,) m/s to apply for one control step
+    choice: jax.Array  # () int32 index of the chosen candidate
+    total: jax.Array  # (K,) total cost of every candidate
+
+
+class Controller(NamedTuple):
+    """A robot controller (hashable: a static argument of the compiled batch)."""
+
+    name: str
+    rollout_times: tuple[float, ...]  # (H,) seconds after now at which predictions are needed
+    plan: Callable[[Any, Any, ControllerInput], Decision]
+    rollouts: Callable[[ControllerInput], jax.Array]
+    weights_type: type  # the pytree class of ``weights``
+    config: Any  # the frozen config it was built from (for tables of settings)
+    horizon: float  # seconds the cost looks ahead (the MPC horizon)
+
+
+def _sampling_plan(config: MpcConfig, weights: MpcWeights, cost_params, inputs: ControllerInput):
+    decision = plan(
+        inputs.robot_position,
+        inputs.goal,
+        inputs.human_samples,
+        inputs.human_position,
+        inputs.ego_samples,
+        inputs.human_valid,
+        weights,
+        config,
+        cost_params,
+    )
+    return Decision(decision.velocity, decision.choice.astype(jnp.int32), decision.total)
+
+
+def _sampling_rollouts(config: MpcConfig, inputs: ControllerInput) -> jax.Array:
+    return candidate_rollouts(inputs.robot_position, inputs.goal, config).rollouts
+
+
+@functools.lru_cache(maxsize=None)
+def sampling_mpc(config: MpcConfig | None = None) -> Controller:
+    """This package's sampling MPC (:mod:`crowdjax.mpc.plan`): ``config.num_headings``
+    rollouts around the goal heading, ``config.horizon`` steps of ``config.dt``."""
+    if config is None:
+        return sampling_mpc(MpcConfig())
+    times = tuple(config.dt * (h + 1) for h in range(config.horizon))
+    return Controller(
+        "sampling-mpc",
+        times,
+        functools.partial(_sampling_plan, config),
+        functools.partial(_sampling_rollouts, config),
+        MpcWeights,
+        config,
+        times[-1],
+    )
+
+
+def _released_plan(config, weights, cost_params, inputs: ControllerInput) -> Decision:
+    from crowdjax.mpc.released import released_plan
+
+    del cost_params  # the released scales are part of its weights
+    plan = released_plan(
+        inputs.robot_position,
+        inputs.robot_velocity,
+        inputs.goal,
+        inputs.human_samples,
+        inputs.human_position,
+        inputs.human_velocity,
+        inputs.robot_radius,
+        inputs.human_radius,
+        inputs.ego_samples,
+        inputs.human_valid,
+        weights,
+        config,
+    )
+    return Decision(plan.velocity, plan.choice.astype(jnp.int32), plan.total)
+
+
+def _released_rollouts(config, inputs: ControllerInput) -> jax.Array:
+    from crowdjax.mpc.released import ZERO_SPEED, heading_of, released_candidates
+
+    moving = jnp.linalg.norm(inputs.robot_velocity) > ZERO_SPEED
+    heading = jnp.where(
+        moving,
+        heading_of(inputs.robot_velocity),
+        heading_of(inputs.goal - inputs.robot_position),
+    )
+    return released_candidates(inputs.robot_position, heading, inputs.goal, config)[..., :2]
+
+
+@functools.lru_cache(maxsize=None)
+def released_mpc(config) -> Controller:
+    """The authors' released MPC (:mod:`crowdjax.mpc.released`) for a ``ReleasedMpcConfig``.
+
+    Predictions are resampled to ``T + 1`` rollout steps so that the predicted velocities are
+    the released forward differences at every one of the ``T`` steps the cost reads."""
+    from crowdjax.mpc.released import ReleasedWeights
+
+    times = tuple(config.dt * (t + 1) for t in range(config.steps + 1))
+    return Controller(
+        "released-mpc",
+        times,
+        functools.partial(_released_plan, config),
+        functools.partial(_released_rollouts, config),
+        ReleasedWeights,
+        config,
+        config.dt * config.steps,
+    )

@@ -1,0 +1,279 @@
+"""Profiles: one named, complete description of a study, as data.
+
+A profile fixes everything a study's numbers depend on: the world and its trial rules
+(:class:`~crowdjax.sim.world.WorldConfig`, :class:`~crowdjax.sim.world.SimParams`), the scene
+distribution (:class:`~crowdjax.sim.scenarios.ScenarioParams`), the prediction cadence and
+history, and for every predictor how it is built, which controller it drives and with which
+weights (:class:`Wiring`). The closed loop (:mod:`crowdjax.rollout`) reads only these configs and
+parameter pytrees: adding a profile never touches it. :func:`differences` lists every value in
+which two profiles differ (the table of the README and of every report is generated from it).
+
+* ``crowdjax``: this package's study, following the paper's text where it is explicit: 10
+  rollouts of 10 x 0.1 s around the goal heading, the cost ``a_g J_g + mean_m[a_d J_d + a_p J_p
+  + a_c J_c]`` (:mod:`crowdjax.mpc.costs`), a prediction every 0.4 s, ORCA humans of radius
+  0.3 m, collisions recorded and the trial going on, 30 s time limit, our S-GAN checkpoints.
+* ``released``: the authors' released MPC and simulation rules (Pred2Nav, read from its source):
+  the released cost (:mod:`crowdjax.mpc.released`: goal, obstacle, winding, and for S-GAN the
+  deviation cost), rollouts of 6 x 0.2 s around the current heading (10 for CV/CVN, 20 for
+  S-GAN), a prediction every control step, CrowdNav's ORCA humans (radius 0.2 m, 0.16 m of ORCA
+  margin, unit preferred speed, the robot seen at its current velocity), a collision ending the
+  trial, a 49 s time limit, start/goal jitter 0.5 m, CVN with one 0.1-degree angle per sample,
+  S-GAN-1 as the noise-of-ones mode, S-GAN with 4 prediction steps from the authors'
+  checkpoint.
+
+Where the paper's text and the released code disagree (rollout steps, headings around the goal
+or the current heading), ``crowdjax`` follows the text and ``released`` the code; a controlled
+run that changes one of them is ``dataclasses.replace`` of a profile (see ``experiments/``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+from typing import Any
+
+from crowdjax.config import CostParams, MpcConfig, MpcWeights
+from crowdjax.mpc.controller import Controller, sampling_mpc
+from crowdjax.rollout import TrialConfig
+from crowdjax.sim.orca import OrcaParams
+from crowdjax.sim.scenarios import ScenarioParams
+from crowdjax.sim.world import SimParams, WorldConfig
+
+PACKAGE = Path(__file__).resolve().parent
+REPOSITORY = PACKAGE.parent
+
+# The authors' S-GAN generator (not redistributed with crowdjax).
+RELEASED_CHECKPOINT_NAME = "sgan.pt"
+RELEASED_CHECKPOINT_SHA256 = "453fe890d3c2f7989f710077d367dd65b9708e2704361f1f8a9dc4c0f148c6b1"
+RELEASED_CHECKPOINT_SOURCE = (
+    "GitHub sriyash421/Pred2Nav, crowd_nav/policy/vecMPC/predictors/checkpoints/sgan.pt"
+)
+RELEASED_CHECKPOINT_PLACES = ("../shared/models/pred2nav_sgan_eth/sgan.pt",)
+
+
+@dataclasses.dataclass(frozen=True)
+class Wiring:
+    """How one predictor runs in a profile: its factory options, its controller, its weights."""
+
+    options: tuple[tuple[str, Any], ...] = ()  # keyword arguments of ``get_predictor``
+    controller: Controller = dataclasses.field(default_factory=sampling_mpc)
+    weights: Any = dataclasses.field(default_factory=MpcWeights)  # the committed setting
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    """A named study (module docstring). Frozen; derive variants with ``dataclasses.replace``."""
+
+    name: str
+    summary: str
+    world: WorldConfig
+    scenario: ScenarioParams
+    sim: SimParams
+    cost: CostParams
+    predictors: tuple[tuple[str, Wiring], ...]
+    steps_per_prediction: int = 4  # control steps between predictions
+    history_stride: int = 4  # control steps per history step (0.4 s)
+    history_length: int = 9  # positions fed to the predictor
+    checkpoint: str = "crowdjax"  # "crowdjax" (checkpoints/sgan_eth) or "released" (authors')
+    smoke_seconds: float = 8.8  # trial length of --smoke runs
+
+    def wiring(self, predictor: str) -> Wiring:
+        table = dict(self.predictors)
+        if predictor not in table:
+            raise ValueError(
+                f"profile {self.name!r} has no predictor {predictor!r}; it has {', '.join(table)}"
+            )
+        return table[predictor]
+
+    def score_window(self) -> float:
+        """The fastest possible trial (s): straight to the goal at the robot's top speed."""
+        distance = math.hypot(float(self.scenario.width), float(self.scenario.height))
+        reach = distance - float(self.sim.goal_tolerance)
+        return math.floor(reach / float(self.sim.robot_max_speed) / self.world.dt) * self.world.dt
+
+    def trial_config(self, predictor: str, smoke: bool = False) -> TrialConfig:
+        world = self.world
+        if smoke:
+            steps = round(self.smoke_seconds / world.dt)
+            steps -= steps % self.steps_per_prediction
+            world = dataclasses.replace(world, num_steps=steps)
+        return TrialConfig(
+            world=world,
+            controller=self.wiring(predictor).controller,
+            steps_per_prediction=self.steps_per_prediction,
+            history_stride=self.history_stride,
+            history_length=self.history_length,
+            score_window=self.score_window(),
+        )
+
+
+def _crowdjax_weights() -> dict[str, MpcWeights]:
+    import json
+
+    chosen = json.loads((PACKAGE / "weights.json").read_text())["chosen"]
+    return {name: MpcWeights(**values) for name, values in chosen.items()}
+
+
+def crowdjax_profile() -> Profile:
+    weights = _crowdjax_weights()
+    mpc = sampling_mpc(MpcConfig())
+    return Profile(
+        name="crowdjax",
+        summary="this package's MPC and ORCA world, the paper's text where it is explicit",
+        world=WorldConfig(max_humans=3, num_steps=300),
+        scenario=ScenarioParams(),
+        sim=SimParams(),
+        cost=CostParams(),
+        predictors=(
+            ("cv", Wiring((), mpc, weights["cv"])),
+            ("cvn", Wiring((), mpc, weights["cvn"])),
+            ("sgan-1", Wiring((), mpc, weights["sgan-1"])),
+            ("sgan-20", Wiring((), mpc, weights["sgan-20"])),
+        ),
+    )
+
+
+def released_profile() -> Profile:
+    from crowdjax.mpc.controller import released_mpc
+    from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights
+
+    few = released_mpc(ReleasedMpcConfig(num_headings=10, use_deviation=False))
+    many = released_mpc(ReleasedMpcConfig(num_headings=20, use_deviation=True))
+    weights = ReleasedWeights()
+    pred_len = math.ceil(1.2 / 0.4) + 1  # the authors' closed-loop S-GAN horizon (steps)
+    return Profile(
+        name="released",
+        summary="the authors' released MPC (Pred2Nav) and CrowdNav simulation rules",
+        world=WorldConfig(
+            max_humans=3, num_steps=490, end_on_collision=True, robot_seen_velocity="current"
+        ),
+        scenario=ScenarioParams(start_jitter=0.5, goal_jitter=0.5, speed_jitter=0.0),
+        sim=SimParams(
+            orca=OrcaParams(max_speed=0.8),
+            human_radius=0.2,
+            orca_margin=0.16,
+            arrival_time=1.0,
+        ),
+        cost=CostParams(),  # unused: the released cost's scales are in its weights
+        predictors=(
+            ("cv", Wiring((("pred_len", pred_len),), few, weights)),
+            (
+                "cvn",
+                Wiring(
+                    (("pred_len", pred_len), ("angle_std_degrees", 0.1), ("angle_per", "sample")),
+                    few,
+                    weights,
+                ),
+            ),
+            ("sgan-1", Wiring((("pred_len", pred_len), ("noise", "ones")), many, weights)),
+            ("sgan-20", Wiring((("pred_len", pred_len),), many, weights)),
+        ),
+        steps_per_prediction=1,
+        checkpoint="released",
+    )
+
+
+PROFILES = {"crowdjax": crowdjax_profile, "released": released_profile}
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise ValueError(f"unknown profile {name!r}; available: {', '.join(PROFILES)}")
+    return PROFILES[name]()
+
+
+def released_checkpoint() -> str:
+    """The authors' checkpoint where it is found, else a clear error saying what and where."""
+    for root in (Path.cwd(), REPOSITORY):
+        for place in RELEASED_CHECKPOINT_PLACES:
+            if (root / place).is_file():
+                return str(root / place)
+    raise FileNotFoundError(
+        f"the released profile runs S-GAN from the authors' checkpoint {RELEASED_CHECKPOINT_NAME} "
+        f"(sha256 {RELEASED_CHECKPOINT_SHA256[:12]}..., published in {RELEASED_CHECKPOINT_SOURCE}"
+        "); pass --checkpoint PATH/sgan.pt"
+    )
+
+
+# --- the differences between profiles -----------------------------------------------------------
+
+
+def _compact(value) -> str:
+    """``name=value ...`` of a config or pytree dataclass, on one line."""
+    parts = []
+    for field in dataclasses.fields(value):
+        item = getattr(value, field.name)
+        if hasattr(item, "item") and getattr(item, "shape", None) == ():
+            item = item.item()
+        parts.append(
+            f"{field.name}={item:.4g}" if isinstance(item, float) else f"{field.name}={item}"
+        )
+    return " ".join(parts)
+
+
+def _flatten(value, prefix: str, out: dict) -> None:
+    if isinstance(value, Wiring):
+        out[f"{prefix}.options"] = " ".join(f"{k}={v}" for k, v in value.options) or "defaults"
+        out[f"{prefix}.controller"] = (
+            f"{value.controller.name}: {_compact(value.controller.config)}"
+        )
+        out[f"{prefix}.weights"] = _compact(value.weights)
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        for field in dataclasses.fields(value):
+            _flatten(getattr(value, field.name), f"{prefix}.{field.name}", out)
+    elif (
+        isinstance(value, tuple)
+        and value
+        and all(
+            isinstance(item, tuple) and len(item) == 2 and isinstance(item[0], str)
+            for item in value
+        )
+    ):
+        for key, item in value:
+            _flatten(item, f"{prefix}.{key}", out)
+    else:
+        if hasattr(value, "item") and getattr(value, "shape", None) == ():
+            value = value.item()
+        if isinstance(value, float):
+            value = f"{value:.4g}"
+        out[prefix] = str(value)
+
+
+def describe(profile: Profile) -> dict[str, str]:
+    """Every value of a profile as ``dotted.name -> text`` (name and summary left out)."""
+    out: dict[str, str] = {}
+    for field in dataclasses.fields(profile):
+        if field.name in ("name", "summary"):
+            continue
+        _flatten(getattr(profile, field.name), field.name, out)
+    out["score_window"] = f"{profile.score_window():.4g}"
+    return out
+
+
+def differences(profiles: list[Profile]) -> list[dict[str, str]]:
+    """Rows ``{"setting": name, profile.name: value, ...}`` where the profiles differ (a value a
+    profile does not have reads "-")."""
+    described = [describe(p) for p in profiles]
+    keys = list(dict.fromkeys(k for d in described for k in d))
+    rows = []
+    for key in keys:
+        values = [d.get(key, "-") for d in described]
+        if len(set(values)) > 1:
+            rows.append({"setting": key, **{p.name: v for p, v in zip(profiles, values)}})
+    return rows
+
+
+def differences_markdown(profiles: list[Profile] | None = None) -> str:
+    """:func:`differences` as a Markdown table (every profile by default)."""
+    profiles = profiles or [get_profile(name) for name in PROFILES]
+    rows = differences(profiles)
+    header = "| setting | " + " | ".join(p.name for p in profiles) + " |"
+    rule = "|---" * (len(profiles) + 1) + "|"
+    lines = [header, rule]
+    for row in rows:
+        cells = [row["setting"]] + [row[p.name].replace("|", "/") for p in profiles]
+        lines.append(
+            "| " + " | ".join(f"`{c}`" if i == 0 else c for i, c in enumerate(cells)) + " |"
+        )
+    return "\n".join(lines) + "\n"
