@@ -43,14 +43,17 @@ def offline(args) -> None:
         checkpoint_root=args.checkpoints,
         batch_size=args.batch_size,
         progress=progress,
+        checkpoint=args.checkpoint,
+        pred_len=args.pred_len,
     )
     for bar in bars.values():
         bar.close()
     table = tables.offline_table(results)
+    steps = results[0].errors.steps_min.shape[-1] if results else 0
     tables.write_csv_and_markdown(
         table,
         out / "offline",
-        "Offline ADE/FDE on ETH/UCY test splits (metres; 8 observed, 12 predicted steps)",
+        f"Offline ADE/FDE on ETH/UCY test splits (metres; 8 observed, {steps} predicted steps)",
         markdown_frame=tables.offline_wide(table),
     )
     multistep = tables.offline_multistep_table(results)
@@ -131,6 +134,17 @@ def sweep(args) -> None:
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
 
 
+def import_sgan(args) -> None:
+    from crowdjax.predict.sgan.torch_import import import_sgan as convert_and_save
+
+    checkpoint = convert_and_save(args.file, args.out)
+    provenance = checkpoint.provenance
+    print(
+        f"converted {provenance['source_file']} (sha256 {provenance['source_sha256'][:12]}..., "
+        f"pred_len {checkpoint.config.pred_len}) into {args.out}"
+    )
+
+
 def train(args) -> None:
     import json
 
@@ -205,6 +219,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument("--seed", type=int, default=0)
     command.add_argument("--batch-size", type=int, default=128, help="windows per jitted call")
+    command.add_argument(
+        "--checkpoint",
+        default=None,
+        help="one S-GAN checkpoint (directory or Social-GAN .pt) for every scene; "
+        "its pred_len sets the predicted steps (default: --checkpoints' sgan_<scene>)",
+    )
+    command.add_argument(
+        "--pred-len",
+        type=int,
+        default=None,
+        help="predicted steps, windows of 8 + N frames (default: --checkpoint's, else 12)",
+    )
     command.set_defaults(run=offline)
 
     command = commands.add_parser(
@@ -243,6 +269,13 @@ def build_parser() -> argparse.ArgumentParser:
     from crowdjax.predict.sgan.cli import add_train_parser
 
     add_train_parser(commands).set_defaults(run=train)  # arguments defined next to the model
+
+    command = commands.add_parser(
+        "import-sgan", help="convert a Social-GAN PyTorch checkpoint into a crowdjax checkpoint"
+    )
+    command.add_argument("file", help="the .pt file (dict with args and g_state)")
+    command.add_argument("--out", required=True, help="checkpoint directory to write")
+    command.set_defaults(run=import_sgan)
     return parser
 
 

@@ -2,7 +2,11 @@
 
 Each scene's test windows are padded into agent-count buckets; one jitted, window-vmapped call per
 predictor and bucket predicts ``num_samples`` futures from the 8 observed positions and scores
-them against the 12 true ones (:func:`crowdjax.metrics.displacement_errors`). Window ``w`` of a
+them against the ``pred_len`` true ones (:func:`crowdjax.metrics.displacement_errors`). Windows are
+Social-GAN's, ``8 + pred_len`` frames: 20 by default (12 predicted steps); with one S-GAN
+checkpoint for every scene (``checkpoint=``, e.g. the paper authors' ``.pt``) the checkpoint's own
+``pred_len`` (8 for the authors' model: 16-frame windows), unless ``pred_len`` is given. Every
+predictor of a run predicts the same number of steps on the same windows. Window ``w`` of a
 scene uses the key ``fold_in(fold_in(seed_key, scene_index), w)``, the same for every predictor.
 """
 
@@ -14,7 +18,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from crowdjax.data import OBS_LEN, SCENES, WindowSet, bucketed_batches, load_split
+from crowdjax.data import OBS_LEN, PRED_LEN, SCENES, WindowSet, bucketed_batches, load_split
 from crowdjax.metrics import DisplacementErrors, displacement_errors
 from crowdjax.predict import Predictor, get_predictor
 
@@ -37,7 +41,7 @@ def _window_errors(predictor: Predictor, params, key, positions, valid):
 
 
 def make_batch_evaluator(predictor: Predictor) -> Callable:
-    """``f(params, keys (B,), positions (B, 20, N, 2), valid (B, N)) -> DisplacementErrors``."""
+    """``f(params, keys (B,), positions (B, 8 + P, N, 2), valid (B, N)) -> DisplacementErrors``."""
     return jax.jit(
         jax.vmap(lambda p, k, x, v: _window_errors(predictor, p, k, x, v), in_axes=(None, 0, 0, 0))
     )
@@ -91,25 +95,44 @@ def run_offline(
     checkpoint_root: str = "checkpoints",
     batch_size: int = 128,
     progress: Callable[[str, int, int], None] | None = None,
+    checkpoint=None,
+    pred_len: int | None = None,
 ) -> list[OfflineResult]:
     """Evaluate every predictor on every scene's test split.
 
-    ``sgan-*`` predictors load ``{checkpoint_root}/sgan_{scene}``: the model that did not see
-    the scene. ``progress(label, done_windows, total_windows)`` is called after every batch.
+    ``sgan-*`` predictors load ``{checkpoint_root}/sgan_{scene}`` (the model that did not see
+    the scene) or, if given, ``checkpoint`` (a checkpoint directory or a Social-GAN ``.pt``) for
+    every scene. ``pred_len``: predicted steps (windows of ``8 + pred_len`` frames); default
+    ``checkpoint``'s own pred_len if given, else 12. ``progress(label, done_windows,
+    total_windows)`` is called after every batch.
     """
     predictors, scenes = list(predictors), list(scenes)
     for scene in scenes:
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}; expected some of {', '.join(SCENES)}")
+    if checkpoint is not None:
+        from crowdjax.predict.sgan.checkpoint import load_checkpoint
+
+        checkpoint = load_checkpoint(checkpoint)
+    if pred_len is None:
+        pred_len = PRED_LEN if checkpoint is None else checkpoint.config.pred_len
+    if isinstance(pred_len, bool) or not isinstance(pred_len, int) or pred_len < 1:
+        raise ValueError(f"pred_len must be a positive integer, got {pred_len!r}")
     base_key = jax.random.key(seed)
-    splits = {scene: load_split(data_dir, scene, "test") for scene in scenes}
+    splits = {scene: load_split(data_dir, scene, "test", OBS_LEN, pred_len) for scene in scenes}
     results = []
     for name in predictors:
-        shared_predictor = None if name.startswith("sgan") else get_predictor(name)
+        sgan = name.startswith("sgan")
+        shared_predictor = None
+        if not sgan or checkpoint is not None:
+            options = {"checkpoint": checkpoint} if sgan else {}
+            shared_predictor = get_predictor(name, pred_len=pred_len, **options)
         evaluator = None if shared_predictor is None else make_batch_evaluator(shared_predictor)
         for scene in scenes:
             if shared_predictor is None:
-                predictor = get_predictor(name, checkpoint=f"{checkpoint_root}/sgan_{scene}")
+                predictor = get_predictor(
+                    name, checkpoint=f"{checkpoint_root}/sgan_{scene}", pred_len=pred_len
+                )
                 scene_evaluator = make_batch_evaluator(predictor)
             else:
                 predictor, scene_evaluator = shared_predictor, evaluator
