@@ -3,6 +3,16 @@
 from crowdjax.mpc.candidates import Candidates, candidate_rollouts
 from crowdjax.mpc.costs import consistency_cost, danger_cost, goal_cost, personal_space_cost
 from crowdjax.mpc.plan import CostTerms, Plan, expected_costs, plan, total_cost
+from crowdjax.mpc.released import (
+    ReleasedCostTerms,
+    ReleasedMpcConfig,
+    ReleasedPlan,
+    ReleasedWeights,
+    prediction_velocities,
+    released_candidates,
+    released_cost_terms,
+    released_plan,
+)
 
 __all__ = [
     "Candidates",
@@ -16,4 +26,12 @@ __all__ = [
     "personal_space_cost",
     "plan",
     "total_cost",
+    "ReleasedCostTerms",
+    "ReleasedMpcConfig",
+    "ReleasedPlan",
+    "ReleasedWeights",
+    "prediction_velocities",
+    "released_candidates",
+    "released_cost_terms",
+    "released_plan",
 ]
