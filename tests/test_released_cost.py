@@ -2,7 +2,7 @@
 fixture file, and hand-built cases with known answers.
 
 Tolerances. The fixtures are float64 NumPy. Under ``jax.enable_x64`` every term matches to
-``1e-12`` of the term's largest magnitude in the case (measured: 5e-16). In float32 (the default)
+``1e-12`` of the term's largest magnitude in the case (measured: 3e-15). In float32 (the default)
 the goal cost loses most, from ``d_t - (d_0 - s_t)`` with ``d ~ 5`` m divided by
 ``2 s_1 = 0.16`` m; every term is held to ``2e-5`` of its largest magnitude (measured: 1.2e-6),
 and the chosen candidates are compared exactly (the closest fixture margin is 7e-6 of the cost).
