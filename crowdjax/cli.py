@@ -89,10 +89,27 @@ def _weights(text: str):
     return MpcWeights(*numbers)
 
 
+def _number(text: str, option: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{option}: {text!r} is not a number") from None
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{option}: {text!r} must be a finite number >= 0")
+    return value
+
+
 def run(args) -> None:
     from crowdjax.study import run_study
 
     out = Path(args.out)
+    if args.weights is not None and args.profile != "crowdjax":
+        raise ValueError(
+            "--weights a_g,a_d,a_p,a_c sets the crowdjax profile's MPC; "
+            f"for --profile {args.profile} use --weights-file"
+        )
     override = None if args.weights is None else {name: args.weights for name in args.predictors}
     run_study(
         out,
@@ -104,19 +121,26 @@ def run(args) -> None:
         smoke=args.smoke,
         weights_override=override,
         progress=_study_progress(),
+        profile=args.profile,
+        weights_file=args.weights_file,
     )
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
 
 
 def sweep(args) -> None:
-    from crowdjax.study import DEFAULT_GRID, WEIGHTS_FILE, run_sweep
+    from crowdjax.study import DEFAULT_GRID, RELEASED_GRID, run_sweep
 
-    grid = dict(DEFAULT_GRID)
+    grid = dict(DEFAULT_GRID if args.profile == "crowdjax" else RELEASED_GRID)
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
         if values is not None:
-            grid[field] = tuple(float(v) for v in values)
+            grid[field] = tuple(_number(v, f"--{field.replace('_', '-')}") for v in values)
+    for item in args.grid or []:
+        field, _, values = item.partition("=")
+        if not values:
+            raise ValueError(f"--grid expects FIELD=V1,V2,..., got {item!r}")
+        grid[field.strip()] = tuple(_number(v, f"--grid {field}") for v in _csv_list(values))
     out = Path(args.out)
     run_sweep(
         out,
@@ -127,8 +151,8 @@ def sweep(args) -> None:
         seed=args.seed,
         checkpoint=args.checkpoint,
         smoke=args.smoke,
-        save_weights=WEIGHTS_FILE if args.save else None,
         progress=_study_progress(),
+        profile=args.profile,
     )
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
@@ -191,7 +215,14 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     )
     command.add_argument("--seed", type=int, default=0)
     command.add_argument(
-        "--smoke", action="store_true", help="4-second trials: a CI-sized run of the whole pipeline"
+        "--smoke", action="store_true", help="short trials: a CI-sized run of the whole pipeline"
+    )
+    command.add_argument(
+        "--profile",
+        default="crowdjax",
+        choices=["crowdjax", "released"],
+        help="the study's definition (crowdjax.profiles): crowdjax (default) or released "
+        "(the authors' released MPC, rules and S-GAN checkpoint)",
     )
 
 
@@ -242,7 +273,13 @@ def build_parser() -> argparse.ArgumentParser:
         type=_weights,
         default=None,
         help="one MPC weight setting a_g,a_d,a_p,a_c for every predictor "
-        "(default: each predictor's swept setting, crowdjax/weights.json)",
+        "(crowdjax profile; default: each predictor's committed setting)",
+    )
+    command.add_argument(
+        "--weights-file",
+        default=None,
+        help="weights per predictor from a JSON file, e.g. a sweep's chosen_weights.json "
+        "(default: the profile's committed setting)",
     )
     command.set_defaults(run=run)
 
@@ -260,9 +297,11 @@ def build_parser() -> argparse.ArgumentParser:
             help=f"values of the {field} weight (comma-separated)",
         )
     command.add_argument(
-        "--save",
-        action="store_true",
-        help="store the chosen settings as the defaults of `crowdjax run`",
+        "--grid",
+        action="append",
+        metavar="FIELD=V1,V2",
+        help="values of any weight of the profile's controller (repeatable), e.g. "
+        "--grid q_goal=1,5,25 for the released profile",
     )
     command.set_defaults(run=sweep)
 
