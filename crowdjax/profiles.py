@@ -82,7 +82,8 @@ class Profile:
         table = dict(self.predictors)
         if predictor not in table:
             raise ValueError(
-                f"profile {self.name!r} has no predictor {predictor!r}; it has {', '.join(table)}"
+                f"unknown predictor {predictor!r} in profile {self.name!r}; "
+                f"available: {', '.join(table)}"
             )
         return table[predictor]
 
@@ -277,3 +278,7 @@ def differences_markdown(profiles: list[Profile] | None = None) -> str:
             "| " + " | ".join(f"`{c}`" if i == 0 else c for i, c in enumerate(cells)) + " |"
         )
     return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":  # the README's table: python -m crowdjax.profiles
+    print(differences_markdown(), end="")
