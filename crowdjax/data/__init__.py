@@ -3,6 +3,7 @@
 from crowdjax.data.batching import Batch, bucket_size, bucketed_batches, pad_window
 from crowdjax.data.eth_ucy import (
     FRAME_SECONDS,
+    FRAME_STEP,
     OBS_LEN,
     PRED_LEN,
     SCENES,
@@ -18,6 +19,7 @@ from crowdjax.data.eth_ucy import (
 
 __all__ = [
     "FRAME_SECONDS",
+    "FRAME_STEP",
     "OBS_LEN",
     "PRED_LEN",
     "SCENES",

@@ -1,7 +1,19 @@
 """ETH/UCY in the Social-GAN text format: parsing, windows, leave-one-out splits.
 
 Host side only (NumPy). A file holds one observation per line, ``frame ped_id x y`` separated by
-any whitespace, metres, 0.4 s between consecutive frames.
+any whitespace, metres, 0.4 s between consecutive frames, frame ids on a grid of ``FRAME_STEP``
+(10) from the file's first frame.
+
+Frame spacing is checked when a file is read (:func:`read_file`): a frame id off the file's
+10-frame grid is an error, and so is a *missing stretch of frames inside a track*: frame ids
+jumping by more than 10 while some pedestrian is observed both before and after the jump (that
+pedestrian's positions would otherwise be glued across the hole as if 0.4 s apart, the silent
+wrong result of reading such a file like Social-GAN does). A jump that no pedestrian spans is an
+empty stretch of the recording (the real ETH/UCY files have many, e.g. 36 in ``biwi_hotel``;
+nobody is observed across any of them) and is allowed: the file then holds independent
+sequences, and no window ever spans the jump, because a window needs its pedestrians in all of
+its frames. So the windows below are Social-GAN's (the reference counts hold) and no window
+mixes frames 0.4 s apart with frames further apart.
 
 Windows follow Social-GAN's loader exactly: per file, over the sorted unique frame ids, every
 start index ``s`` gives the ``obs_len + pred_len`` consecutive unique frames ``s .. s + 19``
@@ -24,6 +36,7 @@ SPLITS = ("train", "val", "test")
 OBS_LEN = 8
 PRED_LEN = 12
 FRAME_SECONDS = 0.4
+FRAME_STEP = 10  # frame-id difference between consecutive frames (0.4 s)
 
 
 class DataError(ValueError):
@@ -64,42 +77,100 @@ def resolve_data_dir(data_dir: str | os.PathLike | None = None) -> Path:
     return path
 
 
-def read_file(path: str | os.PathLike) -> np.ndarray:
-    """Parse one file into an ``(L, 4)`` float64 array of ``frame, ped, x, y`` rows.
+def _decode(path: Path) -> str:
+    """The file's text; a file that is not UTF-8 text (a binary file) is a DataError."""
+    try:
+        content = path.read_bytes()
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, expected a text file") from None
+    try:
+        return content.decode("utf-8")
+    except UnicodeDecodeError as error:
+        line = content.count(b"\n", 0, error.start) + 1
+        raise DataError(
+            f"{path}:{line}: not a text file (byte {content[error.start]:#04x} at offset "
+            f"{error.start} is not UTF-8); expected lines 'frame ped x y'"
+        ) from None
 
-    Raises :class:`DataError` naming the file and line for a line without exactly four numbers,
-    a non-finite value, a repeated (frame, ped) pair, or a file with no rows.
-    """
-    path = Path(path)
-    rows = []
-    with open(path) as handle:
-        for line_number, line in enumerate(handle, start=1):
-            fields = line.split()
-            if not fields:
-                continue
-            if len(fields) != 4:
-                raise DataError(
-                    f"{path}:{line_number}: expected 4 numbers 'frame ped x y', got {len(fields)}"
-                )
-            try:
-                values = [float(field) for field in fields]
-            except ValueError:
-                raise DataError(f"{path}:{line_number}: not a number in {line.strip()!r}") from None
-            if not all(math.isfinite(value) for value in values):
-                raise DataError(f"{path}:{line_number}: non-finite value in {line.strip()!r}")
-            rows.append(values)
+
+def _parse_rows(path: Path, text: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(L, 4)`` rows and their ``(L,)`` line numbers; DataError naming file and line."""
+    rows, lines = [], []
+    for line_number, line in enumerate(text.splitlines(), start=1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) != 4:
+            raise DataError(
+                f"{path}:{line_number}: expected 4 numbers 'frame ped x y', got {len(fields)}"
+            )
+        try:
+            values = [float(field) for field in fields]
+        except ValueError:
+            raise DataError(f"{path}:{line_number}: not a number in {line.strip()!r}") from None
+        if not all(math.isfinite(value) for value in values):
+            raise DataError(f"{path}:{line_number}: non-finite value in {line.strip()!r}")
+        rows.append(values)
+        lines.append(line_number)
     if not rows:
         raise DataError(f"{path}: no observations")
-    data = np.asarray(rows, dtype=np.float64)
+    return np.asarray(rows, dtype=np.float64), np.asarray(lines)
+
+
+def _check_repeats(path: Path, data: np.ndarray, lines: np.ndarray) -> None:
     keys = data[:, :2]
     unique, counts = np.unique(keys, axis=0, return_counts=True)
     if len(unique) != len(keys):
         repeated = unique[counts > 1][0]
-        line = int(np.flatnonzero((keys == repeated).all(axis=1))[1]) + 1
+        line = lines[np.flatnonzero((keys == repeated).all(axis=1))[1]]
         raise DataError(
             f"{path}:{line}: repeated observation of pedestrian {repeated[1]:g} "
             f"in frame {repeated[0]:g}"
         )
+
+
+def _check_frame_spacing(path: Path, data: np.ndarray, lines: np.ndarray, step: float) -> None:
+    """Frames on the file's ``step`` grid; no missing frames inside a pedestrian's track."""
+    frames = data[:, 0]
+    first = frames.min()
+    off_grid = np.flatnonzero(np.abs(np.remainder(frames - first, step)) > 1e-9)
+    if len(off_grid):
+        row = off_grid[0]
+        raise DataError(
+            f"{path}:{lines[row]}: frame {frames[row]:g} is off the file's {step:g}-frame grid "
+            f"(first frame {first:g}; consecutive frames are {step:g} apart, 0.4 s)"
+        )
+    unique = np.unique(frames)
+    for gap in np.flatnonzero(np.diff(unique) > step * 1.5):
+        before, after = unique[gap], unique[gap + 1]
+        seen_before = set(data[frames <= before, 1])
+        spanning = sorted(p for p in set(data[frames >= after, 1]) if p in seen_before)
+        if spanning:
+            row = np.flatnonzero(frames == after)[0]
+            missing = int(round((after - before) / step)) - 1
+            raise DataError(
+                f"{path}:{lines[row]}: {missing} missing frame(s) between frames {before:g} and "
+                f"{after:g} inside the track of pedestrian {spanning[0]:g} (frames must be "
+                f"{step:g} apart; fill or split the file)"
+            )
+
+
+def read_file(path: str | os.PathLike, frame_step: float = FRAME_STEP) -> np.ndarray:
+    """Parse one file into an ``(L, 4)`` float64 array of ``frame, ped, x, y`` rows.
+
+    Raises :class:`DataError` naming the file (and line) for a file that is not UTF-8 text, a
+    line without exactly four numbers, a non-finite value, a repeated (frame, ped) pair, a file
+    with no rows, a frame off the file's ``frame_step`` grid, or missing frames inside a track
+    (see the module docstring).
+    """
+    path = Path(path)
+    try:
+        text = _decode(path)
+    except FileNotFoundError:
+        raise DataError(f"{path}: no such file") from None
+    data, lines = _parse_rows(path, text)
+    _check_repeats(path, data, lines)
+    _check_frame_spacing(path, data, lines, frame_step)
     return data
 
 
@@ -108,8 +179,14 @@ def windows_from_array(
     obs_len: int = OBS_LEN,
     pred_len: int = PRED_LEN,
     min_pedestrians: int = 2,
+    frame_step: float | None = FRAME_STEP,
 ) -> tuple[list[np.ndarray], list[float]]:
-    """Social-GAN windows of one file's ``(L, 4)`` rows; returns ``(windows, start_frames)``."""
+    """Social-GAN windows of one file's ``(L, 4)`` rows; returns ``(windows, start_frames)``.
+
+    A window's frames are consecutive on the ``frame_step`` grid (no window spans a jump in
+    frame ids); ``frame_step=None`` gives Social-GAN's windows over consecutive *unique* frames,
+    which glue the two sides of such a jump together.
+    """
     seq_len = obs_len + pred_len
     frames, frame_index = np.unique(data[:, 0], return_inverse=True)
     peds, ped_index = np.unique(data[:, 1], return_inverse=True)
@@ -123,7 +200,10 @@ def windows_from_array(
     # count[s, p] = number of frames s..s+seq_len-1 in which p is present.
     cumulative = np.concatenate([np.zeros((1, len(peds)), int), np.cumsum(present, axis=0)])
     count = cumulative[seq_len:] - cumulative[:-seq_len]
+    spans = frames[seq_len - 1 :] - frames[: len(frames) - seq_len + 1]
     for start in range(len(frames) - seq_len + 1):
+        if frame_step is not None and spans[start] > (seq_len - 1) * frame_step * (1 + 1e-9):
+            continue
         members = np.flatnonzero(count[start] == seq_len)
         if len(members) >= min_pedestrians:
             windows.append(positions[start : start + seq_len, members])
