@@ -93,7 +93,8 @@ class TrialMetrics(NamedTuple):
     Per-trial values average the predictions made at times ``t`` with ``t + horizon <=
     score_window`` (``TrialConfig.score_window``, no later than the fastest possible trial ends),
     so they average the same prediction times in every trial that lasts that long, whatever its
-    length. ``steps_min``/``steps_mean`` ``(J,)``: per-step error summed over every available
+    length; a trial that ended before ``score_window`` (a collision that ends it) has them NaN.
+    ``steps_min``/``steps_mean`` ``(J,)``: per-step error summed over every available
     prediction of the trial (window or not), with ``steps_count (J,)`` so trials pool exactly.
     ``ego_*``: the same for the robot's own predicted future. ``distance (P, N)``,
     ``prediction_ade (P, N)`` and ``prediction_valid (P, N)``: per recorded prediction, the
@@ -268,6 +269,12 @@ def trial_metrics(
     )
     human_summary = _error_summary(errors, available & humans, **summary)
     ego_summary = _error_summary(errors, available & ego, **summary)
+    # A trial that ended inside the scoring window (a collision that ends it) has an incomplete
+    # set of predictions: its per-trial errors are undefined rather than biased.
+    complete = end_step >= window_steps
+    for name in ("ade", "fde", "ade_mean", "fde_mean", "ade_mpc", "fde_mpc"):
+        for part in (human_summary, ego_summary):
+            part[name] = jnp.where(complete, part[name], jnp.nan)
     distance = safe_norm(ticks.positions[:, 1:] - ticks.positions[:, :1])  # (S, N)
     return TrialMetrics(
         success=record.success,

@@ -493,8 +493,12 @@ def grid_edges(grid: dict, chosen) -> list[str]:
     largest: where the grid should be extended."""
     edges = []
     for field, values in grid.items():
-        if len(values) > 1 and float(getattr(chosen, field)) in (min(values), max(values)):
-            edges.append(f"{field}={float(getattr(chosen, field)):g}")
+        value = float(getattr(chosen, field))
+        if len(values) > 1 and value in (min(values), max(values)):
+            # 0 is the edge of what a weight can be (the term off), not of the grid.
+            edges.append(
+                f"{field}={value:g}" + (" (term off: weights are >= 0)" if value == 0 else "")
+            )
     return edges
 
 
@@ -510,19 +514,51 @@ def pareto_mask(safety: np.ndarray, time: np.ndarray) -> np.ndarray:
     return mask
 
 
-def choose_setting(frame: pd.DataFrame) -> pd.Series:
-    """The balanced choice over conditions: the setting with the lowest collision rate (ties
-    within 1 point), then the best mean rank of Safety (high) plus Time to goal (low)."""
+def rank_settings(frame: pd.DataFrame, num_trials: int) -> pd.DataFrame:
+    """The eligible settings, best first: the balanced choice over conditions.
+
+    Pooled over conditions, a setting is eligible when its success rate is within one point of
+    the best and its collision rate within two standard errors of the lowest (``2 sqrt(p (1 -
+    p) / n)``, ``n`` the pooled trials; at least one point), so a rate difference the trials
+    cannot resolve does not decide; eligible settings are ordered by the rank of Safety (high)
+    plus the rank of Time to goal (low)."""
     pooled = frame.groupby("weights", sort=False).agg(
         safety=("safety", "mean"),
         time_to_goal=("time_to_goal", "mean"),
         collision_rate=("collision_rate", "mean"),
         success_rate=("success_rate", "mean"),
     )
+    trials = num_trials * frame.condition.nunique()
+    lowest = pooled.collision_rate.min()
+    tolerance = max(0.01, 2 * np.sqrt(max(lowest * (1 - lowest), 1 / trials) / trials))
     pooled = pooled[pooled.success_rate >= pooled.success_rate.max() - 0.01]
-    pooled = pooled[pooled.collision_rate <= pooled.collision_rate.min() + 0.01]
+    pooled = pooled[pooled.collision_rate <= lowest + tolerance]
     score = pooled.safety.rank(ascending=False) + pooled.time_to_goal.rank(ascending=True)
-    return pooled.loc[score.idxmin()]
+    return pooled.assign(score=score).sort_values("score", kind="stable")
+
+
+def choose_setting(frame: pd.DataFrame, num_trials: int = 1) -> pd.Series:
+    """The first of :func:`rank_settings`."""
+    return rank_settings(frame, num_trials).iloc[0]
+
+
+def _sweep_summary(host: dict, name: str, conditions, labels, timeout: float) -> pd.DataFrame:
+    """Per condition and setting: mean Safety, Time to goal (failures at the time limit),
+    success and collision rates, ADE."""
+    trials = tables.trials_frame(host, name, conditions, labels)
+    summary = (
+        trials.groupby(["condition", "predictor", "weights"], sort=False)
+        .agg(
+            safety=("safety", "mean"),
+            time_to_goal=("time_to_goal", "mean"),
+            success_rate=("success", "mean"),
+            collision_rate=("collision", "mean"),
+            ade=("ade", "mean"),
+        )
+        .reset_index()
+    )
+    summary["time_to_goal"] = summary["time_to_goal"].fillna(timeout)
+    return summary
 
 
 def run_sweep(
@@ -536,9 +572,12 @@ def run_sweep(
     smoke: bool = False,
     progress: Callable[[str, int, int], None] | None = None,
     profile: Profile | str = "crowdjax",
+    confirm_seed: int | None = None,
+    finalists_count: int = 3,
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
-    predictor; writes ``sweep.csv``, ``sweep.md``, ``pareto.png`` and ``chosen_weights.json``
+    predictor. With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run again
+    on fresh trials (``confirm_seed``) and the choice is made there (both reported). Writes ``sweep.csv``, ``sweep.md``, ``pareto.png`` and ``chosen_weights.json``
     (``crowdjax run --weights-file`` reads it). The default grid is :data:`DEFAULT_GRID` for
     the ``crowdjax`` profile and :data:`RELEASED_GRID` for ``released``."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
@@ -546,7 +585,7 @@ def run_sweep(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     study = study_params(profile)
-    frames, chosen, edges = [], {}, {}
+    frames, confirm_frames, chosen, edges, confirmations = [], [], {}, {}, {}
     for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):
         config = profile.trial_config(name, smoke)
         settings = weight_grid(grid, profile.wiring(name).weights)
@@ -564,20 +603,32 @@ def run_sweep(
             seed,
             progress,
         )
-        trials = tables.trials_frame(host, name, conditions, labels)
-        summary = (
-            trials.groupby(["condition", "predictor", "weights"], sort=False)
-            .agg(
-                safety=("safety", "mean"),
-                time_to_goal=("time_to_goal", "mean"),
-                success_rate=("success", "mean"),
-                collision_rate=("collision", "mean"),
-                ade=("ade", "mean"),
+        summary = _sweep_summary(host, name, conditions, labels, config.world.timeout)
+        summary["seed"] = seed
+        ranking = rank_settings(summary, num_trials)
+        best = ranking.iloc[0]
+        if confirm_seed is not None:
+            finalists = list(ranking.index[:finalists_count])
+            picked = [settings[labels.index(label)] for label in finalists]
+            host = _evaluate_with_progress(
+                f"{name} (confirm)",
+                predictor,
+                params,
+                num_trials,
+                conditions,
+                stack_weights(picked),
+                config,
+                study,
+                confirm_seed,
+                progress,
             )
-            .reset_index()
-        )
-        summary["time_to_goal"] = summary["time_to_goal"].fillna(config.world.timeout)
-        best = choose_setting(summary)
+            confirm = _sweep_summary(host, name, conditions, finalists, config.world.timeout)
+            confirm["seed"] = confirm_seed
+            best = choose_setting(confirm, num_trials)
+            confirmations[name] = (ranking.index[0], best.name)
+            confirm["chosen"] = confirm["weights"] == best.name
+            confirm["pareto"] = False
+            confirm_frames.append(confirm)
         chosen[name] = settings[labels.index(best.name)]
         edges[name] = grid_edges(grid, chosen[name])
         summary["chosen"] = summary["weights"] == best.name
@@ -588,8 +639,13 @@ def run_sweep(
                 summary.loc[rows, "safety"].to_numpy(), summary.loc[rows, "time_to_goal"].to_numpy()
             )
         frames.append(summary)
-    sweep = pd.concat(frames, ignore_index=True)
+    sweep = pd.concat(frames + confirm_frames, ignore_index=True)
     sweep.to_csv(out / "sweep.csv", index=False)
+    confirm_lines = "\n".join(
+        f"- `{name}`: best on seed {seed} `{first}`; chosen on seed {confirm_seed} among the "
+        f"{finalists_count} best: `{final}`" + (" (the same)" if first == final else "")
+        for name, (first, final) in confirmations.items()
+    )
     edge_lines = "\n".join(
         f"- `{name}`: chosen value on the grid's edge for {', '.join(found)}"
         for name, found in edges.items()
@@ -598,6 +654,7 @@ def run_sweep(
     (out / "sweep.md").write_text(
         f"# MPC weight sweep (profile `{profile.name}`)\n\n"
         + (edge_lines + "\n\n" if edge_lines else "Every chosen value lies inside its grid.\n\n")
+        + (confirm_lines + "\n\n" if confirm_lines else "")
         + tables.to_markdown(sweep)
     )
     plots.pareto_front(sweep, out / "pareto.png")
@@ -608,6 +665,7 @@ def run_sweep(
             f"predictors {', '.join(chosen)})"
         ),
         profile=profile.name,
+        confirm_seed=confirm_seed,
         edges={name: found for name, found in edges.items()},
         chosen={
             name: {field: float(getattr(w, field)) for field in weight_fields(w)}

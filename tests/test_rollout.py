@@ -132,7 +132,7 @@ def _hand_built_trial():
 
 def test_metrics_on_a_hand_built_trial():
     record, scene = _hand_built_trial()
-    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 10.0)
+    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.8)
     # Closest approach at x = 0.4: distance 1.0, minus both radii.
     np.testing.assert_allclose(metrics.safety, 0.4, rtol=1e-6)
     np.testing.assert_allclose(metrics.time_to_goal, 0.8, rtol=1e-6)
@@ -154,6 +154,9 @@ def test_metrics_on_a_hand_built_trial():
     narrow = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.7)
     assert np.isnan(narrow.ade_mpc)
     np.testing.assert_array_equal(narrow.steps_count, [1, 0])  # per-step sums keep everything
+    # A trial that ended (step 8) before the window (0.9 s) has no per-trial error.
+    short = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.9)
+    assert np.isnan(short.ade_mpc) and np.isnan(short.ego_ade)
 
 
 @pytest.mark.parametrize("num_trials", [0, -3])
