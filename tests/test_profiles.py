@@ -52,3 +52,12 @@ def test_unknown_names_are_clear_errors():
         get_profile("paper")
     with pytest.raises(ValueError, match="unknown predictor 'oracle'"):
         get_profile("released").wiring("oracle")
+
+
+def test_missing_authors_checkpoint_says_what_and_where(tmp_path, monkeypatch):
+    import crowdjax.profiles as profiles
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(profiles, "REPOSITORY", tmp_path)
+    with pytest.raises(FileNotFoundError, match="sgan.pt .*sha256 453fe890d3c2.*Pred2Nav"):
+        profiles.released_checkpoint()

@@ -175,3 +175,35 @@ def test_evaluate_rejects_empty_batches(num_trials):
 def test_unknown_condition_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown condition 'crowded'"):
         evaluate(get_predictor("cv"), {}, 2, ["crowded"], stack_weights([MpcWeights()]), CONFIG)
+
+
+def _aggressive_cv(sim=None):
+    from crowdjax.sim.world import SimParams
+
+    study = StudyParams(sim=sim or SimParams())
+    weights = stack_weights([MpcWeights(danger=64.0, personal_space=0.0, consistency=1.0)])
+    return jax.device_get(
+        evaluate(get_predictor("cv"), {}, 4, ["aggressive"], weights, CONFIG, study)
+    )
+
+
+def test_cv_online_error_on_the_straight_walker_is_near_zero():
+    """The aggressive walker is straight and non-reactive: CV, scored only on predictions made
+    from a real history (two observed positions), is nearly exact at every horizon."""
+    metrics = _aggressive_cv()
+    for name in ("ade", "fde", "ade_mpc", "fde_mpc"):
+        values = np.asarray(getattr(metrics, name))
+        assert np.isfinite(values).all() and (values < 0.1).all(), (name, values)
+
+
+def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted():
+    """A tighter goal tolerance makes every trial last longer with the same robot path until
+    the old end (the plan does not read the tolerance): the per-trial errors stay the same."""
+    from crowdjax.sim.world import SimParams
+
+    short, long = _aggressive_cv(SimParams(goal_tolerance=0.3)), _aggressive_cv(
+        SimParams(goal_tolerance=0.05)
+    )
+    assert (np.asarray(long.time_to_goal) > np.asarray(short.time_to_goal)).all()
+    for name in ("ade", "fde", "ade_mpc", "fde_mpc", "ade_mean"):
+        np.testing.assert_array_equal(getattr(long, name), getattr(short, name), err_msg=name)
