@@ -1,16 +1,168 @@
-"""The ``crowdjax`` command: parses arguments, builds configs, calls one library function."""
+"""The ``crowdjax`` command: parses arguments, builds configs, calls one library function.
+
+Every option is checked by its argparse ``type`` (the validators below) before any work starts,
+so a bad input is one line on stderr, ``crowdjax COMMAND: error: argument --OPTION: ...``, with
+exit code 2; errors found by the library before its work (a missing file, a bad data line) are
+one line with exit code 2 too.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from crowdjax.data import SCENES, DataError
 
+SEED_MAX = 2**32 - 1  # seeds are uint32 (jax.random.key)
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line (no usage block); subcommands inherit it."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
 
 def _csv_list(text: str) -> list[str]:
     return [item.strip() for item in text.split(",") if item.strip()]
+
+
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+
+
+def _float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+    return value
+
+
+def positive_int(text: str) -> int:
+    value = _integer(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
+    return value
+
+
+def non_negative_int(text: str) -> int:
+    value = _integer(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 0")
+    return value
+
+
+def seed(text: str) -> int:
+    value = _integer(text)
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"{text!r} must be an integer in 0..{SEED_MAX}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    value = _float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
+    return value
+
+
+def bounded_float(low: float, high: float):
+    """A finite number in ``(low, high]``."""
+
+    def parse(text: str) -> float:
+        value = _float(text)
+        if not low < value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r} must be a number in ({low:g}, {high:g}]")
+        return value
+
+    return parse
+
+
+def number_list(text: str) -> list[float]:
+    """Comma-separated finite numbers >= 0, at least one."""
+    items = _csv_list(text)
+    if not items:
+        raise argparse.ArgumentTypeError(f"{text!r} holds no value")
+    values = [_float(item) for item in items]
+    if min(values) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: values must be >= 0")
+    return values
+
+
+def grid_item(text: str) -> str:
+    """``FIELD=V1,V2,...`` with a field name and finite values >= 0 (returned unchanged)."""
+    field, _, values = text.partition("=")
+    if not field.strip() or not values:
+        raise argparse.ArgumentTypeError(f"expected FIELD=V1,V2,..., got {text!r}")
+    number_list(values)
+    return text
+
+
+def names(choices, what: str):
+    """Comma-separated names from ``choices`` (a sequence, or a function giving one), at least
+    one, none twice."""
+
+    def parse(text: str) -> list[str]:
+        known = list(choices() if callable(choices) else choices)
+        items = _csv_list(text)
+        if not items:
+            raise argparse.ArgumentTypeError(f"{text!r} names no {what}")
+        unknown = [item for item in items if item not in known]
+        if unknown:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {unknown[0]!r}; choose from {', '.join(known)}"
+            )
+        if len(set(items)) != len(items):
+            raise argparse.ArgumentTypeError(f"{text!r} names a {what} twice")
+        return items
+
+    return parse
+
+
+def _predictor_names() -> list[str]:
+    from crowdjax.predict import available
+
+    return available()
+
+
+def _no_file_in_the_way(path: Path, text: str) -> None:
+    for part in [path, *path.parents]:
+        if part.exists() and not part.is_dir():
+            where = "is an existing file" if part == path else f"is inside the file {part}"
+            raise argparse.ArgumentTypeError(f"{text!r} {where}, not a folder")
+
+
+def out_dir(text: str) -> str:
+    """An output folder: absent or a folder, with no file in the way."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    _no_file_in_the_way(Path(text), text)
+    return text
+
+
+def out_file(text: str) -> str:
+    """An output file: not a folder, its folder absent or a folder."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("empty path")
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    _no_file_in_the_way(path.parent, text)
+    return text
+
+
+def existing_file(text: str) -> str:
+    if not Path(text).is_file():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
+    return text
 
 
 def _progress_bar(total: int, description: str, unit: str = "win"):
@@ -86,6 +238,10 @@ def _weights(text: str):
         numbers = []
     if len(numbers) != 4:
         raise argparse.ArgumentTypeError(f"expected four numbers a_g,a_d,a_p,a_c, got {text!r}")
+    if not all(math.isfinite(v) and v >= 0 for v in numbers):
+        raise argparse.ArgumentTypeError(
+            f"a_g,a_d,a_p,a_c must be finite numbers >= 0, got {text!r}"
+        )
     return MpcWeights(*numbers)
 
 
@@ -169,23 +325,16 @@ def import_sgan(args) -> None:
     )
 
 
-def train(args) -> None:
-    import json
+def train(args) -> int:
+    from crowdjax.predict.sgan.cli import run_train
 
-    from crowdjax import plots
-    from crowdjax.predict.sgan import train as sgan_train
+    return run_train(args)
 
-    sgan_train.configure_jax()
-    out = Path(args.out)
-    result = sgan_train.train_and_evaluate(
-        sgan_train.config_from_args(args), out, progress=not args.no_progress
-    )
-    plots.training_curves(
-        sgan_train.read_log(out / sgan_train.LOG_FILE),
-        out / sgan_train.CURVES_FILE,
-        title=f"S-GAN {args.scene}",
-    )
-    print(json.dumps(sgan_train.summary(result), indent=2))
+
+def evaluate_sgan(args) -> None:
+    from crowdjax.predict.sgan.evaluate import run_evaluate
+
+    run_evaluate(args)
 
 
 def _add_study_arguments(command, trials: int, out: str) -> None:
@@ -194,26 +343,29 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
 
     command.add_argument(
         "--conditions",
-        type=_csv_list,
+        type=names(CONDITIONS, "condition"),
         default=list(CONDITIONS),
         help="comma-separated conditions (default: all three)",
     )
     command.add_argument(
         "--predictors",
-        type=_csv_list,
+        type=names(_predictor_names, "predictor"),
         default=list(DEFAULT_PREDICTORS),
         help="comma-separated predictors (default: cv,cvn,sgan-1,sgan-20)",
     )
     command.add_argument(
-        "--trials", type=int, default=trials, help=f"trials per condition (default: {trials})"
+        "--trials",
+        type=positive_int,
+        default=trials,
+        help=f"trials per condition (default: {trials})",
     )
-    command.add_argument("--out", default=out, help="output folder")
+    command.add_argument("--out", type=out_dir, default=out, help="output folder")
     command.add_argument(
         "--checkpoint",
         default=None,
         help="S-GAN checkpoint directory (default: the committed checkpoints/sgan_eth)",
     )
-    command.add_argument("--seed", type=int, default=0)
+    command.add_argument("--seed", type=seed, default=0)
     command.add_argument(
         "--smoke", action="store_true", help="short trials: a CI-sized run of the whole pipeline"
     )
@@ -227,29 +379,31 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="crowdjax", description=__doc__)
+    parser = _Parser(prog="crowdjax", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 
     command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
     command.add_argument(
         "--predictors",
-        type=_csv_list,
+        type=names(_predictor_names, "predictor"),
         default=["cv", "cvn"],
         help="comma-separated predictor names (default: cv,cvn)",
     )
     command.add_argument(
         "--scenes",
-        type=_csv_list,
+        type=names(SCENES, "scene"),
         default=list(SCENES),
         help="comma-separated scenes (default: all five)",
     )
     command.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
-    command.add_argument("--out", default="out/offline", help="output folder")
+    command.add_argument("--out", type=out_dir, default="out/offline", help="output folder")
     command.add_argument(
         "--checkpoints", default="checkpoints", help="folder holding sgan_<scene> checkpoints"
     )
-    command.add_argument("--seed", type=int, default=0)
-    command.add_argument("--batch-size", type=int, default=128, help="windows per jitted call")
+    command.add_argument("--seed", type=seed, default=0)
+    command.add_argument(
+        "--batch-size", type=positive_int, default=128, help="windows per jitted call"
+    )
     command.add_argument(
         "--checkpoint",
         default=None,
@@ -258,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--pred-len",
-        type=int,
+        type=positive_int,
         default=None,
         help="predicted steps, windows of 8 + N frames (default: --checkpoint's, else 12)",
     )
@@ -277,6 +431,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--weights-file",
+        type=existing_file,
         default=None,
         help="weights per predictor from a JSON file, e.g. a sweep's chosen_weights.json "
         "(default: the profile's committed setting)",
@@ -292,13 +447,14 @@ def build_parser() -> argparse.ArgumentParser:
     for field in ("goal", "danger", "personal_space", "consistency"):
         command.add_argument(
             f"--{field.replace('_', '-')}",
-            type=_csv_list,
+            type=number_list,
             default=None,
             help=f"values of the {field} weight (comma-separated)",
         )
     command.add_argument(
         "--grid",
         action="append",
+        type=grid_item,
         metavar="FIELD=V1,V2",
         help="values of any weight of the profile's controller (repeatable), e.g. "
         "--grid q_goal=1,5,25 for the released profile",
@@ -309,11 +465,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_train_parser(commands).set_defaults(run=train)  # arguments defined next to the model
 
+    from crowdjax.predict.sgan.evaluate import add_evaluate_arguments
+
+    command = commands.add_parser(
+        "evaluate-sgan",
+        help="test-split ADE/FDE of the sgan_<scene> checkpoints (or --training: their training)",
+    )
+    add_evaluate_arguments(command).set_defaults(run=evaluate_sgan)
+
     command = commands.add_parser(
         "import-sgan", help="convert a Social-GAN PyTorch checkpoint into a crowdjax checkpoint"
     )
-    command.add_argument("file", help="the .pt file (dict with args and g_state)")
-    command.add_argument("--out", required=True, help="checkpoint directory to write")
+    command.add_argument(
+        "file", type=existing_file, help="the .pt file (dict with args and g_state)"
+    )
+    command.add_argument("--out", required=True, type=out_dir, help="checkpoint directory to write")
     command.set_defaults(run=import_sgan)
     return parser
 
@@ -321,11 +487,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        args.run(args)
+        status = args.run(args)
     except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:
-        print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
+        message = " ".join(str(error).split())  # one line
+        print(f"crowdjax {args.command}: error: {message}", file=sys.stderr)
         return 2
-    return 0
+    return status or 0
 
 
 if __name__ == "__main__":

@@ -1,9 +1,10 @@
 """Test-split ADE/FDE of the committed S-GAN checkpoints, both best-of-k protocols.
 
-``python -m crowdjax.predict.sgan.evaluate --checkpoints checkpoints --data DIR`` evaluates
-``sgan-1`` and ``sgan-20`` on each scene's test split with the model that did not see it
-(``checkpoints/sgan_<scene>``) and prints a Markdown table (metres; scene figure = mean over the
-scene's pedestrian-trajectories, AVG = mean of the scene figures). Keys: ``fold_in(key(seed),
+``crowdjax evaluate-sgan --checkpoints checkpoints --data DIR`` (or ``python -m
+crowdjax.predict.sgan.evaluate`` with the same options: the same command, errors included)
+evaluates ``sgan-1`` and ``sgan-20`` on each scene's test split with the model that did not see
+it (``checkpoints/sgan_<scene>``) and prints a Markdown table (metres; scene figure = mean over
+the scene's pedestrian-trajectories, AVG = mean of the scene figures). Keys: ``fold_in(key(seed),
 batch number)``. The project-wide table is ``crowdjax offline``; this is the check of the models.
 """
 
@@ -17,8 +18,9 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from crowdjax.data import OBS_LEN, SCENES, bucketed_batches, load_split, resolve_data_dir
+from crowdjax.data import OBS_LEN, SCENES, SPLITS, bucketed_batches, load_split, resolve_data_dir
 from crowdjax.predict.base import get_predictor
+from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import displacement_errors
 
 
@@ -88,6 +90,37 @@ def markdown(results: dict) -> str:
     return "\n".join(lines)
 
 
+def _training_row(directory: Path) -> tuple[str, str]:
+    """One model's table row and validation curve; a CheckpointError names a bad file."""
+    meta = ckpt.read_json(directory / ckpt.TRAIN_META_FILE)
+    best = ckpt.read_json(directory / ckpt.PROVENANCE_FILE)
+    log = directory / "log.jsonl"
+    try:
+        rows = [json.loads(x) for x in log.read_text().splitlines() if x.strip()]
+        config = meta["train_config"]
+        cycle = config["d_steps"] + config["g_steps"]
+        epochs = meta["batches"] / (best["batches"] / best["epochs"]) if best["epochs"] else 0
+        v = best["validation"]
+        row = (
+            f"| {directory.name} | {meta['runs']} | {meta['wall_minutes']:.1f} | "
+            f"{meta['batches'] // cycle} | {epochs:.1f} | {best['iterations']} | "
+            f"{v['val_ade']:.3f} | {v['val_fde']:.3f} | {v['val_ade_agent']:.3f} | "
+            f"{v['val_fde_agent']:.3f} |"
+        )
+        points = [
+            f"{r['iteration']}: {r['val_ade']:.3f}/{r['val_fde']:.3f}"
+            for r in rows
+            if r["kind"] == "val"
+        ]
+    except FileNotFoundError:
+        raise ckpt.CheckpointError(f"{log}: missing training log") from None
+    except (KeyError, TypeError, ValueError, ZeroDivisionError) as error:
+        raise ckpt.CheckpointError(
+            f"{directory}: training files without the expected fields ({error!r})"
+        ) from None
+    return row, f"- {directory.name} (iteration: val ADE/FDE joint): " + ", ".join(points)
+
+
 def training_summary(checkpoint_root: str, scenes=SCENES) -> str:
     """Markdown: per model, training done (from ``train_state.json``), the best validation
     metrics (``provenance.json``) and the validation curve (``log.jsonl``)."""
@@ -101,51 +134,54 @@ def training_summary(checkpoint_root: str, scenes=SCENES) -> str:
     curves = []
     for scene in scenes:
         directory = Path(checkpoint_root) / f"sgan_{scene}"
-        if not (directory / "train_state.json").exists():
-            continue
-        meta = json.loads((directory / "train_state.json").read_text())
-        best = json.loads((directory / "provenance.json").read_text())
-        config = meta["train_config"]
-        cycle = config["d_steps"] + config["g_steps"]
-        epochs = meta["batches"] / (best["batches"] / best["epochs"]) if best["epochs"] else 0
-        v = best["validation"]
-        lines.append(
-            f"| sgan_{scene} | {meta['runs']} | {meta['wall_minutes']:.1f} | "
-            f"{meta['batches'] // cycle} | {epochs:.1f} | {best['iterations']} | "
-            f"{v['val_ade']:.3f} | {v['val_fde']:.3f} | {v['val_ade_agent']:.3f} | "
-            f"{v['val_fde_agent']:.3f} |"
-        )
-        rows = [json.loads(x) for x in (directory / "log.jsonl").read_text().splitlines()]
-        points = [
-            f"{r['iteration']}: {r['val_ade']:.3f}/{r['val_fde']:.3f}"
-            for r in rows
-            if r["kind"] == "val"
-        ]
-        curves.append(f"- sgan_{scene} (iteration: val ADE/FDE joint): " + ", ".join(points))
+        if (directory / ckpt.TRAIN_META_FILE).exists():
+            row, curve = _training_row(directory)
+            lines.append(row)
+            curves.append(curve)
     return "\n".join(lines) + "\n\n" + "\n".join(curves)
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description="Test ADE/FDE of the S-GAN checkpoints")
-    parser.add_argument("--checkpoints", default="checkpoints")
-    parser.add_argument("--data", default=None)
-    parser.add_argument("--split", default="test")
-    parser.add_argument("--scenes", nargs="*", default=list(SCENES))
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", default=None, help="also write the numbers here")
+def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The ``crowdjax evaluate-sgan`` options, each checked by its ``type``."""
+    from crowdjax import cli
+
+    parser.add_argument(
+        "--checkpoints", default="checkpoints", help="folder holding sgan_<scene> checkpoints"
+    )
+    parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
+    parser.add_argument("--split", default="test", choices=SPLITS)
+    parser.add_argument(
+        "--scenes",
+        type=cli.names(SCENES, "scene"),
+        default=list(SCENES),
+        help="comma-separated scenes (default: all five)",
+    )
+    parser.add_argument("--seed", type=cli.seed, default=0)
+    parser.add_argument(
+        "--json", type=cli.out_file, default=None, help="also write the numbers here"
+    )
     parser.add_argument("--training", action="store_true", help="only summarise the training")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def run_evaluate(args) -> None:
+    """The ``evaluate-sgan`` command."""
     if args.training:
         print(training_summary(args.checkpoints, args.scenes))
-        return 0
+        return
     results = evaluate_all(
         args.checkpoints, args.data, args.split, scenes=args.scenes, seed=args.seed
     )
     if args.json:
-        with open(args.json, "w") as stream:
-            json.dump(results, stream, indent=2)
+        ckpt.write_json(args.json, results)
     print(markdown(results))
-    return 0
+
+
+def main(argv=None) -> int:
+    """``python -m crowdjax.predict.sgan.evaluate ...`` = ``crowdjax evaluate-sgan ...``."""
+    from crowdjax.cli import main as crowdjax_main
+
+    return crowdjax_main(["evaluate-sgan", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -6,20 +6,40 @@ training state. The loop follows the original: batches of ``batch_size`` windows
 power-of-two agent buckets, shuffled within and across buckets each epoch), each batch used for
 one discriminator step or one generator step, ``d_steps`` then ``g_steps``; an *iteration* is one
 such cycle. Randomness: the epoch order comes from ``(seed, epoch)``, the step keys from
-``fold_in(key(seed), batch number)``, so a run is deterministic on one device and a resumed run
-continues exactly where the killed one left off.
+``fold_in(key(seed), batch number)``, the validation keys from the seed alone, so a run is
+deterministic on one device.
+
+Nothing is lost and no better model is replaced:
+
+- the training state (G and D params, optimiser states, batch counter, loss sums of the log row
+  in progress, the best generator and its score) is one file, written atomically every
+  ``save_every_minutes`` (at most 1), at every new best model, at the end, and on SIGINT/SIGTERM
+  (the current step finishes first; a second signal stops at once, every write being atomic);
+- rerunning the same command resumes from it: the same batches and keys follow, validation
+  keeps its schedule (every ``eval_every`` iterations or once per epoch, and at the end; a stop
+  adds none), so a run interrupted any number of times ends with the same generator and state,
+  bit for bit, as one uninterrupted run;
+- the best score comes back with the state, and a model already in ``workdir`` with a better
+  validation score than the state's (one written without a state) is kept as the best; a model
+  file older than the state (a kill between the two writes) is rewritten from the state;
+- one training at a time per ``workdir`` (a lock that dies with its process).
 
 Run: ``crowdjax train --scene eth --data DIR --out checkpoints/sgan_eth``.
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import dataclasses
+import fcntl
 import functools
+import hashlib
 import json
 import math
 import os
+import signal
+import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,8 +50,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from flax import serialization
 
-from crowdjax.data import bucketed_batches, load_split, resolve_data_dir
+from crowdjax.data import SCENES, bucketed_batches, load_split, resolve_data_dir, split_files
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import (
     discriminator_loss,
@@ -51,8 +72,11 @@ from crowdjax.predict.sgan.model import (
 )
 
 LOG_FILE = "log.jsonl"
-RUN_ONLY_FIELDS = ("max_minutes", "stop_after_batches")  # may change between resumed runs
+LOCK_FILE = ".train.lock"
 CURVES_FILE = "curves.png"
+STATE_FORMAT = "crowdjax-sgan-train/2"  # train_state.msgpack holds state, best model and meta
+# Fields that may change between the runs of one training (they steer a run, not the result).
+RUN_ONLY_FIELDS = ("max_minutes", "stop_after_batches", "save_every_minutes", "data_dir")
 
 
 @dataclass(frozen=True)
@@ -77,7 +101,7 @@ class TrainConfig:
     num_eval_samples: int = 20
     max_minutes: float | None = None  # wall-clock budget of this run
     stop_after_batches: int | None = None  # stop this run there (tests of resume)
-    save_every_minutes: float = 2.0
+    save_every_minutes: float = 1.0  # at most 1: an interruption never loses more
     min_bucket: int = 4  # smallest padded agent count
     log_every: int = 10  # iterations between loss log rows
     max_train_windows: int | None = None  # smoke runs
@@ -93,6 +117,68 @@ class TrainConfig:
         values = dict(values)
         values["model"] = SGANConfig.from_dict(values.get("model", {}))
         return cls(**values)
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float | np.number) and not isinstance(value, bool)
+
+
+def _integer(low: int, high: float = math.inf):
+    return lambda v: _is_int(v) and low <= v <= high, f"an integer in {low}..{high}"
+
+
+def _finite(low: float, inclusive: bool):
+    def ok(v):
+        return _is_number(v) and math.isfinite(v) and (v >= low if inclusive else v > low)
+
+    return ok, f"a finite number {'>=' if inclusive else '>'} {low:g}"
+
+
+def _optional(rule):
+    ok, text = rule
+    return lambda v: v is None or ok(v), f"None or {text}"
+
+
+_CONFIG_RULES = {
+    "seed": _integer(0, 2**32 - 1),
+    "batch_size": _integer(1),
+    "best_k": _integer(1),
+    "num_epochs": _integer(1),
+    "num_eval_samples": _integer(1),
+    "min_bucket": _integer(1),
+    "log_every": _integer(1),
+    "d_steps": _integer(0),
+    "g_steps": _integer(0),
+    "eval_every": _integer(0),
+    "g_learning_rate": _finite(0, inclusive=False),
+    "d_learning_rate": _finite(0, inclusive=False),
+    "g_clip_norm": _finite(0, inclusive=True),
+    "d_clip_norm": _finite(0, inclusive=True),
+    "l2_weight": _finite(0, inclusive=True),
+    "save_every_minutes": (lambda v: _is_number(v) and 0 < v <= 1, "a number in (0, 1]"),
+    "max_minutes": _optional(_finite(0, inclusive=False)),
+    "stop_after_batches": _optional(_integer(0)),
+    "max_train_windows": _optional(_integer(1)),
+    "max_val_windows": _optional(_integer(1)),
+}
+
+
+def check_train_config(config: TrainConfig) -> None:
+    """Raise ``ValueError`` naming the first field out of range (before any data is read)."""
+    if config.scene not in SCENES:
+        raise ValueError(
+            f"TrainConfig.scene must be one of {', '.join(SCENES)}, got {config.scene!r}"
+        )
+    for name, (ok, expected) in _CONFIG_RULES.items():
+        value = getattr(config, name)
+        if not ok(value):
+            raise ValueError(f"TrainConfig.{name} must be {expected}, got {value!r}")
+    if config.d_steps + config.g_steps < 1:
+        raise ValueError("TrainConfig.d_steps + g_steps must be >= 1")
 
 
 @flax.struct.dataclass
@@ -168,9 +254,7 @@ def make_steps(config: TrainConfig):
     """Jitted ``d_step``, ``g_step`` ``(state, key, positions, valid) -> (state, metrics)`` and
     ``evaluate_batch(generator, key, positions, valid) -> error sums``; built once per config
     (fields that only steer a run do not count)."""
-    return _make_steps(
-        dataclasses.replace(config, max_minutes=None, stop_after_batches=None, data_dir=None)
-    )
+    return _make_steps(dataclasses.replace(config, **{name: None for name in RUN_ONLY_FIELDS}))
 
 
 @functools.lru_cache(maxsize=8)
@@ -298,245 +382,491 @@ def _read_log(workdir: Path, batches_done: int) -> list[dict]:
     return [r for r in records if r.get("batches", 0) <= batches_done]
 
 
+def read_log(path) -> list[dict]:
+    """The rows of a run's ``log.jsonl``."""
+    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+
+
+# --- the data of a run ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TrainData:
+    directory: Path
+    train: list  # windows
+    val: list
+    val_batches: list
+    batches_per_epoch: int
+    sha256: str  # of the train and val files: a resumed run must see the same data
+
+
+def load_data(config: TrainConfig) -> TrainData:
+    directory = resolve_data_dir(config.data_dir)
+    train = load_split(directory, config.scene, "train").windows[: config.max_train_windows]
+    val = load_split(directory, config.scene, "val").windows[: config.max_val_windows]
+    digest = hashlib.sha256()
+    for split in ("train", "val"):
+        for path in split_files(directory, config.scene, split):
+            digest.update(f"{split}/{path.name}\n".encode())
+            digest.update(path.read_bytes())
+    return TrainData(
+        directory,
+        train,
+        val,
+        list(bucketed_batches(val, config.batch_size, None, config.min_bucket)),
+        len(epoch_batches(train, config, 0)),
+        digest.hexdigest(),
+    )
+
+
+# --- what a resumed run needs: saved as one file ----------------------------------------------
+
+
+@dataclass
+class Progress:
+    """The training so far; :func:`save_progress` writes it, :func:`load_progress` reads it."""
+
+    state: TrainState
+    batches: int = 0
+    best_val_ade: float = math.inf
+    best_generator: Any = None  # params of the best model so far
+    best_provenance: dict | None = None
+    pending: dict[str, list[float]] = field(default_factory=dict)  # losses of the next log row
+    records: list[dict] = field(default_factory=list)  # rows of log.jsonl
+    wall_minutes: float = 0.0  # of the earlier runs
+    runs: int = 0  # earlier runs
+
+
+def _saved_config(config: TrainConfig) -> dict:
+    """The config as recorded: without the fields that only steer one run."""
+    return {k: v for k, v in config.to_dict().items() if k not in RUN_ONLY_FIELDS}
+
+
+def _counters(progress: Progress) -> dict:
+    """What a resume needs besides the arrays; a function of the training alone (no clock), so
+    an interrupted training's state file equals an uninterrupted one's."""
+    best = progress.best_val_ade
+    return {
+        "batches": progress.batches,
+        "best_val_ade": best if math.isfinite(best) else None,
+        "best_provenance": progress.best_provenance,
+        "pending": {k: [float(x) for x in v] for k, v in progress.pending.items()},
+    }
+
+
+def save_progress(workdir: Path, progress: Progress, run_meta: dict) -> None:
+    """The log, then one atomic file with the state, the best generator and the counters, then
+    ``train_state.json`` (the counters and ``run_meta``: config, data digest, runs, wall time).
+    A kill between the writes leaves log rows beyond the state (dropped on resume) or a json
+    one save behind: never a state that does not match its counters."""
+    _write_log(workdir, progress.records)
+    counters = _counters(progress)
+    tree = {
+        "state": serialization.to_state_dict(progress.state),
+        "counters": np.frombuffer(json.dumps(counters, sort_keys=True).encode(), np.uint8),
+    }
+    if progress.best_generator is not None:
+        tree["best_generator"] = serialization.to_state_dict(progress.best_generator)
+    ckpt.atomic_write(workdir / ckpt.TRAIN_STATE_FILE, ckpt.to_bytes(tree))
+    ckpt.write_json(
+        workdir / ckpt.TRAIN_META_FILE, {"format": STATE_FORMAT, **counters, **run_meta}
+    )
+
+
+def _read_state_file(workdir: Path, template: TrainState):
+    """``(state, best generator or None, counters, run meta)``; also reads the first format
+    (the state alone, everything else in ``train_state.json``)."""
+    path, meta_path = workdir / ckpt.TRAIN_STATE_FILE, workdir / ckpt.TRAIN_META_FILE
+    content = ckpt.read_msgpack(path)
+    if not (isinstance(content, dict) and set(content) >= {"state", "counters"}):
+        meta = ckpt.read_json(meta_path)
+        return ckpt.restore_like(template, content, path), None, meta, meta
+    try:
+        counters = json.loads(bytes(np.asarray(content["counters"], np.uint8)).decode())
+    except (TypeError, ValueError) as error:
+        raise ckpt.CheckpointError(f"{path}: corrupt training counters ({error})") from None
+    state = ckpt.restore_like(template, content["state"], path)
+    best = content.get("best_generator")
+    if best is not None:
+        best = ckpt.restore_like(template.generator, best, path)
+    meta = ckpt.read_json(meta_path) if meta_path.exists() else {}
+    return state, best, counters, meta
+
+
+def _check_same_training(workdir: Path, meta: dict, config: TrainConfig, data: TrainData):
+    saved = meta.get("train_config", config.to_dict())
+    changed = sorted(
+        k for k, v in config.to_dict().items() if saved.get(k) != v and k not in RUN_ONLY_FIELDS
+    )
+    if changed:
+        raise ckpt.CheckpointError(
+            f"{workdir}: the saved training state used a different config "
+            f"(fields {changed}); use another --out or the same options"
+        )
+    if meta.get("data_sha256", data.sha256) != data.sha256:
+        raise ckpt.CheckpointError(
+            f"{workdir}: the saved training state used other data (the {config.scene} train/val "
+            f"files in {data.directory} differ); use another --out or the same data"
+        )
+
+
+def load_progress(workdir: Path, config: TrainConfig, data: TrainData, template: TrainState):
+    """The saved :class:`Progress` of ``workdir``, or ``None`` if it holds no training state."""
+    if not any((workdir / name).exists() for name in (ckpt.TRAIN_STATE_FILE, ckpt.TRAIN_META_FILE)):
+        return None
+    state, best_generator, counters, meta = _read_state_file(workdir, template)
+    _check_same_training(workdir, meta, config, data)
+    batches = int(counters["batches"])
+    best = counters.get("best_val_ade")
+    return Progress(
+        state=state,
+        batches=batches,
+        best_val_ade=math.inf if best is None else float(best),
+        best_generator=best_generator,
+        best_provenance=counters.get("best_provenance"),
+        pending={k: list(v) for k, v in counters.get("pending", {}).items()},
+        records=_read_log(workdir, batches),
+        wall_minutes=float(meta.get("wall_minutes", 0.0)),
+        runs=int(meta.get("runs", 0)),
+    )
+
+
+def _model_in(workdir: Path, config: TrainConfig):
+    """``(val_ade, checkpoint)`` of the model saved in ``workdir``, ``None`` if none."""
+    if not (workdir / ckpt.GENERATOR_FILE).exists():
+        return None
+    model = ckpt.load_checkpoint(workdir)
+    if model.config != config.model:
+        raise ckpt.CheckpointError(
+            f"{workdir}: holds a model of another configuration; use another --out"
+        )
+    score = (model.provenance.get("validation") or {}).get("val_ade")
+    if not (_is_number(score) and math.isfinite(score)):
+        raise ckpt.CheckpointError(
+            f"{workdir / ckpt.PROVENANCE_FILE}: the model there has no validation score, so "
+            "training could replace a better model; use another --out"
+        )
+    return float(score), model
+
+
+def reconcile_best(workdir: Path, config: TrainConfig, progress: Progress) -> None:
+    """Make the saved model and the state's best agree, never losing the better one."""
+    try:
+        found = _model_in(workdir, config)
+    except ckpt.CheckpointError:
+        if progress.best_generator is None:
+            raise
+        found = None  # unreadable, but the state holds the best model: rewritten below
+    if found is not None and (progress.best_generator is None or found[0] < progress.best_val_ade):
+        progress.best_val_ade, model = found
+        progress.best_generator, progress.best_provenance = model.params, model.provenance
+        return
+    if progress.best_generator is None:
+        return
+    path = workdir / ckpt.GENERATOR_FILE
+    same = found is not None and path.read_bytes() == ckpt.to_bytes(progress.best_generator)
+    if not (same and found[1].provenance == progress.best_provenance):
+        ckpt.save_model(workdir, config.model, progress.best_generator, progress.best_provenance)
+
+
+# --- one run ----------------------------------------------------------------------------------
+
+
+@dataclass
+class Run:
+    """One run of a training: its config, data, compiled steps, progress and clocks."""
+
+    config: TrainConfig
+    workdir: Path
+    data: TrainData
+    steps: tuple  # d_step, g_step, evaluate_batch
+    progress: Progress
+    started: float = field(default_factory=time.monotonic)
+    last_save: float = field(default_factory=time.monotonic)
+    epoch: int = -1
+    epoch_order: list = field(default_factory=list)  # this epoch's batches
+    losses: dict = field(default_factory=dict)  # last logged (for the progress bar)
+    val_metrics: dict = field(default_factory=dict)
+
+    @property
+    def cycle(self) -> int:
+        return self.config.d_steps + self.config.g_steps
+
+    @property
+    def total_batches(self) -> int:
+        return self.config.num_epochs * self.data.batches_per_epoch
+
+    @property
+    def eval_every_batches(self) -> int:
+        if self.config.eval_every:
+            return self.config.eval_every * self.cycle
+        return self.data.batches_per_epoch
+
+    def minutes(self) -> float:
+        """Wall minutes of the whole training so far (all runs)."""
+        return self.progress.wall_minutes + (time.monotonic() - self.started) / 60
+
+
+def start_run(config: TrainConfig, workdir: Path, data: TrainData) -> Run:
+    """Resume ``workdir``'s training (or start one) and build the steps."""
+    fresh = init_state(jax.random.fold_in(jax.random.PRNGKey(config.seed), 2**31 - 2), config)
+    progress = load_progress(workdir, config, data, fresh) or Progress(fresh)
+    reconcile_best(workdir, config, progress)
+    progress.runs += 1
+    return Run(config, workdir, data, make_steps(config), progress)
+
+
+def _provenance(run: Run, metrics: dict) -> dict:
+    batches = run.progress.batches
+    return {
+        "scene": run.config.scene,
+        "data": run.data.directory.name,  # the folder's name; its content is the digest
+        "data_sha256": run.data.sha256,
+        "train_windows": len(run.data.train),
+        "val_windows": len(run.data.val),
+        "iterations": batches // run.cycle,
+        "batches": batches,
+        "epochs": batches / run.data.batches_per_epoch,
+        "validation": metrics,
+        "commit": ckpt.git_commit(),
+        "train_config": _saved_config(run.config),
+        "versions": {"jax": jax.__version__, "flax": flax.__version__, "optax": optax.__version__},
+    }
+
+
+def save(run: Run) -> None:
+    run_meta = {
+        "train_config": _saved_config(run.config),
+        "data_sha256": run.data.sha256,
+        "wall_minutes": run.minutes(),
+        "runs": run.progress.runs,
+    }
+    save_progress(run.workdir, run.progress, run_meta)
+    run.last_save = time.monotonic()
+
+
+def _validation_key(config: TrainConfig) -> jax.Array:
+    return jax.random.fold_in(jax.random.PRNGKey(config.seed), 2**31 - 1)
+
+
+def run_validation(run: Run) -> None:
+    """Validate; a new best is saved (state first, then the model files)."""
+    progress = run.progress
+    metrics = validate(
+        run.steps[2], progress.state.generator, run.data.val_batches, _validation_key(run.config)
+    )
+    progress.records.append(
+        {
+            "kind": "val",
+            "batches": progress.batches,
+            "iteration": progress.batches // run.cycle,
+            "epoch": progress.batches / run.data.batches_per_epoch,
+            **metrics,
+            "minutes": run.minutes(),
+        }
+    )
+    run.val_metrics = metrics
+    if metrics["val_ade"] < progress.best_val_ade:
+        progress.best_val_ade = metrics["val_ade"]
+        progress.best_generator = progress.state.generator
+        progress.best_provenance = _provenance(run, metrics)
+        save(run)
+        ckpt.save_model(
+            run.workdir, run.config.model, progress.best_generator, progress.best_provenance
+        )
+
+
+def train_batch(run: Run) -> None:
+    """One discriminator or generator step on the next batch."""
+    progress, config = run.progress, run.config
+    epoch, position = divmod(progress.batches, run.data.batches_per_epoch)
+    if epoch != run.epoch:
+        run.epoch, run.epoch_order = epoch, epoch_batches(run.data.train, config, epoch)
+    batch = run.epoch_order[position]
+    key = jax.random.fold_in(jax.random.PRNGKey(config.seed), progress.batches)
+    d_step, g_step, _ = run.steps
+    step = d_step if progress.batches % run.cycle < config.d_steps else g_step
+    progress.state, metrics = step(progress.state, key, batch.positions, batch.valid)
+    for name, value in metrics.items():
+        progress.pending.setdefault(name, []).append(value)
+    progress.batches += 1
+
+
+def _log_losses(run: Run) -> None:
+    progress = run.progress
+    run.losses = {k: float(np.mean([float(x) for x in v])) for k, v in progress.pending.items()}
+    progress.pending = {}
+    progress.records.append(
+        {
+            "kind": "train",
+            "batches": progress.batches,
+            "iteration": progress.batches // run.cycle,
+            "epoch": progress.batches / run.data.batches_per_epoch,
+            **run.losses,
+        }
+    )
+
+
+def _show(bar, run: Run) -> None:
+    shown = {
+        **run.losses,
+        **{k: run.val_metrics[k] for k in ("val_ade", "val_fde") if k in run.val_metrics},
+    }
+    bar.update(1)
+    bar.set_postfix({k: f"{v:.3f}" for k, v in shown.items()}, refresh=False)
+
+
+def after_batch(run: Run, bar) -> None:
+    """Log row, progress bar, validation and the periodic save, each on its schedule."""
+    batches = run.progress.batches
+    if batches % run.cycle == 0:
+        if (batches // run.cycle) % run.config.log_every == 0:
+            _log_losses(run)
+        if bar is not None:
+            _show(bar, run)
+    if batches % run.eval_every_batches == 0 or batches == run.total_batches:
+        run_validation(run)
+    if time.monotonic() - run.last_save > 60 * run.config.save_every_minutes:
+        save(run)
+
+
+def stop_status(run: Run, interrupt: Interrupt) -> str | None:
+    """Why the run stops before its next batch, or ``None``."""
+    config, batches = run.config, run.progress.batches
+    if interrupt.signal is not None:
+        return "interrupted"
+    if batches >= run.total_batches:
+        return "finished"
+    if config.stop_after_batches is not None and batches >= config.stop_after_batches:
+        return "stopped"
+    if config.max_minutes is not None and time.monotonic() - run.started > 60 * config.max_minutes:
+        return "out of time"
+    return None
+
+
+def train_loop(run: Run, interrupt: Interrupt, bar=None) -> str:
+    """Batches until done, out of time or interrupted; then the state is saved."""
+    while (status := stop_status(run, interrupt)) is None:
+        train_batch(run)
+        after_batch(run, bar)
+    save(run)
+    return status
+
+
+# --- signals, lock, progress bar --------------------------------------------------------------
+
+
+@dataclass
+class Interrupt:
+    """Set by the first SIGINT/SIGTERM during training (its number)."""
+
+    signal: int | None = None
+
+
+@contextlib.contextmanager
+def interrupt_requests(signals=(signal.SIGINT, signal.SIGTERM)):
+    """Handle ``signals`` for the duration: the first asks the loop to save and stop after the
+    current step, a second stops at once (``KeyboardInterrupt``). The previous handlers come
+    back afterwards. Outside the main thread signals cannot be caught: nothing is installed."""
+    request = Interrupt()
+
+    def handler(number, frame):
+        if request.signal is not None:
+            raise KeyboardInterrupt
+        request.signal = number
+        print(
+            f"{signal.Signals(number).name}: finishing the current step, then saving "
+            "(again to stop at once)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+    previous = {number: signal.getsignal(number) for number in signals}
+    try:
+        for number in signals:
+            signal.signal(number, handler)
+        yield request
+    finally:
+        for number, old in previous.items():
+            signal.signal(number, old)
+
+
+@contextlib.contextmanager
+def workdir_lock(workdir: Path):
+    """One training per ``workdir`` at a time: an ``flock`` on a lock file, which dies with its
+    process however it ends; the file is removed on exit (the inode check makes that safe)."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    path = workdir / LOCK_FILE
+    while True:
+        handle = open(path, "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise ckpt.CheckpointError(
+                f"{workdir}: another training is writing there; wait for it or use another --out"
+            ) from None
+        with contextlib.suppress(FileNotFoundError):
+            if os.stat(path).st_ino == os.fstat(handle.fileno()).st_ino:
+                break  # locked the file that is still there (not one a finishing run removed)
+        handle.close()
+    try:
+        yield
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(path)
+        handle.close()
+
+
+@contextlib.contextmanager
+def _progress_bar(run: Run, enabled: bool):
+    if not enabled:
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(
+        total=run.total_batches // run.cycle,
+        initial=run.progress.batches // run.cycle,
+        desc=f"sgan {run.config.scene}",
+        mininterval=5.0,
+        dynamic_ncols=True,
+    )
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
 def train_and_evaluate(
     config: TrainConfig, workdir: str | os.PathLike, progress: bool = True
 ) -> dict:
     """Train (or resume) S-GAN for ``config.scene``; checkpoints and logs go to ``workdir``.
 
-    Returns the provenance of the best model so far (iterations, validation metrics, ...).
+    Returns the provenance of the best model so far (iterations, validation metrics, ...) with
+    ``status`` (finished, stopped, out of time, interrupted), ``batches_done``,
+    ``total_batches`` and, if interrupted, ``signal`` (its name).
     """
-    started = time.monotonic()
+    check_train_config(config)
     workdir = Path(workdir)
-    data_dir = resolve_data_dir(config.data_dir)
-    train = load_split(data_dir, config.scene, "train").windows[: config.max_train_windows]
-    val = load_split(data_dir, config.scene, "val").windows[: config.max_val_windows]
-    val_batches = list(bucketed_batches(val, config.batch_size, None, config.min_bucket))
-    batches_per_epoch = len(epoch_batches(train, config, 0))
-    cycle = config.d_steps + config.g_steps
-    total_batches = config.num_epochs * batches_per_epoch
-    d_step, g_step, evaluate_batch = make_steps(config)
-    base_key = jax.random.PRNGKey(config.seed)
-    val_key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 2**31 - 1)
-
-    state = init_state(jax.random.fold_in(base_key, 2**31 - 2), config)
-    meta = {"batches": 0, "best_val_ade": math.inf, "wall_minutes": 0.0, "runs": 0}
-    resumed = ckpt.load_train_state(workdir, state)
-    if resumed is not None:
-        state, meta = resumed
-        if meta.get("train_config", config.to_dict()) != config.to_dict():
-            changed = sorted(
-                k
-                for k, v in config.to_dict().items()
-                if meta["train_config"].get(k) != v and k not in RUN_ONLY_FIELDS
-            )
-            if changed:
-                raise ckpt.CheckpointError(
-                    f"{workdir}: the saved training state used a different config "
-                    f"(fields {changed}); use another --out or the same options"
-                )
-    batches_done = int(meta["batches"])
-    records = _read_log(workdir, batches_done)
-    wall_before = float(meta.get("wall_minutes", 0.0))
-    runs = int(meta.get("runs", 0)) + 1
-    best = {"val_ade": float(meta["best_val_ade"])}
-    best_provenance = meta.get("best_provenance")
-
-    def provenance(metrics):
-        return {
-            "scene": config.scene,
-            "data_dir": str(data_dir),
-            "train_windows": len(train),
-            "val_windows": len(val),
-            "iterations": batches_done // cycle,
-            "batches": batches_done,
-            "epochs": batches_done / batches_per_epoch,
-            "validation": metrics,
-            "commit": ckpt.git_commit(),
-            "train_config": config.to_dict(),
-            "wall_minutes": wall_before + (time.monotonic() - started) / 60,
-            "versions": {
-                "jax": jax.__version__,
-                "flax": flax.__version__,
-                "optax": optax.__version__,
-            },
-        }
-
-    def save_state():
-        nonlocal meta
-        meta = {
-            "batches": batches_done,
-            "best_val_ade": best["val_ade"],
-            "best_provenance": best_provenance,
-            "train_config": config.to_dict(),
-            "wall_minutes": wall_before + (time.monotonic() - started) / 60,
-            "runs": runs,
-        }
-        ckpt.save_train_state(workdir, state, meta)
-        _write_log(workdir, records)
-
-    def run_validation():
-        nonlocal best_provenance
-        metrics = validate(evaluate_batch, state.generator, val_batches, val_key)
-        row = {
-            "kind": "val",
-            "batches": batches_done,
-            "iteration": batches_done // cycle,
-            "epoch": batches_done / batches_per_epoch,
-            **metrics,
-            "minutes": wall_before + (time.monotonic() - started) / 60,
-        }
-        records.append(row)
-        if metrics["val_ade"] < best["val_ade"]:
-            best["val_ade"] = metrics["val_ade"]
-            best_provenance = provenance(metrics)
-            ckpt.save_model(workdir, config.model, state.generator, best_provenance)
-        return metrics
-
-    eval_every_batches = (config.eval_every * cycle) if config.eval_every else batches_per_epoch
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(
-            total=total_batches // cycle,
-            initial=batches_done // cycle,
-            desc=f"sgan {config.scene}",
-            mininterval=5.0,
-            dynamic_ncols=True,
-        )
-    last_save = time.monotonic()
-    losses: dict[str, float] = {}
-    pending: dict[str, list] = {}
-    val_metrics = {}
-    out_of_time = False
-    epoch, batches = -1, []
-    while batches_done < total_batches:
-        if config.max_minutes is not None and time.monotonic() - started > 60 * config.max_minutes:
-            out_of_time = True
-            break
-        if config.stop_after_batches is not None and batches_done >= config.stop_after_batches:
-            break
-        if batches_done // batches_per_epoch != epoch:
-            epoch = batches_done // batches_per_epoch
-            batches = epoch_batches(train, config, epoch)
-        batch = batches[batches_done % batches_per_epoch]
-        key = jax.random.fold_in(base_key, batches_done)
-        step = d_step if batches_done % cycle < config.d_steps else g_step
-        state, metrics = step(state, key, batch.positions, batch.valid)
-        for name, value in metrics.items():
-            pending.setdefault(name, []).append(value)
-        batches_done += 1
-        if batches_done % cycle == 0:
-            iteration = batches_done // cycle
-            if iteration % config.log_every == 0:
-                losses = {k: float(np.mean([float(x) for x in v])) for k, v in pending.items()}
-                pending = {}
-                records.append(
-                    {
-                        "kind": "train",
-                        "batches": batches_done,
-                        "iteration": iteration,
-                        "epoch": batches_done / batches_per_epoch,
-                        **losses,
-                    }
-                )
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(
-                    {
-                        **{k: f"{v:.3f}" for k, v in losses.items()},
-                        **{
-                            k: f"{v:.3f}"
-                            for k, v in val_metrics.items()
-                            if k in ("val_ade", "val_fde")
-                        },
-                    },
-                    refresh=False,
-                )
-        if batches_done % eval_every_batches == 0 or batches_done == total_batches:
-            val_metrics = run_validation()
-        if time.monotonic() - last_save > 60 * config.save_every_minutes:
-            save_state()
-            last_save = time.monotonic()
-    if not any(r["kind"] == "val" and r["batches"] == batches_done for r in records):
-        run_validation()
-    save_state()
-    if bar is not None:
-        bar.close()
-    status = "out of time" if out_of_time else "finished"
-    result = dict(best_provenance or {})
-    result["status"] = status
-    result["batches_done"] = batches_done
-    result["total_batches"] = total_batches
+    data = load_data(config)
+    with workdir_lock(workdir):
+        run = start_run(config, workdir, data)
+        with interrupt_requests() as interrupt, _progress_bar(run, progress) as bar:
+            status = train_loop(run, interrupt, bar)
+    result = dict(run.progress.best_provenance or {})
+    result.update(
+        status=status,
+        batches_done=run.progress.batches,
+        total_batches=run.total_batches,
+        wall_minutes=run.minutes(),
+    )
+    if interrupt.signal is not None:
+        result["signal"] = signal.Signals(interrupt.signal).name
     return result
-
-
-def parse_train_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """Add the ``train`` options to ``parser``."""
-    defaults = TrainConfig()
-    parser.add_argument(
-        "--scene", required=True, choices=("eth", "hotel", "univ", "zara1", "zara2")
-    )
-    parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
-    parser.add_argument("--out", required=True, help="checkpoint directory (resumed if present)")
-    parser.add_argument("--epochs", type=int, default=defaults.num_epochs)
-    parser.add_argument(
-        "--max-minutes",
-        type=float,
-        default=None,
-        help="wall-clock budget of this run; resume later with the same command",
-    )
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--best-k", type=int, default=defaults.best_k)
-    parser.add_argument("--g-lr", type=float, default=defaults.g_learning_rate)
-    parser.add_argument("--d-lr", type=float, default=defaults.d_learning_rate)
-    parser.add_argument(
-        "--eval-every",
-        type=int,
-        default=defaults.eval_every,
-        help="iterations between validations (0: once per epoch)",
-    )
-    parser.add_argument("--discriminator", default="local", choices=("local", "global"))
-    parser.add_argument("--noise-mix", default="global", choices=("global", "agent"))
-    parser.add_argument("--noise-type", default="gaussian", choices=("gaussian", "uniform"))
-    parser.add_argument("--pool-every-step", action="store_true")
-    parser.add_argument(
-        "--logit-relu",
-        action="store_true",
-        help="reproduce the original ReLU after the discriminator logit",
-    )
-    parser.add_argument("--smoke", action="store_true", help="tiny run for CI")
-    parser.add_argument("--no-progress", action="store_true")
-    return parser
-
-
-def config_from_args(args) -> TrainConfig:
-    model = SGANConfig(
-        discriminator_type=args.discriminator,
-        noise_mix=args.noise_mix,
-        noise_type=args.noise_type,
-        pool_every_step=args.pool_every_step,
-        logit_relu=args.logit_relu,
-    )
-    config = TrainConfig(
-        scene=args.scene,
-        data_dir=args.data,
-        model=model,
-        batch_size=args.batch_size,
-        best_k=args.best_k,
-        g_learning_rate=args.g_lr,
-        d_learning_rate=args.d_lr,
-        num_epochs=args.epochs,
-        seed=args.seed,
-        eval_every=args.eval_every,
-        max_minutes=args.max_minutes,
-    )
-    if args.smoke:
-        config = dataclasses.replace(
-            config, num_epochs=1, batch_size=8, best_k=2, max_train_windows=32, max_val_windows=16
-        )
-    return config
 
 
 def configure_jax() -> None:
@@ -544,22 +874,3 @@ def configure_jax() -> None:
     cache = os.environ.get("CROWDJAX_JAX_CACHE", os.path.expanduser("~/.cache/crowdjax/jax"))
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def read_log(path) -> list[dict]:
-    """The rows of a run's ``log.jsonl``."""
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
-
-
-def summary(result: dict) -> dict:
-    """The fields of ``train_and_evaluate``'s result that the command prints."""
-    keys = (
-        "status",
-        "iterations",
-        "epochs",
-        "validation",
-        "wall_minutes",
-        "batches_done",
-        "total_batches",
-    )
-    return {key: result.get(key) for key in keys}
