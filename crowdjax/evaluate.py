@@ -37,11 +37,6 @@ class StudyParams:
     cost: CostParams = struct.field(default_factory=CostParams)
 
 
-def trial_key(seed: int, trial_index: jax.Array) -> jax.Array:
-    """The key of trial ``trial_index``: ``fold_in(key(seed), trial_index)``."""
-    return jax.random.fold_in(jax.random.key(seed), trial_index)
-
-
 def trial_record(
     predictor: Predictor,
     config: TrialConfig,
@@ -115,13 +110,15 @@ def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
 
 
 @functools.lru_cache(maxsize=32)
-def make_batch(predictor: Predictor, config: TrialConfig, seed: int) -> Callable:
-    """Jitted ``f(params, trial_indices (B,), conditions (C,), weights (W,), study)``
-    returning :class:`TrialMetrics` with axes ``(C, W, B)``; cached, so repeated
-    :func:`evaluate` calls with the same predictor, config and seed compile once."""
+def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
+    """Jitted ``f(params, key, trial_indices (B,), conditions (C,), weights (W,), study)``
+    returning :class:`TrialMetrics` with axes ``(C, W, B)``; ``key = jax.random.key(seed)``.
+    Cached, and the seed, the predictor's parameters (a checkpoint) and the weights are
+    arguments: one compilation per predictor and trial shape serves every seed, checkpoint
+    and weight grid."""
 
-    def batch(params, trial_indices, conditions, weights, study):
-        keys = jax.vmap(lambda i: trial_key(seed, i))(trial_indices)
+    def batch(params, key, trial_indices, conditions, weights, study):
+        keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
 
         def per_trial(key, condition, weight):
             return one_trial(predictor, config, params, key, condition, weight, study)
@@ -182,11 +179,12 @@ def evaluate(
     settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
     chunk = min(num_trials, per_chunk)
-    batch = make_batch(predictor, config, seed)
+    batch = make_batch(predictor, config)
+    key = jax.random.key(seed)
     parts = []
     for begin in range(0, num_trials, chunk):
         indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
-        result = jax.block_until_ready(batch(params, indices, condition_array, weights, study))
+        result = jax.block_until_ready(batch(params, key, indices, condition_array, weights, study))
         keep = min(chunk, num_trials - begin)
         parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
         if progress is not None:

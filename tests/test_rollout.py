@@ -19,8 +19,8 @@ CONDITIONS = ["cooperative", "aggressive", "distracted"]
 def test_vmapped_batch_equals_a_loop_over_trials():
     predictor = get_predictor("cvn", num_samples=4)
     weights = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
-    batched = make_batch(predictor, CONFIG, seed=7)(
-        {}, jnp.arange(3), jnp.array([0, 2]), weights, StudyParams()
+    batched = make_batch(predictor, CONFIG)(
+        {}, jax.random.key(7), jnp.arange(3), jnp.array([0, 2]), weights, StudyParams()
     )
     single = jax.jit(one_trial, static_argnums=(0, 1))
     for c, condition in enumerate([0, 2]):
@@ -45,8 +45,13 @@ def test_paired_trials_share_scenes_across_predictors():
     results = {}
     for name in ("cv", "cvn"):
         predictor = get_predictor(name)
-        results[name] = make_batch(predictor, CONFIG, seed=3)(
-            {}, jnp.arange(4), jnp.array([1]), stack_weights([MpcWeights()]), StudyParams()
+        results[name] = make_batch(predictor, CONFIG)(
+            {},
+            jax.random.key(3),
+            jnp.arange(4),
+            jnp.array([1]),
+            stack_weights([MpcWeights()]),
+            StudyParams(),
         )
     cv, cvn = results["cv"], results["cvn"]
     # Same trial keys give the same scene: the first prediction tick sees identical positions,
@@ -55,12 +60,20 @@ def test_paired_trials_share_scenes_across_predictors():
     assert not np.allclose(cv.distance[0, 0, 0, 0], cv.distance[0, 0, 1, 0])  # scenes differ
 
 
-def test_new_weight_values_do_not_retrace():
+def test_new_weight_values_and_seeds_do_not_retrace():
     predictor = get_predictor("cv")
-    batch = make_batch(predictor, TrialConfig(world=WorldConfig(num_steps=8)), seed=0)
-    first = batch({}, jnp.arange(2), jnp.array([0]), stack_weights([MpcWeights()]), StudyParams())
+    batch = make_batch(predictor, TrialConfig(world=WorldConfig(num_steps=8)))
+    first = batch(
+        {},
+        jax.random.key(0),
+        jnp.arange(2),
+        jnp.array([0]),
+        stack_weights([MpcWeights()]),
+        StudyParams(),
+    )
     second = batch(
         {},
+        jax.random.key(5),
         jnp.arange(2),
         jnp.array([0]),
         stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
@@ -201,8 +214,9 @@ def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted():
     the old end (the plan does not read the tolerance): the per-trial errors stay the same."""
     from crowdjax.sim.world import SimParams
 
-    short, long = _aggressive_cv(SimParams(goal_tolerance=0.3)), _aggressive_cv(
-        SimParams(goal_tolerance=0.05)
+    short, long = (
+        _aggressive_cv(SimParams(goal_tolerance=0.3)),
+        _aggressive_cv(SimParams(goal_tolerance=0.05)),
     )
     assert (np.asarray(long.time_to_goal) > np.asarray(short.time_to_goal)).all()
     for name in ("ade", "fde", "ade_mpc", "fde_mpc", "ade_mean"):
