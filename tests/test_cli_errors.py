@@ -1,0 +1,210 @@
+"""Every bad input to the ``crowdjax`` command: one row per case, so the list only grows.
+
+Each row must end with exit code 2, exactly one line on stderr naming the option or file (and
+line), and no work started: the library entry points that compute (trials, training steps,
+evaluations, conversions) fail the test if they are reached, and no output folder appears.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from crowdjax import cli
+
+REPO = Path(__file__).resolve().parents[1]
+TRAIN = ["train", "--scene", "eth", "--no-progress"]
+GOOD_LINES = "0 1 1.0 2.0\n0 2 3.0 4.0\n10 1 1.1 2.0\n10 2 3.1 4.0\n"
+
+# (arguments, text the one stderr line must contain). In the arguments {out} is a fresh folder
+# that must not appear, {file} an existing file, {folder} an existing folder, {data} a folder
+# with a bad data file (see bad_data), {missing} a path that does not exist.
+CASES = [
+    # MPC weights and grid values: finite, >= 0
+    (["run", "--weights", "nan,1,0,1", "--out", "{out}"], "--weights"),
+    (["run", "--weights", "inf,1,0,1", "--out", "{out}"], "--weights"),
+    (["run", "--weights=-1,1,0,1", "--out", "{out}"], "--weights"),
+    (["run", "--weights", "1,1,0", "--out", "{out}"], "--weights"),
+    (["sweep", "--danger", "nan", "--out", "{out}"], "--danger"),
+    (["sweep", "--personal-space=-1", "--out", "{out}"], "--personal-space"),
+    (["sweep", "--consistency", ",", "--out", "{out}"], "--consistency"),
+    (["sweep", "--grid", "danger=", "--out", "{out}"], "--grid"),
+    (["sweep", "--grid", "q_goal=1,inf", "--out", "{out}"], "--grid"),
+    # empty or unknown names
+    (["run", "--conditions", ",", "--out", "{out}"], "--conditions"),
+    (["run", "--conditions", "crowded", "--out", "{out}"], "--conditions"),
+    (["run", "--conditions", "aggressive,aggressive", "--out", "{out}"], "--conditions"),
+    (["run", "--predictors", "lstm", "--out", "{out}"], "--predictors"),
+    (["sweep", "--predictors", ",", "--out", "{out}"], "--predictors"),
+    (["run", "--profile", "paper", "--out", "{out}"], "--profile"),
+    (["offline", "--scenes", ",", "--out", "{out}"], "--scenes"),
+    (["offline", "--scenes", "mars", "--out", "{out}"], "--scenes"),
+    (["offline", "--predictors", "sgan-3", "--out", "{out}"], "--predictors"),
+    (["evaluate-sgan", "--scenes", ","], "--scenes"),
+    (["evaluate-sgan", "--split", "dev"], "--split"),
+    (["frobnicate"], "frobnicate"),
+    # sizes and seeds
+    (["offline", "--batch-size", "-3", "--out", "{out}"], "--batch-size"),
+    (["offline", "--batch-size", "0", "--out", "{out}"], "--batch-size"),
+    (["offline", "--batch-size", "1.5", "--out", "{out}"], "--batch-size"),
+    (["offline", "--pred-len", "0", "--out", "{out}"], "--pred-len"),
+    (["run", "--seed", "-1", "--out", "{out}"], "--seed"),
+    (["run", "--seed", "99999999999999999999", "--out", "{out}"], "--seed"),
+    (["sweep", "--seed", "4294967296", "--out", "{out}"], "--seed"),
+    (["offline", "--seed", "x", "--out", "{out}"], "--seed"),
+    (["evaluate-sgan", "--seed", "-1"], "--seed"),
+    (["run", "--trials", "0", "--out", "{out}"], "--trials"),
+    (["sweep", "--trials", "-5", "--out", "{out}"], "--trials"),
+    (["run", "--trials", "ten", "--out", "{out}"], "--trials"),
+    # training options
+    ([*TRAIN, "--out", "{out}", "--epochs", "0"], "--epochs"),
+    ([*TRAIN, "--out", "{out}", "--max-minutes", "-1"], "--max-minutes"),
+    ([*TRAIN, "--out", "{out}", "--max-minutes", "0"], "--max-minutes"),
+    ([*TRAIN, "--out", "{out}", "--max-minutes", "nan"], "--max-minutes"),
+    ([*TRAIN, "--out", "{out}", "--batch-size", "0"], "--batch-size"),
+    ([*TRAIN, "--out", "{out}", "--seed", "-1"], "--seed"),
+    ([*TRAIN, "--out", "{out}", "--g-lr", "inf"], "--g-lr"),
+    ([*TRAIN, "--out", "{out}", "--save-every-seconds", "61"], "--save-every-seconds"),
+    ([*TRAIN, "--out", "{out}", "--save-every-seconds", "0"], "--save-every-seconds"),
+    (["train", "--scene", "mars", "--out", "{out}"], "--scene"),
+    (["train", "--scene", "eth"], "--out"),
+    # output paths
+    (["run", "--out", "{file}"], "--out"),
+    (["sweep", "--out", "{file}"], "--out"),
+    (["offline", "--out", "{file}"], "--out"),
+    (["offline", "--out", "{file}/inside"], "--out"),
+    ([*TRAIN, "--out", "{file}"], "--out"),
+    (["import-sgan", "{missing}.pt", "--out", "{out}"], "missing.pt"),
+    (["import-sgan", "{file}", "--out", "{file}"], "--out"),
+    (["evaluate-sgan", "--json", "{folder}"], "--json"),
+    (["run", "--weights-file", "{missing}.json", "--out", "{out}"], "--weights-file"),
+    # data: found by the library, before any step is compiled
+    ([*TRAIN, "--data", "{missing}", "--out", "{out}"], "missing"),
+    ([*TRAIN, "--data", "{data}/binary", "--out", "{out}"], "biwi_eth_train.txt:2: not a text"),
+    ([*TRAIN, "--data", "{data}/gap", "--out", "{out}"], "biwi_eth_train.txt:5: 2 missing"),
+    ([*TRAIN, "--data", "{data}/grid", "--out", "{out}"], "biwi_eth_train.txt:3: frame 15"),
+    (["evaluate-sgan", "--data", "{missing}"], "missing"),
+    (["evaluate-sgan", "--data", "{data}/gap", "--scenes", "eth", "--split", "train"], ":5:"),
+]
+
+
+def _bad_split(root: Path, name: str, content: bytes) -> None:
+    for split in ("train", "val", "test"):
+        folder = root / name / "eth" / split
+        folder.mkdir(parents=True)
+        (folder / f"biwi_eth_{split}.txt").write_bytes(
+            content if split == "train" else GOOD_LINES.encode()
+        )
+
+
+@pytest.fixture
+def paths(tmp_path) -> dict:
+    (tmp_path / "file.txt").write_text("not a folder\n")
+    (tmp_path / "folder").mkdir()
+    data = tmp_path / "data"
+    _bad_split(data, "binary", GOOD_LINES.encode()[:12] + b"\x89PNG\x00\xff\n")
+    _bad_split(data, "gap", (GOOD_LINES + "40 2 3.4 4.0\n").encode())
+    _bad_split(data, "grid", b"0 1 1.0 2.0\n10 1 1.1 2.0\n15 1 1.2 2.0\n")
+    return {
+        "out": str(tmp_path / "out"),
+        "file": str(tmp_path / "file.txt"),
+        "folder": str(tmp_path / "folder"),
+        "data": str(data),
+        "missing": str(tmp_path / "missing"),
+    }
+
+
+@pytest.fixture
+def no_work(monkeypatch):
+    """Every entry point that computes fails the test when reached."""
+    import crowdjax.offline
+    import crowdjax.predict.sgan.evaluate
+    import crowdjax.predict.sgan.torch_import
+    import crowdjax.predict.sgan.train
+    import crowdjax.study
+
+    def started(*args, **kwargs):
+        raise AssertionError("work started before the input was checked")
+
+    for module, name in [
+        (crowdjax.study, "run_study"),
+        (crowdjax.study, "run_sweep"),
+        (crowdjax.offline, "run_offline"),
+        (crowdjax.predict.sgan.train, "make_steps"),  # train_and_evaluate reads the data first
+        (crowdjax.predict.sgan.evaluate, "get_predictor"),  # evaluate_all reads the data first
+        (crowdjax.predict.sgan.evaluate, "training_summary"),
+        (crowdjax.predict.sgan.torch_import, "convert_checkpoint"),
+    ]:
+        monkeypatch.setattr(module, name, started)
+
+
+def run_main(arguments: list[str]) -> int:
+    try:
+        return cli.main(arguments)
+    except SystemExit as exit:  # argparse
+        return exit.code
+
+
+@pytest.mark.parametrize(
+    "arguments, expected", CASES, ids=[" ".join(arguments) for arguments, _ in CASES]
+)
+def test_bad_input_is_one_line_exit_2_before_any_work(
+    arguments, expected, paths, no_work, capsys, monkeypatch
+):
+    monkeypatch.delenv("CROWDJAX_DATA", raising=False)
+    arguments = [a.format(**paths) for a in arguments]
+    status = run_main(arguments)
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert status == 2, captured
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("crowdjax"), lines
+    assert expected in lines[0], lines[0]
+    assert "Traceback" not in captured.err
+    assert not Path(paths["out"]).exists()
+
+
+def test_evaluate_module_is_the_crowdjax_command(paths, no_work, capsys):
+    """``python -m crowdjax.predict.sgan.evaluate`` has the same handling (it is the same)."""
+    from crowdjax.predict.sgan import evaluate
+
+    for arguments, expected in [
+        (["--scenes", ","], "--scenes"),
+        (["--data", paths["missing"]], "missing"),
+    ]:
+        try:
+            status = evaluate.main(arguments)
+        except SystemExit as exit:
+            status = exit.code
+        lines = capsys.readouterr().err.splitlines()
+        assert status == 2 and len(lines) == 1 and expected in lines[0], lines
+        assert lines[0].startswith("crowdjax evaluate-sgan: error:")
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["-m", "crowdjax.cli", "run", "--seed", "-1"],
+        ["-m", "crowdjax.predict.sgan.evaluate", "--seed", "-1"],
+    ],
+)
+def test_the_installed_entry_points_exit_2_with_one_line(command, tmp_path):
+    done = subprocess.run(
+        [sys.executable, *command], cwd=tmp_path, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and "--seed" in done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    "arguments",
+    [["run", "--trials", "1", "--out", "{out}"], ["sweep", "--danger", "0,1", "--out", "{out}"]],
+)
+def test_the_no_work_guard_catches_good_input(arguments, paths, no_work):
+    """The guard of the table is live: good input reaches the library."""
+    with pytest.raises(AssertionError, match="work started"):
+        cli.main([a.format(**paths) for a in arguments])
