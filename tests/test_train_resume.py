@@ -191,6 +191,7 @@ def test_killed_training_resumes_to_the_uninterrupted_result(scene, environment,
     assert json.loads(finished.stdout)["status"] == "finished"
     meta = saved_meta(out)
     assert meta["runs"] == 3 and meta["batches"] == total
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith(".")) == []  # no torn write
     best_after = json.loads((out / ckpt.PROVENANCE_FILE).read_text())["validation"]["val_ade"]
     assert best_after <= best_before  # the resumed run never replaced a better model
     assert_same_training(out, reference)
@@ -297,9 +298,12 @@ def test_model_files_are_repaired_from_the_state(scene, finished, tmp_path, dama
         generator.write_bytes(b"\x00torn")
     else:
         generator.write_bytes(ckpt.to_bytes(init_generator(jax.random.PRNGKey(1), TINY)))
+    torn = tmp_path / f".{ckpt.GENERATOR_FILE}.12345.abcdef"  # a write the kill cut short
+    torn.write_bytes(b"\x00")
     result = train.train_and_evaluate(tiny_config(scene), tmp_path, progress=False)
     assert result["status"] == "finished"
     assert generator.read_bytes() == (finished / ckpt.GENERATOR_FILE).read_bytes()
+    assert not torn.exists()
 
 
 def test_one_training_per_folder(scene, tmp_path):

@@ -607,8 +607,17 @@ class Run:
         return self.progress.wall_minutes + (time.monotonic() - self.started) / 60
 
 
+def _remove_torn_writes(workdir: Path) -> None:
+    """Temporary files of writes a kill interrupted (under the lock, no writer is left)."""
+    names = (LOG_FILE, ckpt.TRAIN_STATE_FILE, ckpt.TRAIN_META_FILE, ckpt.GENERATOR_FILE)
+    for name in (*names, ckpt.CONFIG_FILE, ckpt.PROVENANCE_FILE):
+        for path in workdir.glob(f".{name}.*"):
+            path.unlink(missing_ok=True)
+
+
 def start_run(config: TrainConfig, workdir: Path, data: TrainData) -> Run:
     """Resume ``workdir``'s training (or start one) and build the steps."""
+    _remove_torn_writes(workdir)
     fresh = init_state(jax.random.fold_in(jax.random.PRNGKey(config.seed), 2**31 - 2), config)
     progress = load_progress(workdir, config, data, fresh) or Progress(fresh)
     reconcile_best(workdir, config, progress)
