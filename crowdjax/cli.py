@@ -279,6 +279,7 @@ def run(args) -> None:
         progress=_study_progress(),
         profile=args.profile,
         weights_file=args.weights_file,
+        overwrite=args.overwrite,
     )
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
@@ -309,6 +310,8 @@ def sweep(args) -> None:
         smoke=args.smoke,
         progress=_study_progress(),
         profile=args.profile,
+        confirm_seed=args.confirm_seed,
+        overwrite=args.overwrite,
     )
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
@@ -375,6 +378,11 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
         choices=["crowdjax", "released"],
         help="the study's definition (crowdjax.profiles): crowdjax (default) or released "
         "(the authors' released MPC, rules and S-GAN checkpoint)",
+    )
+    command.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the results already in --out (default: refuse, before any work)",
     )
 
 
@@ -458,6 +466,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FIELD=V1,V2",
         help="values of any weight of the profile's controller (repeatable), e.g. "
         "--grid q_goal=1,5,25 for the released profile",
+    )
+    command.add_argument(
+        "--confirm-seed",
+        type=int,
+        default=None,
+        help="rerun the 3 best settings on fresh trials of this seed and choose there",
     )
     command.set_defaults(run=sweep)
 

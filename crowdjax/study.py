@@ -8,9 +8,12 @@ inside ``vmap``); every predictor sees the same trial keys, so the comparison is
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import json
+import shutil
+import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -170,6 +173,43 @@ def _evaluate_with_progress(
     return tables.study_host_arrays(metrics)
 
 
+RESULT_MARKERS = ("report.md", "trials.csv", "sweep.csv", "chosen_weights.json")
+
+
+def check_output_folder(out: Path, overwrite: bool) -> None:
+    """Refuse, before any work, a folder that already holds results (unless ``overwrite``) or
+    a file in the way."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a folder")
+    found = [name for name in RESULT_MARKERS if (out / name).exists()]
+    if found and not overwrite:
+        raise ValueError(
+            f"--out {out} already holds results ({found[0]}); pass --overwrite or another --out"
+        )
+
+
+@contextlib.contextmanager
+def results_folder(out: Path, overwrite: bool):
+    """Write into a fresh hidden folder beside ``out`` and put it in place only when every
+    file is written: a complete folder appears, or nothing (an interrupted or failed run leaves
+    the old results as they were)."""
+    check_output_folder(out, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    partial = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        yield partial
+    except BaseException:
+        shutil.rmtree(partial, ignore_errors=True)
+        raise
+    if out.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        out.replace(old / "results")
+        partial.replace(out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        partial.replace(out)
+
+
 def run_study(
     out: Path,
     conditions: Sequence[str] = CONDITIONS,
@@ -182,6 +222,7 @@ def run_study(
     progress: Callable[[str, int, int], None] | None = None,
     profile: Profile | str = "crowdjax",
     weights_file: Path | None = None,
+    overwrite: bool = False,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
@@ -190,11 +231,11 @@ def run_study(
     ``tests.csv``, ``correlations.csv``, ``table_prediction.md``, ``table_navigation.md``,
     ``online_multistep.csv`` and the figures ``online_multistep.png``, ``safety_vs_time.png``,
     ``error_vs_distance.png``, ``error_vs_navigation.png``, ``scene_snapshot.png``, and
-    ``report.md``.
+    ``report.md``; they appear together when the run ends (:func:`results_folder`).
     """
     profile = get_profile(profile) if isinstance(profile, str) else profile
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    final = Path(out)
+    check_output_folder(final, overwrite)
     study = study_params(profile)
     from_file = load_weights_file(weights_file, profile) if weights_file else {}
     chosen = {**from_file, **(weights_override or {})}
@@ -240,6 +281,45 @@ def run_study(
     multistep = pd.concat(multistep_frames, ignore_index=True)
     distance = pd.concat(distance_frames, ignore_index=True)
 
+    with results_folder(final, overwrite) as out:
+        report = _write_study(
+            out,
+            trials,
+            summary,
+            tests,
+            correlations,
+            multistep,
+            distance,
+            snapshots,
+            used,
+            num_trials,
+            seed,
+            profile,
+            timeout,
+            weights_file,
+        )
+    return dict(
+        trials=trials, summary=summary, tests=tests, correlations=correlations, report=report
+    )
+
+
+def _write_study(
+    out,
+    trials,
+    summary,
+    tests,
+    correlations,
+    multistep,
+    distance,
+    snapshots,
+    used,
+    num_trials,
+    seed,
+    profile,
+    timeout,
+    weights_file,
+) -> str:
+    """Every file of a study into ``out``; returns the report's text."""
     trials.to_csv(out / "trials.csv", index=False)
     summary.to_csv(out / "summary.csv", index=False)
     tests.to_csv(out / "tests.csv", index=False)
@@ -270,9 +350,7 @@ def run_study(
         navigation_md,
         weights_file,
     )
-    return dict(
-        trials=trials, summary=summary, tests=tests, correlations=correlations, report=report
-    )
+    return report
 
 
 def _best_per_condition(summary: pd.DataFrame) -> list[str]:
@@ -574,6 +652,7 @@ def run_sweep(
     profile: Profile | str = "crowdjax",
     confirm_seed: int | None = None,
     finalists_count: int = 3,
+    overwrite: bool = False,
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
     predictor. With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run again
@@ -582,8 +661,8 @@ def run_sweep(
     the ``crowdjax`` profile and :data:`RELEASED_GRID` for ``released``."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     grid = grid or (DEFAULT_GRID if profile.name == "crowdjax" else RELEASED_GRID)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    final = Path(out)
+    check_output_folder(final, overwrite)
     study = study_params(profile)
     frames, confirm_frames, chosen, edges, confirmations = [], [], {}, {}, {}
     for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):
@@ -640,37 +719,42 @@ def run_sweep(
             )
         frames.append(summary)
     sweep = pd.concat(frames + confirm_frames, ignore_index=True)
-    sweep.to_csv(out / "sweep.csv", index=False)
-    confirm_lines = "\n".join(
-        f"- `{name}`: best on seed {seed} `{first}`; chosen on seed {confirm_seed} among the "
-        f"{finalists_count} best: `{final}`" + (" (the same)" if first == final else "")
-        for name, (first, final) in confirmations.items()
-    )
-    edge_lines = "\n".join(
-        f"- `{name}`: chosen value on the grid's edge for {', '.join(found)}"
-        for name, found in edges.items()
-        if found
-    )
-    (out / "sweep.md").write_text(
-        f"# MPC weight sweep (profile `{profile.name}`)\n\n"
-        + (edge_lines + "\n\n" if edge_lines else "Every chosen value lies inside its grid.\n\n")
-        + (confirm_lines + "\n\n" if confirm_lines else "")
-        + tables.to_markdown(sweep)
-    )
-    plots.pareto_front(sweep, out / "pareto.png")
-    document = dict(
-        note=(
-            f"chosen by `crowdjax sweep --profile {profile.name}` ({num_trials} trials per "
-            f"condition and setting, seed {seed}, conditions {', '.join(conditions)}, "
-            f"predictors {', '.join(chosen)})"
-        ),
-        profile=profile.name,
-        confirm_seed=confirm_seed,
-        edges={name: found for name, found in edges.items()},
-        chosen={
-            name: {field: float(getattr(w, field)) for field in weight_fields(w)}
-            for name, w in chosen.items()
-        },
-    )
-    atomic_write(out / "chosen_weights.json", (json.dumps(document, indent=2) + "\n").encode())
+    with results_folder(final, overwrite) as out:
+        sweep.to_csv(out / "sweep.csv", index=False)
+        confirm_lines = "\n".join(
+            f"- `{name}`: best on seed {seed} `{first}`; chosen on seed {confirm_seed} among the "
+            f"{finalists_count} best: `{final}`" + (" (the same)" if first == final else "")
+            for name, (first, final) in confirmations.items()
+        )
+        edge_lines = "\n".join(
+            f"- `{name}`: chosen value on the grid's edge for {', '.join(found)}"
+            for name, found in edges.items()
+            if found
+        )
+        (out / "sweep.md").write_text(
+            f"# MPC weight sweep (profile `{profile.name}`)\n\n"
+            + (
+                edge_lines + "\n\n"
+                if edge_lines
+                else "Every chosen value lies inside its grid.\n\n"
+            )
+            + (confirm_lines + "\n\n" if confirm_lines else "")
+            + tables.to_markdown(sweep)
+        )
+        plots.pareto_front(sweep, out / "pareto.png")
+        document = dict(
+            note=(
+                f"chosen by `crowdjax sweep --profile {profile.name}` ({num_trials} trials per "
+                f"condition and setting, seed {seed}, conditions {', '.join(conditions)}, "
+                f"predictors {', '.join(chosen)})"
+            ),
+            profile=profile.name,
+            confirm_seed=confirm_seed,
+            edges={name: found for name, found in edges.items()},
+            chosen={
+                name: {field: float(getattr(w, field)) for field in weight_fields(w)}
+                for name, w in chosen.items()
+            },
+        )
+        atomic_write(out / "chosen_weights.json", (json.dumps(document, indent=2) + "\n").encode())
     return sweep

@@ -200,9 +200,9 @@ def online_multistep_frame(
                     condition=condition,
                     predictor=predictor,
                     step=step + 1,
-                    mean=mean,
-                    low=low,
-                    high=high,
+                    mean=float(mean),
+                    low=float(low),
+                    high=float(high),
                     n_trials=column.size,
                 )
             )

@@ -137,6 +137,7 @@ def main() -> None:
                 checkpoint=checkpoint,
                 smoke=args.smoke,
                 profile=profile,
+                overwrite=True,
             )
             frames.append(result["trials"])
         table = pd.DataFrame(_paired(*frames))

@@ -109,7 +109,7 @@ if __name__ == "__main__":
     args = parser.parse_args()
     out = Path(args.out)
     for profile in ("crowdjax", "released"):
-        argv = ["run", "--profile", profile, "--trials", str(args.trials)]
+        argv = ["run", "--profile", profile, "--trials", str(args.trials), "--overwrite"]
         argv += ["--out", str(out / profile), "--seed", str(args.seed)]
         if profile == "released" and args.released_checkpoint:
             argv += ["--checkpoint", args.released_checkpoint]

@@ -172,3 +172,20 @@ def test_default_checkpoint_is_found_from_any_directory(tmp_path, monkeypatch):
 
     monkeypatch.chdir(tmp_path)
     assert Path(default_checkpoint()) == CHECKPOINT
+
+
+def test_a_results_folder_is_never_mixed(tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = ["run", "--smoke", "--trials", "1", "--predictors", "cv", "--conditions", "aggressive"]
+    assert main([*argv, "--out", str(out)]) == 0
+    before = (out / "trials.csv").read_bytes()
+    capsys.readouterr()
+    # A second run into the same folder is refused before any work, the results untouched.
+    assert main([*argv, "--seed", "5", "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "already holds results" in error[0], error
+    assert (out / "trials.csv").read_bytes() == before
+    # --overwrite replaces the folder as a whole; no partial folder is left beside it.
+    assert main([*argv, "--seed", "5", "--out", str(out), "--overwrite"]) == 0
+    assert (out / "trials.csv").read_bytes() != before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
