@@ -469,7 +469,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--confirm-seed",
-        type=int,
+        type=seed,
         default=None,
         help="rerun the 3 best settings on fresh trials of this seed and choose there",
     )
@@ -499,7 +499,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exit:  # a bad option (one line, 2) or --help (0): a status, no raise
+        return exit.code if isinstance(exit.code, int) else int(exit.code is not None)
     try:
         status = args.run(args)
     except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:

@@ -54,6 +54,7 @@ CASES = [
     (["run", "--seed", "-1", "--out", "{out}"], "--seed"),
     (["run", "--seed", "99999999999999999999", "--out", "{out}"], "--seed"),
     (["sweep", "--seed", "4294967296", "--out", "{out}"], "--seed"),
+    (["sweep", "--confirm-seed", "-1", "--out", "{out}"], "--confirm-seed"),
     (["offline", "--seed", "x", "--out", "{out}"], "--seed"),
     (["evaluate-sgan", "--seed", "-1"], "--seed"),
     (["run", "--trials", "0", "--out", "{out}"], "--trials"),
@@ -141,13 +142,6 @@ def no_work(monkeypatch):
         monkeypatch.setattr(module, name, started)
 
 
-def run_main(arguments: list[str]) -> int:
-    try:
-        return cli.main(arguments)
-    except SystemExit as exit:  # argparse
-        return exit.code
-
-
 @pytest.mark.parametrize(
     "arguments, expected", CASES, ids=[" ".join(arguments) for arguments, _ in CASES]
 )
@@ -156,7 +150,7 @@ def test_bad_input_is_one_line_exit_2_before_any_work(
 ):
     monkeypatch.delenv("CROWDJAX_DATA", raising=False)
     arguments = [a.format(**paths) for a in arguments]
-    status = run_main(arguments)
+    status = cli.main(arguments)  # returns the status, parse errors included
     captured = capsys.readouterr()
     lines = captured.err.splitlines()
     assert status == 2, captured
@@ -175,10 +169,7 @@ def test_evaluate_module_is_the_crowdjax_command(paths, no_work, capsys):
         (["--scenes", ","], "--scenes"),
         (["--data", paths["missing"]], "missing"),
     ]:
-        try:
-            status = evaluate.main(arguments)
-        except SystemExit as exit:
-            status = exit.code
+        status = evaluate.main(arguments)
         lines = capsys.readouterr().err.splitlines()
         assert status == 2 and len(lines) == 1 and expected in lines[0], lines
         assert lines[0].startswith("crowdjax evaluate-sgan: error:")
