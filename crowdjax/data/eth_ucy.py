@@ -9,7 +9,7 @@ Frame spacing is checked when a file is read (:func:`read_file`): a frame id off
 jumping by more than 10 while some pedestrian is observed both before and after the jump (that
 pedestrian's positions would otherwise be glued across the hole as if 0.4 s apart, the silent
 wrong result of reading such a file like Social-GAN does). A jump that no pedestrian spans is an
-empty stretch of the recording (the real ETH/UCY files have many, e.g. 36 in ``biwi_hotel``;
+empty stretch of the recording (the real ETH/UCY files have many, e.g. 26 in ``biwi_hotel``;
 nobody is observed across any of them) and is allowed: the file then holds independent
 sequences, and no window ever spans the jump, because a window needs its pedestrians in all of
 its frames. So the windows below are Social-GAN's (the reference counts hold) and no window
