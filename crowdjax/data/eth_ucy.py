@@ -15,11 +15,13 @@ sequences, and no window ever spans the jump, because a window needs its pedestr
 its frames. So the windows below are Social-GAN's (the reference counts hold) and no window
 mixes frames 0.4 s apart with frames further apart.
 
-Windows follow Social-GAN's loader exactly: per file, over the sorted unique frame ids, every
-start index ``s`` gives the ``obs_len + pred_len`` consecutive unique frames ``s .. s + 19``
-(stride 1); a pedestrian belongs to the window only if it has a row in every one of those frames;
-the window is kept only if at least ``min_pedestrians`` (2) pedestrians belong to it. A window is
-an array ``(20, n, 2)``: time first, pedestrians in increasing id order.
+Windows follow Social-GAN's loader: per file, over the sorted unique frame ids, every start
+index ``s`` gives the ``obs_len + pred_len`` consecutive unique frames ``s .. s + 19`` (stride 1);
+a pedestrian belongs to the window only if it has a row in every one of those frames; the window
+is kept only if at least ``min_pedestrians`` (2) pedestrians belong to it. One addition: the 20
+frames must be consecutive on the 10-frame grid (for a file :func:`read_file` accepts this drops
+nothing, see above; ``windows_from_array(..., frame_step=None)`` drops the check). A window is an
+array ``(20, n, 2)``: time first, pedestrians in increasing id order.
 """
 
 from __future__ import annotations
