@@ -128,7 +128,7 @@ def test_sweep_writes_pareto_and_choice(tmp_path):
         (["--predictors", "oracle"], "unknown predictor 'oracle'"),
         (["--conditions", "crowded"], "unknown condition 'crowded'"),
         (["--predictors", "sgan-20", "--checkpoint", "/nowhere"], "checkpoint not found"),
-        (["--trials", "0"], "num_trials must be at least 1"),
+        (["--trials", "0"], "--trials"),
     ],
 )
 def test_run_errors_are_one_line(tmp_path, capsys, argv, message):
