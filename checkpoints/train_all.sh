@@ -7,7 +7,7 @@ cd "$(dirname "$0")/.."
 minutes=${1:-12}
 shift || true
 scenes=${*:-eth hotel univ zara1 zara2}
-data=${CROWDJAX_DATA:-/work/shared/datasets/eth_ucy}
+data=${CROWDJAX_DATA:-../shared/datasets/eth_ucy}
 for scene in $scenes; do
   out=checkpoints/sgan_$scene
   echo "=== $scene $(date -u +%FT%TZ)"
