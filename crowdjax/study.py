@@ -389,7 +389,7 @@ def _hypotheses(
             p = float(row["mannwhitney_p_holm"].iloc[0]) if len(row) else np.nan
             better = "lower" if ade["sgan-20"] < ade["cv"] else "higher"
             lines.append(
-                f"- H1, {condition}: S-GAN-20's online ADE ({ade['sgan-20']:.3f} m) is "
+                f"- H1, {condition}: S-GAN-20's online ADE over its full horizon ({ade['sgan-20']:.3f} m) is "
                 f"{better} than CV's ({ade['cv']:.3f} m); Holm-corrected U-test "
                 f"p = {p:.3g}."
             )
