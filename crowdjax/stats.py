@@ -6,6 +6,8 @@ Every function takes plain NumPy arrays (host side).
 
 from __future__ import annotations
 
+import warnings
+
 from typing import NamedTuple
 
 import numpy as np
@@ -200,7 +202,9 @@ def distribution_test(first, second) -> DistributionTestResult:
         return DistributionTestResult(
             np.nan, np.nan, int(first.size), int(second.size), "a sample has no finite value"
         )
-    result = scipy_stats.ks_2samp(first, second, alternative="two-sided")
+    with warnings.catch_warnings():  # large samples: scipy says it falls back to asymptotic
+        warnings.filterwarnings("ignore", "ks_2samp: Exact calculation unsuccessful")
+        result = scipy_stats.ks_2samp(first, second, alternative="two-sided")
     return DistributionTestResult(
         float(result.statistic), float(result.pvalue), int(first.size), int(second.size), ""
     )
