@@ -7,7 +7,6 @@ Every function takes plain NumPy arrays (host side).
 from __future__ import annotations
 
 import warnings
-
 from typing import NamedTuple
 
 import numpy as np
