@@ -12,7 +12,7 @@ from flax import struct
 
 @dataclasses.dataclass(frozen=True)
 class MpcConfig:
-    """Static shape of the sampling MPC (SPEC section 5, "paper" profile).
+    """Static shape of the sampling MPC (the paper's Sec. V; the `crowdjax` profile).
 
     num_headings candidate headings ``goal_heading + k * heading_step``; each rollout moves at
     ``speed`` m/s for ``horizon`` steps of ``dt`` s.

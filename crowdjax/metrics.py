@@ -68,7 +68,7 @@ def displacement_errors(
     )
 
 
-# --- closed-loop trials (SPEC section 6) ----------------------------------------------------------
+# --- closed-loop trials ---------------------------------------------------------------------------
 
 
 class TrialMetrics(NamedTuple):

@@ -1,4 +1,4 @@
-"""The paper's three simulated conditions (SPEC section 4), generated from a trial key.
+"""The paper's three crowd conditions, simulated, generated from a trial key.
 
 Workspace ``W x H = 3.6 x 4.5`` m; the robot goes from ``(0, 0)`` to ``(W, H)``. Every scene has
 ``N = config.max_humans`` (3) human slots; the unused ones are padded (``human_valid`` false).

@@ -36,7 +36,7 @@ from crowdjax.sim.orca import OrcaParams, orca_velocities
 
 @dataclasses.dataclass(frozen=True)
 class WorldConfig:
-    """Static shape of a simulated trial (SPEC section 4)."""
+    """Static shape of a simulated trial."""
 
     max_humans: int = 3  # N: humans per scene, padded
     num_steps: int = 300  # scan length = timeout (30 s at dt)
