@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -132,6 +132,14 @@ def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
     return jax.jit(batch)
 
 
+class ChunkStore(Protocol):
+    """Where :func:`evaluate` keeps finished chunks (host side; see ``crowdjax.study``)."""
+
+    def load(self, begin: int, like: Any) -> Any | None: ...
+
+    def save(self, begin: int, result: Any) -> None: ...
+
+
 def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
     """A generous estimate of one trial's live arrays: the stored samples of every tick
     (float32 ``(records, K, J, 1 + N, 2)``), their errors and the temporaries of the metrics."""
@@ -165,11 +173,15 @@ def evaluate(
     seed: int = 0,
     memory_budget_bytes: int = 2 * 2**30,
     progress: Callable[[int], None] | None = None,
+    store: ChunkStore | None = None,
 ) -> TrialMetrics:
     """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
-    is called after every chunk.
+    is called after every chunk. With a ``store``, every finished chunk is handed to
+    ``store.save(begin, result)`` and a chunk the store already holds (``store.load(begin,
+    like)``, from an interrupted earlier run of the same request) is not recomputed: the chunk
+    size is a function of the request alone, so the result is the same either way.
     """
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
@@ -184,7 +196,12 @@ def evaluate(
     parts = []
     for begin in range(0, num_trials, chunk):
         indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
-        result = jax.block_until_ready(batch(params, key, indices, condition_array, weights, study))
+        arguments = (params, key, indices, condition_array, weights, study)
+        result = None if store is None else store.load(begin, jax.eval_shape(batch, *arguments))
+        if result is None:
+            result = jax.block_until_ready(batch(*arguments))
+            if store is not None:
+                store.save(begin, result)
         keep = min(chunk, num_trials - begin)
         parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
         if progress is not None:

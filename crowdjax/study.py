@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
+import io
 import itertools
 import json
 import shutil
@@ -25,7 +27,13 @@ from crowdjax import plots, tables
 from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
-from crowdjax.profiles import Profile, differences_markdown, get_profile, released_checkpoint
+from crowdjax.profiles import (
+    Profile,
+    describe,
+    differences_markdown,
+    get_profile,
+    released_checkpoint,
+)
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import CONDITIONS
 
@@ -149,8 +157,23 @@ def _evaluate_with_progress(
     study: StudyParams,
     seed: int,
     progress: Callable[[str, int, int], None] | None,
+    chunks: Path | None = None,
+    request: str = "",
+    memory_budget_bytes: int = 2 * 2**30,
 ) -> dict:
-    """One predictor's batched trials as host arrays, reporting ``progress(name, done, total)``."""
+    """One predictor's batched trials as host arrays, reporting ``progress(name, done, total)``.
+
+    With ``chunks`` (a folder), finished chunks are kept there under a digest of ``request``
+    (a stable text naming everything else the result depends on: profile, predictor, weights),
+    the sizes, the seed and the predictor's parameters (:class:`ChunkFolder`); a rerun of the
+    same request after an interruption reuses them."""
+    store = None
+    if chunks is not None:
+        digest = hashlib.sha256(
+            repr((request, num_trials, tuple(conditions), seed, memory_budget_bytes)).encode()
+            + b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(params))
+        ).hexdigest()[:16]
+        store = ChunkFolder(Path(chunks) / digest)
     done = [0]
 
     def on_chunk(count):
@@ -168,9 +191,47 @@ def _evaluate_with_progress(
         config,
         study,
         seed,
+        memory_budget_bytes=memory_budget_bytes,
         progress=on_chunk,
+        store=store,
     )
     return tables.study_host_arrays(metrics)
+
+
+class ChunkFolder:
+    """Finished chunks of one batched request as ``.npz`` files (``BEGIN.npz``, the flattened
+    leaves of the chunk's :class:`~crowdjax.metrics.TrialMetrics`), written atomically."""
+
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+
+    def load(self, begin: int, like):
+        path = self.folder / f"{begin}.npz"
+        if not path.exists():
+            return None
+        leaves, structure = jax.tree.flatten(like)
+        with np.load(path) as stored:
+            values = [stored[f"leaf{i}"] for i in range(len(leaves))]
+        if any(v.shape != leaf.shape or v.dtype != leaf.dtype for v, leaf in zip(values, leaves)):
+            return None  # another request's file: recompute
+        return jax.tree.unflatten(structure, [jax.numpy.asarray(v) for v in values])
+
+    def save(self, begin: int, result) -> None:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        leaves = jax.device_get(jax.tree.leaves(result))
+        buffer = io.BytesIO()
+        np.savez(buffer, **{f"leaf{i}": np.asarray(v) for i, v in enumerate(leaves)})
+        atomic_write(self.folder / f"{begin}.npz", buffer.getvalue())
+
+
+def _request(profile: Profile, name: str, smoke: bool, labels) -> str:
+    """A stable text of what a batched request depends on beyond sizes, seed and parameters."""
+    return repr((describe(profile), name, smoke, list(labels)))
+
+
+def chunks_folder(out: Path) -> Path:
+    """Where a study writing into ``out`` keeps its finished chunks until it completes."""
+    return out.parent / f".{out.name}.chunks"
 
 
 RESULT_MARKERS = ("report.md", "trials.csv", "sweep.csv", "chosen_weights.json")
@@ -223,6 +284,7 @@ def run_study(
     profile: Profile | str = "crowdjax",
     weights_file: Path | None = None,
     overwrite: bool = False,
+    memory_budget_bytes: int = 2 * 2**30,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
@@ -231,7 +293,9 @@ def run_study(
     ``tests.csv``, ``correlations.csv``, ``table_prediction.md``, ``table_navigation.md``,
     ``online_multistep.csv`` and the figures ``online_multistep.png``, ``safety_vs_time.png``,
     ``error_vs_distance.png``, ``error_vs_navigation.png``, ``scene_snapshot.png``, and
-    ``report.md``; they appear together when the run ends (:func:`results_folder`).
+    ``report.md``; they appear together when the run ends (:func:`results_folder`). Finished
+    chunks are kept beside ``out`` (:func:`chunks_folder`) until then, so an interrupted run,
+    rerun with the same arguments, resumes where it stopped with the same tables.
     """
     profile = get_profile(profile) if isinstance(profile, str) else profile
     final = Path(out)
@@ -258,6 +322,9 @@ def run_study(
             study,
             seed,
             progress,
+            chunks=chunks_folder(final),
+            request=_request(profile, name, smoke, [weights_label(weights)]),
+            memory_budget_bytes=memory_budget_bytes,
         )
         trial_frames.append(tables.trials_frame(host, name, conditions, [weights_label(weights)]))
         multistep_frames.append(tables.online_multistep_frame(host, name, conditions))
@@ -298,6 +365,7 @@ def run_study(
             timeout,
             weights_file,
         )
+    shutil.rmtree(chunks_folder(final), ignore_errors=True)
     return dict(
         trials=trials, summary=summary, tests=tests, correlations=correlations, report=report
     )
@@ -681,6 +749,8 @@ def run_sweep(
             study,
             seed,
             progress,
+            chunks=chunks_folder(final),
+            request=_request(profile, name, smoke, labels),
         )
         summary = _sweep_summary(host, name, conditions, labels, config.world.timeout)
         summary["seed"] = seed
@@ -700,6 +770,8 @@ def run_sweep(
                 study,
                 confirm_seed,
                 progress,
+                chunks=chunks_folder(final),
+                request=_request(profile, name, smoke, finalists),
             )
             confirm = _sweep_summary(host, name, conditions, finalists, config.world.timeout)
             confirm["seed"] = confirm_seed
@@ -757,4 +829,5 @@ def run_sweep(
             },
         )
         atomic_write(out / "chosen_weights.json", (json.dumps(document, indent=2) + "\n").encode())
+    shutil.rmtree(chunks_folder(final), ignore_errors=True)
     return sweep

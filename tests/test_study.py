@@ -189,3 +189,46 @@ def test_a_results_folder_is_never_mixed(tmp_path, capsys):
     assert main([*argv, "--seed", "5", "--out", str(out), "--overwrite"]) == 0
     assert (out / "trials.csv").read_bytes() != before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+
+
+def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
+    """A run stopped after its first chunk keeps that chunk; the rerun reuses it and ends with
+    the tables of an uninterrupted run."""
+    from crowdjax.study import chunks_folder, run_study
+
+    request = dict(
+        conditions=["aggressive", "distracted"],
+        predictors=["cv"],
+        num_trials=5,
+        smoke=True,
+        memory_budget_bytes=1,  # one trial per chunk
+    )
+
+    class Stop(Exception):
+        pass
+
+    def stop_after_two(name, done, total):
+        if done >= 2:
+            raise Stop
+
+    out = tmp_path / "study"
+    with pytest.raises(Stop):
+        run_study(out, progress=stop_after_two, **request)
+    assert not out.exists()  # nothing half-written
+    kept = sorted(p.name for p in chunks_folder(out).rglob("*.npz"))
+    assert kept == ["0.npz", "1.npz"]
+
+    files = sorted(chunks_folder(out).rglob("*.npz"))
+    written = [f.stat().st_mtime_ns for f in files]
+    reused = []
+
+    def check_reuse(name, done, total):
+        if done == 2:  # the two kept chunks were loaded, not computed and written again
+            reused.append([f.stat().st_mtime_ns for f in files] == written)
+
+    run_study(out, progress=check_reuse, **request)
+    assert reused == [True]
+    assert not chunks_folder(out).exists()  # removed once the study is complete
+    run_study(tmp_path / "whole", **request)
+    for name in ("trials.csv", "summary.csv", "tests.csv"):
+        assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
