@@ -509,6 +509,17 @@ def main(argv: list[str] | None = None) -> int:
         message = " ".join(str(error).split())  # one line
         print(f"crowdjax {args.command}: error: {message}", file=sys.stderr)
         return 2
+    except OSError as error:  # e.g. a read-only or full --out: what was computed is kept
+        print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        kept = ""
+        if args.command in ("run", "sweep"):
+            from crowdjax.study import chunks_folder
+
+            kept = f"; finished chunks kept in {chunks_folder(Path(args.out))}, rerun to resume"
+        print(f"crowdjax {args.command}: interrupted{kept}", file=sys.stderr)
+        return 130
     return status or 0
 
 
