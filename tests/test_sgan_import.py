@@ -461,3 +461,38 @@ def test_offline_with_the_authors_checkpoint_uses_its_pred_len(authors, data_dir
     assert offline(tmp_path / "a", "--predictors", "cv,sgan-1") == ({614}, 8)
     # --pred-len overrides it: 20-frame windows, the reference count.
     assert offline(tmp_path / "b", "--predictors", "cv", "--pred-len", "12") == ({181}, 12)
+
+
+def test_skip_first_step_encodes_only_true_displacements(toy):
+    """``first_step="skip"`` (the authors' growing history): an agent observed for L positions
+    is encoded on its L - 1 true displacements; with every step observed it is the default."""
+    from crowdjax.predict.sgan.predictor import history_inputs
+
+    loaded, history = toy
+    starts = np.array([0, 2, 5, 7, 9])
+    mask = np.arange(9)[:, None] >= starts[None, :]
+    displacements, steps, present = history_inputs(
+        loaded.config, jnp.asarray(history), jnp.asarray(mask), "skip"
+    )
+    np.testing.assert_array_equal(present, mask[-1])
+    encoder = Encoder(loaded.config.embedding_dim, loaded.config.encoder_h_dim)
+    variables = {"params": loaded.params["encoder"]}
+    hidden = encoder.apply(variables, displacements, steps)
+    for agent in range(4):
+        own = np.diff(history[starts[agent] :, agent : agent + 1], axis=0)
+        np.testing.assert_allclose(hidden[agent], encoder.apply(variables, own)[0], atol=1e-6)
+    full = np.ones((9, 5), bool)
+    zero = get_predictor("sgan-20", checkpoint=loaded)
+    skip = get_predictor("sgan-20", checkpoint=loaded, first_step="skip")
+    key = jax.random.key(2)
+    np.testing.assert_allclose(
+        skip.predict(loaded.params, key, history, full),
+        zero.predict(loaded.params, key, history, full),
+        atol=1e-6,
+    )
+    assert not np.allclose(
+        skip.predict(loaded.params, key, history, mask)[:, :, 1:4],
+        zero.predict(loaded.params, key, history, mask)[:, :, 1:4],
+    )
+    with pytest.raises(ValueError, match="first_step"):
+        get_predictor("sgan-1", checkpoint=loaded, first_step="drop")

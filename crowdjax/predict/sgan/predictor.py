@@ -52,11 +52,16 @@ NOISE_MODES = ("random", "ones")
 
 
 def history_inputs(
-    config: SGANConfig, history: jax.Array, valid: jax.Array
-) -> tuple[jax.Array, jax.Array]:
-    """Encoder inputs of a history (see the module doc): displacements ``(T', N, 2)`` and the
-    observed-step mask ``(T', N)``, ``T' = min(T, obs_len)``; ``mask[-1]`` is the agents
-    present at the last step."""
+    config: SGANConfig, history: jax.Array, valid: jax.Array, first_step: str = "zero"
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """Encoder inputs of a history (see the module doc): displacements ``(T', N, 2)``, the
+    encoder's step mask ``(T', N)``, ``T' = min(T, obs_len)``, and the agents present at the
+    last step ``(N,)``.
+
+    ``first_step``: an agent's first observed position enters the encoder as a zero
+    displacement (``"zero"``, Social-GAN's ``obs_rel[0] = 0``) or not at all (``"skip"``: only
+    true displacements, as the authors' closed loop feeds a growing history). The two differ
+    only for agents observed for fewer than ``obs_len + 1`` positions."""
     steps = history.shape[0]
     if jnp.ndim(valid) == 1:
         if steps not in (config.obs_len, config.obs_len + 1):
@@ -73,10 +78,13 @@ def history_inputs(
             f"S-GAN with a per-step mask needs 1 to {config.obs_len + 1} positions, got {steps}"
         )
     mask = observed_suffix(valid, steps)
+    present = mask[-1]
     displacements = masked_relative(history, mask)
+    if first_step == "skip":
+        mask = mask & jnp.concatenate([jnp.zeros_like(mask[:1]), mask[:-1]], axis=0)
     if steps == config.obs_len + 1:
         displacements, mask = displacements[1:], mask[1:]
-    return displacements, mask
+    return displacements, mask, present
 
 
 def sgan_predictor(
@@ -85,15 +93,19 @@ def sgan_predictor(
     checkpoint: str | Checkpoint | None = None,
     pred_len: int | None = None,
     noise: str = "random",
+    first_step: str = "zero",
 ) -> Predictor:
     """An S-GAN predictor.
 
     ``checkpoint``: a checkpoint directory, a Social-GAN PyTorch file (``.pt``), a loaded
     :class:`Checkpoint`, or None (random weights of the default config). ``pred_len``: decoder
     steps (None: the model's own). ``noise``: ``"random"`` or ``"ones"`` (see module doc).
+    ``first_step``: ``"zero"`` or ``"skip"`` (:func:`history_inputs`).
     """
     if noise not in NOISE_MODES:
         raise ValueError(f"{name}: noise={noise!r}; expected one of {NOISE_MODES}")
+    if first_step not in ("zero", "skip"):
+        raise ValueError(f"{name}: first_step={first_step!r}; expected 'zero' or 'skip'")
     if isinstance(checkpoint, Checkpoint):
         config, weights = checkpoint.config, checkpoint.params
     elif checkpoint is not None:
@@ -118,10 +130,10 @@ def sgan_predictor(
         return jax.vmap(lambda k: sample_noise(k, config, num_agents))(keys)
 
     def predict(params, key, history, valid):
-        displacements, mask = history_inputs(config, history, valid)
+        displacements, mask, present = history_inputs(config, history, valid, first_step)
         z = draw_noise(key, history.shape[1])
         return futures_from_displacements(
-            params, config, displacements, history[-1], mask[-1], z, mask, horizon
+            params, config, displacements, history[-1], present, z, mask, horizon
         )
 
     return Predictor(name, num_samples, horizon, init, predict)
@@ -129,15 +141,21 @@ def sgan_predictor(
 
 @register("sgan-1")
 def sgan_1(
-    checkpoint: str | Checkpoint | None = None, pred_len: int | None = None, noise: str = "random"
+    checkpoint: str | Checkpoint | None = None,
+    pred_len: int | None = None,
+    noise: str = "random",
+    first_step: str = "zero",
 ) -> Predictor:
     """S-GAN with one sample (``noise="ones"``: the released S-GAN-1, the mode)."""
-    return sgan_predictor("sgan-1", 1, checkpoint, pred_len, noise)
+    return sgan_predictor("sgan-1", 1, checkpoint, pred_len, noise, first_step)
 
 
 @register("sgan-20")
 def sgan_20(
-    checkpoint: str | Checkpoint | None = None, pred_len: int | None = None, noise: str = "random"
+    checkpoint: str | Checkpoint | None = None,
+    pred_len: int | None = None,
+    noise: str = "random",
+    first_step: str = "zero",
 ) -> Predictor:
     """S-GAN with 20 samples of the same model."""
-    return sgan_predictor("sgan-20", 20, checkpoint, pred_len, noise)
+    return sgan_predictor("sgan-20", 20, checkpoint, pred_len, noise, first_step)
