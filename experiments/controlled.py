@@ -80,6 +80,18 @@ def variants() -> list[tuple[str, Profile, Profile, tuple[str, ...], str | None]
             None,
         ),
         (
+            "released, S-GAN's growing history on true displacements only (the authors' loop)",
+            released,
+            with_options(
+                with_options(released, "sgan-20", "released-skip-first", first_step="skip"),
+                "sgan-1",
+                "released-skip-first",
+                first_step="skip",
+            ),
+            ("sgan-1", "sgan-20"),
+            None,
+        ),
+        (
             "crowdjax, a prediction every control step (as released)",
             ours,
             dataclasses.replace(ours, name="crowdjax-10hz", steps_per_prediction=1),
