@@ -52,18 +52,68 @@ def test_cvn_angle_statistics_and_speed():
     assert abs(np.corrcoef(angle[:, 0], angle[:, 1])[0, 1]) < 0.05
 
 
-@pytest.mark.parametrize("name", ["cv", "cvn"])
-def test_jit_equals_no_jit_and_padding_changes_nothing(name):
-    predictor = get_predictor(name)
+@pytest.mark.parametrize(
+    "name, options", [("cv", {}), ("cvn", {}), ("cvn", {"angle_per": "sample"})], ids=str
+)
+def test_jit_equals_no_jit_and_padded_agents_stand_still(name, options):
+    """A padded agent (garbage: a fast walk far away) gets no velocity: its future is its last
+    slot position; real agents keep their own (cv: exact) straight-line futures."""
+    predictor = get_predictor(name, **options)
     track = straight_lines(num_agents=3)
+    track = track.at[:, 2].set(50.0 + 10.0 * track[:, 2])
     valid = jnp.array([True, True, False])
     key = jax.random.key(3)
     eager = predictor.predict({}, key, track[:8], valid)
     jitted = jax.jit(predictor.predict)({}, key, track[:8], valid)
     np.testing.assert_allclose(eager, jitted, atol=1e-6)
-    garbage = track.at[:, 2].set(1e6)
-    other = predictor.predict({}, key, garbage[:8], valid)
-    np.testing.assert_allclose(eager[:, :, :2], other[:, :, :2], atol=1e-6)
+    np.testing.assert_array_equal(
+        eager[:, :, 2], np.broadcast_to(track[7, 2], eager[:, :, 2].shape)
+    )
+    speed = np.linalg.norm(track[8, :2] - track[7, :2], axis=-1)
+    np.testing.assert_allclose(
+        np.linalg.norm(eager[:, 0, :2] - track[7, :2], axis=-1),
+        np.broadcast_to(speed, (predictor.num_samples, 2)),
+        rtol=1e-5,
+    )
+    if name == "cv":
+        np.testing.assert_allclose(eager[0, :, :2], track[8:, :2], atol=1e-5)
+
+
+@pytest.mark.parametrize("name", ["cv", "cvn"])
+def test_an_agent_observed_once_stands_still(name):
+    """Per-step masks: an agent seen only at the last step has no velocity; one seen at the
+    last two steps has its last displacement (cv: its exact future)."""
+    predictor = get_predictor(name)
+    track = straight_lines(num_agents=3)
+    valid = jnp.ones((8, 3), bool).at[:7, 1].set(False).at[:6, 0].set(False)
+    futures = predictor.predict({}, jax.random.key(0), track[:8], valid)
+    np.testing.assert_array_equal(
+        futures[:, :, 1], np.broadcast_to(track[7, 1], futures[:, :, 1].shape)
+    )
+    moved = np.linalg.norm(futures[:, -1, [0, 2]] - track[7, [0, 2]], axis=-1)
+    expected = 12 * np.linalg.norm(track[8, [0, 2]] - track[7, [0, 2]], axis=-1)
+    np.testing.assert_allclose(moved, np.broadcast_to(expected, moved.shape), rtol=1e-5)
+    if name == "cv":
+        np.testing.assert_allclose(futures[0][:, [0, 2]], track[8:, [0, 2]], atol=1e-5)
+
+
+def test_cvn_one_angle_per_sample_turns_every_agent_alike():
+    """``angle_per="sample"``: one angle per sample for all agents, so dropping a padded agent
+    changes nothing for the others (per-agent angles: test_cvn_angle_statistics_and_speed)."""
+    predictor = get_predictor("cvn", num_samples=50, angle_per="sample")
+    track = straight_lines(num_agents=3)
+    key = jax.random.key(2)
+    futures = predictor.predict({}, key, track[:8], jnp.array([True, True, False]))
+    step = futures[:, 0] - track[7]
+    true_step = track[8] - track[7]
+    angle = np.arctan2(step[..., 1], step[..., 0]) - np.arctan2(
+        true_step[..., 1], true_step[..., 0]
+    )
+    angle = np.angle(np.exp(1j * angle))
+    assert np.degrees(angle[:, 0]).std() > 10.0  # the samples do turn
+    np.testing.assert_allclose(angle[:, 1], angle[:, 0], atol=1e-4)
+    alone = predictor.predict({}, key, track[:8, :2], jnp.array([True, True]))
+    np.testing.assert_allclose(alone, futures[:, :, :2], atol=1e-6)
 
 
 def test_vmap_over_scenes_matches_loop():

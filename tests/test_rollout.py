@@ -16,76 +16,97 @@ CONFIG = TrialConfig(world=WorldConfig(num_steps=88))  # 8.8 s: enough to reach 
 CONDITIONS = ["cooperative", "aggressive", "distracted"]
 
 
-def test_vmapped_batch_equals_a_loop_over_trials():
-    predictor = get_predictor("cvn", num_samples=4)
-    weights = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
-    batched = make_batch(predictor, CONFIG)(
-        {}, jax.random.key(7), jnp.arange(3), jnp.array([0, 2]), weights, StudyParams()
-    )
+SEED = 0
+WEIGHTS = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
+
+
+@pytest.fixture(scope="module")
+def cvn(shared_predictor):
+    return shared_predictor("cvn", num_samples=4)
+
+
+@pytest.fixture(scope="module")
+def cvn_trials(cvn):
+    """3 trials of every condition and 2 weight settings with CVN: one compiled batch, read
+    by the tests below."""
+    return jax.device_get(evaluate(cvn, {}, 3, CONDITIONS, WEIGHTS, CONFIG, seed=SEED))
+
+
+@pytest.fixture(scope="module")
+def aggressive_cv(shared_predictor):
+    """``run(sim=None)``: 4 aggressive trials of CV with fixed weights; every call (and
+    test_new_weight_values_and_seeds_do_not_retrace) runs the same compiled batch."""
+    cv = shared_predictor("cv")
+    weights = stack_weights([MpcWeights(danger=64.0, personal_space=0.0, consistency=1.0)])
+
+    def run(sim=None):
+        from crowdjax.sim.world import SimParams
+
+        study = StudyParams(sim=sim or SimParams())
+        return jax.device_get(
+            evaluate(cv, {}, 4, ["aggressive"], weights, CONFIG, study, seed=SEED)
+        )
+
+    return run
+
+
+def test_vmapped_batch_equals_a_loop_over_trials(cvn, cvn_trials):
     single = jax.jit(one_trial, static_argnums=(0, 1))
-    for c, condition in enumerate([0, 2]):
+    for c in range(len(CONDITIONS)):
         for w in range(2):
-            setting = jax.tree.map(lambda x, w=w: x[w], weights)
+            setting = jax.tree.map(lambda x, w=w: x[w], WEIGHTS)
             for trial in range(3):
-                key = jax.random.fold_in(jax.random.key(7), trial)
-                alone = single(
-                    predictor, CONFIG, {}, key, jnp.asarray(condition), setting, StudyParams()
-                )
+                key = jax.random.fold_in(jax.random.key(SEED), trial)
+                alone = single(cvn, CONFIG, {}, key, jnp.asarray(c), setting, StudyParams())
                 for name in ("safety", "path_length", "ade", "success", "collision"):
                     np.testing.assert_allclose(
-                        getattr(batched, name)[c, w, trial],
+                        getattr(cvn_trials, name)[c, w, trial],
                         getattr(alone, name),
                         rtol=1e-5,
                         atol=1e-6,
                     )
 
 
-def test_paired_trials_share_scenes_across_predictors():
+def test_paired_trials_share_scenes_across_predictors(cvn_trials, aggressive_cv):
     """The aggressive human ignores the robot: its path depends on the trial key only."""
-    results = {}
-    for name in ("cv", "cvn"):
-        predictor = get_predictor(name)
-        results[name] = make_batch(predictor, CONFIG)(
-            {},
-            jax.random.key(3),
-            jnp.arange(4),
-            jnp.array([1]),
-            stack_weights([MpcWeights()]),
-            StudyParams(),
-        )
-    cv, cvn = results["cv"], results["cvn"]
+    cv = aggressive_cv()
+    cvn = cvn_trials
+    aggressive = CONDITIONS.index("aggressive")
     # Same trial keys give the same scene: the first prediction tick sees identical positions,
-    # so the distances robot-human at t = 0 agree, whatever the predictor.
-    np.testing.assert_allclose(cv.distance[0, 0, :, 0], cvn.distance[0, 0, :, 0], rtol=1e-6)
+    # so the distances robot-human at t = 0 agree, whatever the predictor and the weights.
+    for w in range(2):
+        np.testing.assert_allclose(
+            cv.distance[0, 0, :3, 0], cvn.distance[aggressive, w, :, 0], rtol=1e-6
+        )
     assert not np.allclose(cv.distance[0, 0, 0, 0], cv.distance[0, 0, 1, 0])  # scenes differ
 
 
-def test_new_weight_values_and_seeds_do_not_retrace():
-    predictor = get_predictor("cv")
-    batch = make_batch(predictor, TrialConfig(world=WorldConfig(num_steps=8)))
+def test_new_weight_values_and_seeds_do_not_retrace(shared_predictor):
+    batch = make_batch(shared_predictor("cv"), CONFIG)
     first = batch(
         {},
         jax.random.key(0),
-        jnp.arange(2),
+        jnp.arange(4),
         jnp.array([0]),
         stack_weights([MpcWeights()]),
         StudyParams(),
     )
+    compiled = batch._cache_size()  # other tests may have called it with these shapes first
     second = batch(
         {},
         jax.random.key(5),
-        jnp.arange(2),
+        jnp.arange(4),
         jnp.array([0]),
         stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
         StudyParams(cost=CostParams(danger_scale=0.3)),
     )
-    assert batch._cache_size() == 1
-    assert first.safety.shape == second.safety.shape == (1, 1, 2)
+    assert compiled >= 1 and batch._cache_size() == compiled
+    assert first.safety.shape == second.safety.shape == (1, 1, 4)
+    assert not np.array_equal(first.safety, second.safety)  # the new values were used
 
 
-def test_closed_loop_invariants_over_conditions():
-    predictor = get_predictor("cvn", num_samples=5)
-    metrics = evaluate(predictor, {}, 6, CONDITIONS, stack_weights([MpcWeights()]), CONFIG, seed=11)
+def test_closed_loop_invariants_over_conditions(cvn_trials):
+    metrics = cvn_trials
     assert bool(metrics.finite.all())
     speed = np.asarray(metrics.mean_speed)
     assert (speed <= 0.8 + 1e-5).all() and (speed > 0.5).all()
@@ -145,7 +166,12 @@ def _hand_built_trial():
 
 def test_metrics_on_a_hand_built_trial():
     record, scene = _hand_built_trial()
-    metrics = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.8)
+
+    @jax.jit  # one program for the three scoring windows (op by op, it compiles every op)
+    def three_windows(record):
+        return [trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, w) for w in (0.8, 0.7, 0.9)]
+
+    metrics, narrow, short = jax.device_get(three_windows(record))
     # Closest approach at x = 0.4: distance 1.0, minus both radii.
     np.testing.assert_allclose(metrics.safety, 0.4, rtol=1e-6)
     np.testing.assert_allclose(metrics.time_to_goal, 0.8, rtol=1e-6)
@@ -164,11 +190,9 @@ def test_metrics_on_a_hand_built_trial():
     np.testing.assert_allclose(metrics.ego_steps_min[0], 0.4, rtol=1e-5)
     assert not bool(metrics.collision)
     # A scoring window that ends before prediction 1's horizon (0.4 + 0.4 s) scores nothing.
-    narrow = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.7)
     assert np.isnan(narrow.ade_mpc)
     np.testing.assert_array_equal(narrow.steps_count, [1, 0])  # per-step sums keep everything
     # A trial that ended (step 8) before the window (0.9 s) has no per-trial error.
-    short = trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.9)
     assert np.isnan(short.ade_mpc) and np.isnan(short.ego_ade)
 
 
@@ -190,33 +214,23 @@ def test_unknown_condition_is_a_clear_error():
         evaluate(get_predictor("cv"), {}, 2, ["crowded"], stack_weights([MpcWeights()]), CONFIG)
 
 
-def _aggressive_cv(sim=None):
-    from crowdjax.sim.world import SimParams
-
-    study = StudyParams(sim=sim or SimParams())
-    weights = stack_weights([MpcWeights(danger=64.0, personal_space=0.0, consistency=1.0)])
-    return jax.device_get(
-        evaluate(get_predictor("cv"), {}, 4, ["aggressive"], weights, CONFIG, study)
-    )
-
-
-def test_cv_online_error_on_the_straight_walker_is_near_zero():
+def test_cv_online_error_on_the_straight_walker_is_near_zero(aggressive_cv):
     """The aggressive walker is straight and non-reactive: CV, scored only on predictions made
     from a real history (two observed positions), is nearly exact at every horizon."""
-    metrics = _aggressive_cv()
+    metrics = aggressive_cv()
     for name in ("ade", "fde", "ade_mpc", "fde_mpc"):
         values = np.asarray(getattr(metrics, name))
         assert np.isfinite(values).all() and (values < 0.1).all(), (name, values)
 
 
-def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted():
+def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted(aggressive_cv):
     """A tighter goal tolerance makes every trial last longer with the same robot path until
     the old end (the plan does not read the tolerance): the per-trial errors stay the same."""
     from crowdjax.sim.world import SimParams
 
     short, long = (
-        _aggressive_cv(SimParams(goal_tolerance=0.3)),
-        _aggressive_cv(SimParams(goal_tolerance=0.05)),
+        aggressive_cv(SimParams(goal_tolerance=0.3)),
+        aggressive_cv(SimParams(goal_tolerance=0.05)),
     )
     assert (np.asarray(long.time_to_goal) > np.asarray(short.time_to_goal)).all()
     for name in ("ade", "fde", "ade_mpc", "fde_mpc", "ade_mean"):
