@@ -1,4 +1,5 @@
-"""Suite-wide fixtures: the data folder, one compilation cache per session, shared predictors.
+"""Suite-wide fixtures: the data folder, one compilation cache per session, shared predictors,
+one tiny Social-GAN training.
 
 Compiled programs are shared between tests in two ways:
 
@@ -18,6 +19,7 @@ import tempfile
 from pathlib import Path
 
 import jax
+import numpy as np
 import pytest
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "eth_ucy"
@@ -65,3 +67,71 @@ def shared_predictor():
         return built[key]
 
     return get
+
+
+# --- a tiny Social-GAN training, shared by test_sgan and test_train_resume ----------------------
+
+
+def write_tiny_scene(root: Path) -> Path:
+    """A tiny synthetic eth split in the Social-GAN text format (3 people walking straight)."""
+    rng = np.random.default_rng(0)
+    for split, frames in (("train", 60), ("val", 26), ("test", 26)):
+        rows = []
+        for person in range(3):
+            start, velocity = rng.normal(0, 2, 2), rng.normal(0, 0.3, 2)
+            for frame in range(frames):
+                x, y = start + frame * velocity
+                rows.append(f"{frame * 10}\t{person + 1}.0\t{x:.3f}\t{y:.3f}")
+        folder = root / "eth" / split
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "synthetic.txt").write_text("\n".join(rows) + "\n")
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_scene(tmp_path_factory) -> Path:
+    """The ETH/UCY folder of :func:`write_tiny_scene` (read-only to tests)."""
+    return write_tiny_scene(tmp_path_factory.mktemp("tiny_eth_ucy"))
+
+
+@pytest.fixture(scope="session")
+def tiny_train_config(tiny_scene):
+    """A ``TrainConfig`` of a tiny model on ``tiny_scene``: 3 epochs of 4 batches of 8."""
+    from crowdjax.predict.sgan.model import SGANConfig
+    from crowdjax.predict.sgan.train import TrainConfig
+
+    model = SGANConfig(
+        embedding_dim=4,
+        encoder_h_dim=8,
+        decoder_h_dim=8,
+        mlp_dim=8,
+        bottleneck_dim=4,
+        pool_hidden_dim=16,
+        noise_dim=2,
+        discriminator_h_dim=8,
+    )
+    return TrainConfig(
+        scene="eth",
+        data_dir=str(tiny_scene),
+        model=model,
+        batch_size=8,
+        best_k=2,
+        num_epochs=3,
+        seed=5,
+        log_every=1,
+        g_learning_rate=1e-3,
+        max_train_windows=32,
+        max_val_windows=16,
+    )
+
+
+@pytest.fixture(scope="session")
+def tiny_training(tiny_train_config, tmp_path_factory) -> Path:
+    """The folder of one uninterrupted in-process training of ``tiny_train_config`` (12
+    batches). Read-only to tests: copy it to change it."""
+    from crowdjax.predict.sgan.train import train_and_evaluate
+
+    workdir = tmp_path_factory.mktemp("tiny_training")
+    result = train_and_evaluate(tiny_train_config, workdir, progress=False)
+    assert result["status"] == "finished" and result["batches_done"] == 12
+    return workdir

@@ -183,67 +183,23 @@ def test_generator_step_lowers_variety_loss_and_traces_once():
     assert g_step._cache_size() == 1
 
 
-def write_scene(root: Path, scene: str, seed: int) -> None:
-    """A tiny synthetic split in the Social-GAN text format."""
-    rng = np.random.default_rng(seed)
-    for split, frames in (("train", 40), ("val", 26), ("test", 26)):
-        rows = []
-        for person in range(3):
-            start, velocity = rng.normal(0, 2, 2), rng.normal(0, 0.3, 2)
-            for frame in range(frames):
-                x, y = start + frame * velocity
-                rows.append(f"{frame * 10}\t{person + 1}.0\t{x:.3f}\t{y:.3f}")
-        folder = root / scene / split
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "synthetic.txt").write_text("\n".join(rows) + "\n")
-
-
-@pytest.fixture(scope="module")
-def data_dir(tmp_path_factory):
-    root = tmp_path_factory.mktemp("eth_ucy")
-    write_scene(root, "eth", 0)
-    return root
-
-
-def small_config(data_dir, **changes) -> TrainConfig:
-    config = TrainConfig(
-        scene="eth",
-        data_dir=str(data_dir),
-        model=TINY,
-        batch_size=4,
-        best_k=2,
-        num_epochs=2,
-        seed=3,
-        log_every=1,
-        g_learning_rate=1e-3,
-    )
-    return dataclasses.replace(config, **changes)
-
-
 def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
-def test_training_is_deterministic_resumes_exactly_and_round_trips(data_dir, tmp_path):
-    config = small_config(data_dir)
-    one = train_and_evaluate(config, tmp_path / "one", progress=False)
-    train_and_evaluate(config, tmp_path / "two", progress=False)
-    assert one["status"] == "finished" and one["batches_done"] == one["total_batches"]
-    state_one = ckpt.read_msgpack(tmp_path / "one" / ckpt.TRAIN_STATE_FILE)
+def test_training_is_deterministic_and_round_trips(tiny_train_config, tiny_training, tmp_path):
+    """A second training of the same config gives the same state, bit for bit, as the shared
+    one (conftest). Stopped and resumed runs: test_train_resume."""
+    config, one = tiny_train_config, tiny_training
+    assert config.model == TINY
+    result = train_and_evaluate(config, tmp_path / "two", progress=False)
+    assert result["status"] == "finished" and result["batches_done"] == result["total_batches"]
+    state_one = ckpt.read_msgpack(one / ckpt.TRAIN_STATE_FILE)
     state_two = ckpt.read_msgpack(tmp_path / "two" / ckpt.TRAIN_STATE_FILE)
-    for a, b in zip(leaves(state_one), leaves(state_two)):
+    for a, b in zip(leaves(state_one), leaves(state_two), strict=True):
         np.testing.assert_array_equal(a, b)
-    # Stopped (as if killed) after 3 batches, then resumed: the same final state.
-    stopped = train_and_evaluate(
-        dataclasses.replace(config, stop_after_batches=3), tmp_path / "three", progress=False
-    )
-    assert stopped["batches_done"] == 3
-    train_and_evaluate(config, tmp_path / "three", progress=False)
-    state_three = ckpt.read_msgpack(tmp_path / "three" / ckpt.TRAIN_STATE_FILE)
-    for a, b in zip(leaves(state_one), leaves(state_three)):
-        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7)
     # Checkpoint round trip is exact.
-    loaded = ckpt.load_checkpoint(tmp_path / "one")
+    loaded = ckpt.load_checkpoint(one)
     assert loaded.config == TINY
     assert loaded.provenance["scene"] == "eth" and "val_ade" in loaded.provenance["validation"]
     ckpt.save_model(tmp_path / "copy", loaded.config, loaded.params, loaded.provenance)
@@ -251,11 +207,11 @@ def test_training_is_deterministic_resumes_exactly_and_round_trips(data_dir, tmp
     for a, b in zip(leaves(loaded.params), leaves(again.params)):
         np.testing.assert_array_equal(a, b)
     assert (tmp_path / "copy" / ckpt.GENERATOR_FILE).read_bytes() == (
-        tmp_path / "one" / ckpt.GENERATOR_FILE
+        one / ckpt.GENERATOR_FILE
     ).read_bytes()
     # A changed training config is refused rather than silently mixed.
     with pytest.raises(ckpt.CheckpointError, match="different config"):
-        train_and_evaluate(dataclasses.replace(config, best_k=3), tmp_path / "one", progress=False)
+        train_and_evaluate(dataclasses.replace(config, best_k=3), tmp_path / "two", progress=False)
 
 
 def saved(tmp_path) -> Path:

@@ -19,41 +19,16 @@ from flax import serialization
 
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan import train
-from crowdjax.predict.sgan.model import SGANConfig, init_generator
+from crowdjax.predict.sgan.model import init_generator
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = SGANConfig(
-    embedding_dim=4,
-    encoder_h_dim=8,
-    decoder_h_dim=8,
-    mlp_dim=8,
-    bottleneck_dim=4,
-    pool_hidden_dim=16,
-    noise_dim=2,
-    discriminator_h_dim=8,
-)
 EPOCHS = 12  # of 4 batches (--smoke: 32 train windows in batches of 8)
 
 
-def write_scene(root: Path) -> Path:
-    """A tiny synthetic eth split in the Social-GAN text format (3 people walking straight)."""
-    rng = np.random.default_rng(0)
-    for split, frames in (("train", 60), ("val", 26), ("test", 26)):
-        rows = []
-        for person in range(3):
-            start, velocity = rng.normal(0, 2, 2), rng.normal(0, 0.3, 2)
-            for frame in range(frames):
-                x, y = start + frame * velocity
-                rows.append(f"{frame * 10}\t{person + 1}.0\t{x:.3f}\t{y:.3f}")
-        folder = root / "eth" / split
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "synthetic.txt").write_text("\n".join(rows) + "\n")
-    return root
-
-
 @pytest.fixture(scope="module")
-def scene(tmp_path_factory) -> Path:
-    return write_scene(tmp_path_factory.mktemp("eth_ucy"))
+def scene(tiny_scene) -> Path:
+    """The synthetic eth split of conftest.write_tiny_scene (3 people walking straight)."""
+    return tiny_scene
 
 
 def leaves(tree) -> list[np.ndarray]:
@@ -121,9 +96,11 @@ def train_command(scene: Path, out: Path, *extra: str) -> list[str]:
 
 
 @pytest.fixture(scope="module")
-def environment(tmp_path_factory) -> dict:
-    cache = tmp_path_factory.mktemp("jax_cache")  # shared: later runs skip compiling
-    return {**os.environ, "JAX_PLATFORMS": "cpu", "CROWDJAX_JAX_CACHE": str(cache)}
+def environment() -> dict:
+    """CROWDJAX_JAX_CACHE is the session's compilation cache (conftest): later runs skip
+    compiling."""
+    assert os.environ.get("CROWDJAX_JAX_CACHE")
+    return {**os.environ, "JAX_PLATFORMS": "cpu"}
 
 
 def start(command, environment, log: Path) -> subprocess.Popen:
@@ -200,34 +177,24 @@ def test_killed_training_resumes_to_the_uninterrupted_result(scene, environment,
 # --- the library: best score, repair, lock, config checks, signals ----------------------------
 
 
-def tiny_config(scene: Path, **changes) -> train.TrainConfig:
-    config = train.TrainConfig(
-        scene="eth",
-        data_dir=str(scene),
-        model=TINY,
-        batch_size=8,
-        best_k=2,
-        num_epochs=3,
-        seed=5,
-        log_every=1,
-        g_learning_rate=1e-3,
-        max_train_windows=32,
-        max_val_windows=16,
-    )
-    return dataclasses.replace(config, **changes)
+@pytest.fixture(scope="module")
+def tiny(tiny_train_config) -> train.TrainConfig:
+    """The tiny model's training config (conftest): 3 epochs of 4 batches on the scene."""
+    return tiny_train_config
 
 
 @pytest.fixture(scope="module")
-def finished(scene, tmp_path_factory) -> Path:
-    """An uninterrupted in-process training of the tiny model (12 batches)."""
-    workdir = tmp_path_factory.mktemp("finished")
-    result = train.train_and_evaluate(tiny_config(scene), workdir, progress=False)
-    assert result["status"] == "finished" and result["batches_done"] == 12
-    return workdir
+def finished(tiny_training) -> Path:
+    """Its uninterrupted in-process training (conftest: 12 batches)."""
+    return tiny_training
 
 
-def test_stopped_runs_resume_exactly_with_best_score(scene, finished, tmp_path):
-    config = tiny_config(scene)
+def tiny_config(tiny, **changes) -> train.TrainConfig:
+    return dataclasses.replace(tiny, **changes)
+
+
+def test_stopped_runs_resume_exactly_with_best_score(tiny, finished, tmp_path):
+    config = tiny_config(tiny)
     for stop in (3, 6, 7):  # mid-epoch, at a validation, mid-log of the next epoch
         result = train.train_and_evaluate(
             dataclasses.replace(config, stop_after_batches=stop), tmp_path, progress=False
@@ -241,10 +208,10 @@ def test_stopped_runs_resume_exactly_with_best_score(scene, finished, tmp_path):
     assert_same_training(tmp_path, finished)
 
 
-def test_first_format_state_resumes(scene, finished, tmp_path):
+def test_first_format_state_resumes(tiny, finished, tmp_path):
     """State files of the first format (the committed checkpoints'): the state alone in the
     msgpack, counters in the json."""
-    config = tiny_config(scene)
+    config = tiny_config(tiny)
     train.train_and_evaluate(
         dataclasses.replace(config, stop_after_batches=5), tmp_path, progress=False
     )
@@ -267,7 +234,7 @@ def copy_model(source: Path, target: Path) -> None:
         (target / name).write_bytes((source / name).read_bytes())
 
 
-def test_a_better_model_without_state_is_never_replaced(scene, finished, tmp_path):
+def test_a_better_model_without_state_is_never_replaced(tiny, finished, tmp_path):
     """The issue's loss: a model saved before any training state (killed early, old code); the
     rerun starts from batch 0 but keeps that model unless it validates better."""
     copy_model(finished, tmp_path)
@@ -275,20 +242,21 @@ def test_a_better_model_without_state_is_never_replaced(scene, finished, tmp_pat
     provenance["validation"]["val_ade"] = 1e-6  # better than anything this training reaches
     ckpt.write_json(tmp_path / ckpt.PROVENANCE_FILE, provenance)
     before = (tmp_path / ckpt.GENERATOR_FILE).read_bytes()
-    result = train.train_and_evaluate(tiny_config(scene), tmp_path, progress=False)
+    result = train.train_and_evaluate(tiny_config(tiny), tmp_path, progress=False)
     assert result["validation"]["val_ade"] == 1e-6
     assert (tmp_path / ckpt.GENERATOR_FILE).read_bytes() == before
     assert saved_meta(tmp_path)["best_val_ade"] == 1e-6
 
 
-def test_a_model_without_a_score_is_not_trained_over(scene, tmp_path):
-    ckpt.save_model(tmp_path, TINY, init_generator(jax.random.PRNGKey(0), TINY), {"scene": "x"})
+def test_a_model_without_a_score_is_not_trained_over(tiny, tmp_path):
+    model = tiny.model
+    ckpt.save_model(tmp_path, model, init_generator(jax.random.PRNGKey(0), model), {"scene": "x"})
     with pytest.raises(ckpt.CheckpointError, match="no validation score"):
-        train.train_and_evaluate(tiny_config(scene), tmp_path, progress=False)
+        train.train_and_evaluate(tiny_config(tiny), tmp_path, progress=False)
 
 
 @pytest.mark.parametrize("damage", ["older model", "garbage"])
-def test_model_files_are_repaired_from_the_state(scene, finished, tmp_path, damage):
+def test_model_files_are_repaired_from_the_state(tiny, finished, tmp_path, damage):
     """A kill between writing the state and the model files leaves an older or torn model
     beside a state that knows the best one: the rerun writes the state's best back."""
     for path in finished.iterdir():
@@ -297,19 +265,20 @@ def test_model_files_are_repaired_from_the_state(scene, finished, tmp_path, dama
     if damage == "garbage":
         generator.write_bytes(b"\x00torn")
     else:
-        generator.write_bytes(ckpt.to_bytes(init_generator(jax.random.PRNGKey(1), TINY)))
+        model = tiny.model
+        generator.write_bytes(ckpt.to_bytes(init_generator(jax.random.PRNGKey(1), model)))
     torn = tmp_path / f".{ckpt.GENERATOR_FILE}.12345.abcdef"  # a write the kill cut short
     torn.write_bytes(b"\x00")
-    result = train.train_and_evaluate(tiny_config(scene), tmp_path, progress=False)
+    result = train.train_and_evaluate(tiny_config(tiny), tmp_path, progress=False)
     assert result["status"] == "finished"
     assert generator.read_bytes() == (finished / ckpt.GENERATOR_FILE).read_bytes()
     assert not torn.exists()
 
 
-def test_one_training_per_folder(scene, tmp_path):
+def test_one_training_per_folder(tiny, tmp_path):
     with train.workdir_lock(tmp_path):
         with pytest.raises(ckpt.CheckpointError, match="another training is writing there"):
-            train.train_and_evaluate(tiny_config(scene), tmp_path, progress=False)
+            train.train_and_evaluate(tiny_config(tiny), tmp_path, progress=False)
     assert not (tmp_path / train.LOCK_FILE).exists()
     with train.workdir_lock(tmp_path):  # free again
         pass
@@ -331,8 +300,8 @@ def test_one_training_per_folder(scene, tmp_path):
         ({"scene": "mars"}, "scene"),
     ],
 )
-def test_bad_config_is_refused_before_any_work(tmp_path, changes, field):
-    config = dataclasses.replace(tiny_config(tmp_path / "no-data"), **changes)
+def test_bad_config_is_refused_before_any_work(tiny, tmp_path, changes, field):
+    config = tiny_config(tiny, data_dir=str(tmp_path / "no-data"), **changes)
     with pytest.raises(ValueError, match=rf"^TrainConfig\.{field}"):
         train.train_and_evaluate(config, tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()
