@@ -22,7 +22,6 @@ from crowdjax.predict.sgan.model import (
     Encoder,
     SGANConfig,
     generate_with_noise,
-    init_generator,
     masked_relative,
     observed_suffix,
     sample_noise,
@@ -316,16 +315,32 @@ def toy(tmp_path_factory):
     return ckpt.load_checkpoint(path), history
 
 
-def test_pred_len_runs_the_decoder_that_many_steps(toy):
+@pytest.fixture(scope="module")
+def toy_predict(toy):
+    """``toy_predict(name, **options)``: the jitted ``predict`` of the toy checkpoint's
+    predictor, one per name and options for the module, so tests that feed it the same shapes
+    share one compilation."""
+    loaded, _ = toy
+    made = {}
+
+    def get(name, **options):
+        key = (name, tuple(sorted(options.items())))
+        if key not in made:
+            made[key] = jax.jit(get_predictor(name, checkpoint=loaded, **options).predict)
+        return made[key]
+
+    return get
+
+
+def test_pred_len_runs_the_decoder_that_many_steps(toy, toy_predict):
     loaded, history = toy
     valid = np.ones(5, bool)
     futures = {}
     for steps in (None, 1, 4, 12):
         predictor = get_predictor("sgan-20", checkpoint=loaded, pred_len=steps)
         assert predictor.pred_len == (steps or 6)
-        futures[steps] = jax.jit(predictor.predict)(
-            loaded.params, jax.random.key(1), history, valid
-        )
+        predict = toy_predict("sgan-20", **({} if steps is None else {"pred_len": steps}))
+        futures[steps] = predict(loaded.params, jax.random.key(1), history, valid)
         assert futures[steps].shape == (20, steps or 6, 5, 2)
     # The decoder is autoregressive: a shorter horizon is a prefix of a longer one.
     for steps in (1, 4):
@@ -336,21 +351,19 @@ def test_pred_len_runs_the_decoder_that_many_steps(toy):
             get_predictor("sgan-1", checkpoint=loaded, pred_len=bad)
 
 
-def test_noise_ones_is_the_mode_and_random_noise_is_sample_noise(toy):
+def test_noise_ones_is_the_mode_and_random_noise_is_sample_noise(toy, toy_predict):
     loaded, history = toy
     config, valid = loaded.config, np.ones(5, bool)
-    mode = get_predictor("sgan-1", checkpoint=loaded, noise="ones")
-    out = jax.jit(mode.predict)(loaded.params, jax.random.key(1), history[1:], valid)
+    out = toy_predict("sgan-1", noise="ones")(loaded.params, jax.random.key(1), history[1:], valid)
     expected = generate_with_noise(loaded.params, config, history[1:], valid, np.ones((1, 3)))
     np.testing.assert_allclose(out, expected, atol=1e-6)
-    many = get_predictor("sgan-20", checkpoint=loaded, noise="ones")
-    same = jax.jit(many.predict)(loaded.params, jax.random.key(2), history[1:], valid)
+    many = toy_predict("sgan-20", noise="ones")
+    same = many(loaded.params, jax.random.key(2), history[1:], valid)
     np.testing.assert_allclose(same, jnp.broadcast_to(expected, same.shape), atol=1e-6)
-    random = get_predictor("sgan-20", checkpoint=loaded)
     key = jax.random.key(5)
     noise = jax.vmap(lambda k: sample_noise(k, config, 5))(jax.random.split(key, 20))
     np.testing.assert_allclose(
-        jax.jit(random.predict)(loaded.params, key, history[1:], valid),
+        toy_predict("sgan-20")(loaded.params, key, history[1:], valid),
         generate_with_noise(loaded.params, config, history[1:], valid, noise),
         atol=1e-6,
     )
@@ -359,7 +372,7 @@ def test_noise_ones_is_the_mode_and_random_noise_is_sample_noise(toy):
 
 
 @pytest.mark.parametrize("steps, unobserved", [(9, 1), (9, 4), (8, 7)])
-def test_unobserved_leading_steps_equal_the_shorter_history(toy, steps, unobserved):
+def test_unobserved_leading_steps_equal_the_shorter_history(toy, toy_predict, steps, unobserved):
     loaded, history = toy
     history = history[-steps:]
     mask = np.ones((steps, 5), bool)
@@ -368,7 +381,8 @@ def test_unobserved_leading_steps_equal_the_shorter_history(toy, steps, unobserv
     junk[:unobserved] = 1e3  # never read
     for name, noise in (("sgan-20", "random"), ("sgan-1", "ones")):
         predictor = get_predictor(name, checkpoint=loaded, noise=noise)
-        grown = jax.jit(predictor.predict)(loaded.params, jax.random.key(4), junk, mask)
+        options = {} if noise == "random" else {"noise": noise}
+        grown = toy_predict(name, **options)(loaded.params, jax.random.key(4), junk, mask)
         # The model alone on the observed suffix (Social-GAN input, zero first displacement).
         keys = jax.random.split(jax.random.key(4), predictor.num_samples)
         z = jax.vmap(lambda k: sample_noise(k, loaded.config, 5))(keys)
@@ -379,7 +393,7 @@ def test_unobserved_leading_steps_equal_the_shorter_history(toy, steps, unobserv
         np.testing.assert_allclose(grown, alone, atol=1e-5)
 
 
-def test_per_agent_suffixes_encode_each_agent_on_its_own_steps(toy):
+def test_per_agent_suffixes_encode_each_agent_on_its_own_steps(toy, toy_predict):
     loaded, history = toy
     starts = np.array([0, 2, 5, 8, 9])  # agent 4: absent (not observed at the last step)
     mask = np.arange(9)[:, None] >= starts[None, :]
@@ -392,8 +406,7 @@ def test_per_agent_suffixes_encode_each_agent_on_its_own_steps(toy):
         rel = np.concatenate([np.zeros_like(own[:1]), np.diff(own, axis=0)])
         np.testing.assert_allclose(hidden[agent], encoder.apply(variables, rel)[0], atol=1e-6)
     # An absent agent changes nobody's future; a gap before the last run of steps is ignored.
-    predictor = get_predictor("sgan-20", checkpoint=loaded)
-    predict = jax.jit(predictor.predict)
+    predict = toy_predict("sgan-20")
     with_absent = predict(loaded.params, jax.random.key(0), history, mask)
     without = predict(loaded.params, jax.random.key(0), history[:, :4], mask[:, :4])
     np.testing.assert_allclose(with_absent[:, :, :4], without, atol=1e-5)
@@ -402,10 +415,10 @@ def test_per_agent_suffixes_encode_each_agent_on_its_own_steps(toy):
     np.testing.assert_array_equal(observed_suffix(jnp.asarray(gappy), 9), mask)
 
 
-def test_full_mask_keeps_the_fixed_history_conventions(toy):
+def test_full_mask_keeps_the_fixed_history_conventions(toy, toy_predict):
     loaded, history = toy
     predictor = get_predictor("sgan-20", checkpoint=loaded)
-    predict = jax.jit(predictor.predict)
+    predict = toy_predict("sgan-20")
     valid = np.array([True, True, True, True, False])
     for steps in (8, 9):
         h = history[-steps:]
@@ -429,10 +442,9 @@ def test_full_mask_keeps_the_fixed_history_conventions(toy):
 
 def test_encoder_mask_changes_nothing_for_training_configs():
     config = dataclasses.replace(SGANConfig(), pred_len=4)
-    params = init_generator(jax.random.key(0), config)
     encoder = Encoder(config.embedding_dim, config.encoder_h_dim)
     d = jax.random.normal(jax.random.key(1), (8, 3, 2))
-    variables = {"params": params["encoder"]}
+    variables = encoder.init(jax.random.key(0), d)  # the encoder alone: a generator's is one
     np.testing.assert_array_equal(
         encoder.apply(variables, d), encoder.apply(variables, d, jnp.ones((8, 3), bool))
     )
