@@ -5,8 +5,7 @@ import pytest
 
 from crowdjax.cli import main
 from crowdjax.data import load_split
-from crowdjax.offline import evaluate_windows
-from crowdjax.predict import get_predictor
+from crowdjax.offline import evaluate_windows, make_batch_evaluator
 
 
 def numpy_cv_ade_fde(windows):
@@ -21,19 +20,30 @@ def numpy_cv_ade_fde(windows):
     return np.mean(ade), np.mean(fde)
 
 
+@pytest.fixture(scope="module")
+def cv(shared_predictor):
+    """CV and one jitted window evaluator for the module (one compilation per batch shape)."""
+    predictor = shared_predictor("cv")
+    return predictor, make_batch_evaluator(predictor)
+
+
 @pytest.mark.parametrize("scene", ["eth", "hotel", "zara1"])
-def test_cv_matches_independent_numpy_on_real_test_windows(data_dir, scene):
+def test_cv_matches_independent_numpy_on_real_test_windows(data_dir, cv, scene):
     windows = load_split(data_dir, scene, "test")
-    errors = evaluate_windows(get_predictor("cv"), {}, windows, jax.random.key(0))
+    predictor, evaluator = cv
+    errors = evaluate_windows(predictor, {}, windows, jax.random.key(0), evaluator=evaluator)
     ade, fde = numpy_cv_ade_fde(windows.windows)
     assert errors.ade_joint.shape == (windows.num_trajectories,)
     np.testing.assert_allclose(float(errors.ade_joint.mean()), ade, rtol=1e-5)
     np.testing.assert_allclose(float(errors.fde_joint.mean()), fde, rtol=1e-5)
 
 
-def test_evaluate_keeps_window_order(data_dir):
+def test_evaluate_keeps_window_order(data_dir, cv):
     windows = load_split(data_dir, "eth", "test")
-    errors = evaluate_windows(get_predictor("cv"), {}, windows, jax.random.key(0), batch_size=16)
+    predictor, evaluator = cv
+    errors = evaluate_windows(
+        predictor, {}, windows, jax.random.key(0), batch_size=16, evaluator=evaluator
+    )
     expected = []
     for w in windows.windows:
         prediction = w[7] + np.arange(1, 13)[:, None, None] * (w[7] - w[6])
