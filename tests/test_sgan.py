@@ -65,9 +65,15 @@ def walk(key, steps, agents):
 
 
 def tiny_batch(key, batch=3, agents=4, real=3):
+    """``batch`` windows of ``agents`` slots, of which real, 2, agents, real, 2, ... are real."""
     positions = jax.vmap(lambda k: walk(k, 20, agents))(jax.random.split(key, batch))
-    valid = jnp.arange(agents)[None, :] < jnp.array([real, 2, agents])[:batch, None]
+    valid = jnp.arange(agents)[None, :] < jnp.resize(jnp.array([real, 2, agents]), batch)[:, None]
     return np.asarray(positions, np.float32), np.asarray(valid)
+
+
+# One compilation per config and shape for the module (the tests share 20 samples of 4 agents).
+GENERATE = jax.jit(generate, static_argnums=(2, 5))
+DISCRIMINATE = jax.jit(discriminate, static_argnums=1)
 
 
 # Per-agent noise is drawn with shape (N, noise), so padding changes the draws themselves; that
@@ -76,21 +82,19 @@ def tiny_batch(key, batch=3, agents=4, real=3):
 def test_shapes_padding_and_permutation(config):
     params = init_generator(jax.random.PRNGKey(0), config)
     d_params = init_discriminator(jax.random.PRNGKey(1), config)
-    real = walk(jax.random.PRNGKey(2), 20, 3)
+    real = walk(jax.random.PRNGKey(2), 20, 4)
     key = jax.random.PRNGKey(3)
-    generate_jit = jax.jit(generate, static_argnums=(2, 5))
-    discriminate_jit = jax.jit(discriminate, static_argnums=1)
-    out = generate_jit(params, key, config, real[:8], jnp.ones(3, bool), 5)
-    assert out.shape == (5, 12, 3, 2) and bool(jnp.all(jnp.isfinite(out)))
+    out = GENERATE(params, key, config, real[:8], jnp.ones(4, bool), 20)
+    assert out.shape == (20, 12, 4, 2) and bool(jnp.all(jnp.isfinite(out)))
     # Padding with far-away junk agents changes nothing for the real ones.
     junk = 50.0 + walk(jax.random.PRNGKey(4), 20, 2)
     padded = jnp.concatenate([real, junk], axis=1)
-    valid = jnp.array([True, True, True, False, False])
-    out_padded = generate_jit(params, key, config, padded[:8], valid, 5)
-    np.testing.assert_allclose(out_padded[:, :, :3], out, atol=1e-5)
-    logits = discriminate_jit(d_params, config, real, relative(real), jnp.ones(3, bool))
-    logits_padded = discriminate_jit(d_params, config, padded, relative(padded), valid)
-    np.testing.assert_allclose(logits_padded[:3], logits, atol=1e-5)
+    valid = jnp.array([True, True, True, True, False, False])
+    out_padded = GENERATE(params, key, config, padded[:8], valid, 20)
+    np.testing.assert_allclose(out_padded[:, :, :4], out, atol=1e-5)
+    logits = DISCRIMINATE(d_params, config, real, relative(real), jnp.ones(4, bool))
+    logits_padded = DISCRIMINATE(d_params, config, padded, relative(padded), valid)
+    np.testing.assert_allclose(logits_padded[:4], logits, atol=1e-5)
 
 
 @pytest.mark.parametrize("config", VARIANTS)
@@ -112,9 +116,8 @@ def test_permuting_agents_permutes_outputs(config):
     real = np.asarray(valid[order])
     np.testing.assert_allclose(out_permuted[:, real], out[:, order][:, real], atol=1e-5)
     d_params = init_discriminator(jax.random.PRNGKey(1), config)
-    discriminate_jit = jax.jit(discriminate, static_argnums=1)
-    logits = discriminate_jit(d_params, config, traj, relative(traj), valid)
-    permuted = discriminate_jit(
+    logits = DISCRIMINATE(d_params, config, traj, relative(traj), valid)
+    permuted = DISCRIMINATE(
         d_params, config, traj[:, order], relative(traj[:, order]), valid[order]
     )
     np.testing.assert_allclose(permuted[real], logits[order][real], atol=1e-5)
@@ -165,17 +168,20 @@ def test_fast_generator_gradient_equals_naive():
         np.testing.assert_allclose(a, b, atol=1e-6)
 
 
-def test_generator_step_lowers_variety_loss_and_traces_once():
-    config = TrainConfig(model=TINY, best_k=3, g_learning_rate=1e-2)
+def test_generator_step_lowers_variety_loss_and_traces_once(tiny_train_config):
+    """The steps of the shared tiny training (make_steps is cached per config) on batches of
+    its shape (8 windows of 4 slots): the training has compiled them already."""
+    config = tiny_train_config
+    assert config.model == TINY
     d_step, g_step, _ = make_steps(config)
     state = init_state(jax.random.PRNGKey(0), config)
-    positions, valid = tiny_batch(jax.random.PRNGKey(1))
+    positions, valid = tiny_batch(jax.random.PRNGKey(1), batch=config.batch_size)
     key = jax.random.PRNGKey(7)
     after, first = g_step(state, key, positions, valid)
     _, second = g_step(after, key, positions, valid)
     assert float(second["g_l2"]) < float(first["g_l2"])
     # New values of the same shapes reuse the compiled steps.
-    other_positions, other_valid = tiny_batch(jax.random.PRNGKey(9))
+    other_positions, other_valid = tiny_batch(jax.random.PRNGKey(9), batch=config.batch_size)
     state, _ = d_step(state, key, positions, valid)
     state, _ = d_step(state, jax.random.PRNGKey(8), other_positions, other_valid)
     g_step(state, jax.random.PRNGKey(8), other_positions, other_valid)
@@ -265,9 +271,7 @@ def test_predictor_histories_and_registry(tmp_path):
     assert nine.shape == eight.shape == (20, 12, 4, 2)
     # Both continue from the last observed position; 9 positions use the first true displacement.
     assert not np.allclose(nine, eight)
-    expected = jax.jit(generate, static_argnums=(2, 5))(
-        params, jax.random.PRNGKey(2), TINY, history[1:], valid, 20
-    )
+    expected = GENERATE(params, jax.random.PRNGKey(2), TINY, history[1:], valid, 20)
     np.testing.assert_allclose(eight[:, :, :3], expected[:, :, :3], atol=1e-5)
     with pytest.raises(ValueError, match="history of 8 or 9"):
         predictor.predict(params, jax.random.PRNGKey(2), history[:5], valid)
