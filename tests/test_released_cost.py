@@ -55,6 +55,8 @@ CASES = _fixture_cases()
 # One compilation per configuration and shape (eager dispatch of the vmapped terms is slow).
 TERMS = jax.jit(released_cost_terms, static_argnums=11)
 PLAN = jax.jit(released_plan, static_argnums=11)
+CANDIDATES = jax.jit(released_candidates, static_argnums=3)
+VELOCITIES = jax.jit(prediction_velocities, static_argnums=2)
 CASE_IDS = [f"{path.stem}-case{c}" for path, c in CASES]
 
 
@@ -168,14 +170,14 @@ def test_fixture_candidates(path, index):
     case = _case(path, index)
     state = case["state"]
     with jax.enable_x64(True):
-        candidates = released_candidates(
+        candidates = CANDIDATES(
             jnp.asarray(state[0, :2]),
             jnp.asarray(_centre_heading(case)),
             jnp.asarray(case["goal"]),
             _config(case),
         )
         np.testing.assert_allclose(candidates, case["actions"], rtol=0, atol=1e-12)
-    candidates32 = released_candidates(
+    candidates32 = CANDIDATES(
         jnp.asarray(state[0, :2], jnp.float32),
         jnp.float32(_centre_heading(case)),
         jnp.asarray(case["goal"], jnp.float32),
@@ -223,7 +225,7 @@ def test_fixture_prediction_velocities(path, index):
     predictions, state = case["predictions"], case["state"]
     with jax.enable_x64(True):
         velocities = np.asarray(
-            prediction_velocities(
+            VELOCITIES(
                 jnp.asarray(state[1:, :2]), jnp.asarray(predictions[..., :2]), float(case["dt"])
             )
         )
