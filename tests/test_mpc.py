@@ -104,3 +104,41 @@ def test_resample_future_interpolates_and_clamps():
     times = jnp.array([0.0, 0.1, 0.4, 1.3, 4.8, 6.0])
     resampled = resample_future(origin, future, 0.4, times)
     np.testing.assert_allclose(resampled[:, 0, 0], [0.0, 0.1, 0.4, 1.3, 4.8, 4.8], atol=1e-6)
+
+
+def _straight_inputs(robot, humans_offset=0.0):
+    """A ControllerInput with the robot at ``robot``, goal (3, 4), predictions shifted by
+    ``humans_offset`` metres."""
+    from crowdjax.mpc.controller import ControllerInput
+
+    return ControllerInput(
+        robot_position=jnp.asarray(robot, jnp.float32),
+        robot_velocity=jnp.zeros(2),
+        goal=jnp.array([3.0, 4.0]),
+        human_position=jnp.array([[1.5, 2.0]]),
+        human_velocity=jnp.zeros((1, 2)),
+        human_valid=jnp.array([True]),
+        human_samples=jnp.full((2, 10, 1, 2), 1.5) + humans_offset,
+        ego_samples=jnp.zeros((2, 10, 2)) + humans_offset,
+        robot_radius=jnp.asarray(0.3),
+        human_radius=jnp.asarray(0.3),
+    )
+
+
+def test_straight_to_goal_ignores_predictions_and_lands_on_the_goal():
+    from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
+
+    controller = straight_to_goal()
+    assert controller is straight_to_goal()  # cached: one compiled batch per config
+    weights = StraightToGoalWeights(speed=0.5)
+    far = controller.plan(weights, None, _straight_inputs([0.0, 0.0]))
+    np.testing.assert_allclose(far.velocity, [0.3, 0.4], rtol=1e-6)  # 0.5 m/s at the goal
+    moved = controller.plan(weights, None, _straight_inputs([0.0, 0.0], humans_offset=-1.2))
+    np.testing.assert_array_equal(moved.velocity, far.velocity)  # predictions change nothing
+    near = controller.plan(weights, None, _straight_inputs([2.985, 3.98]))  # 2.5 cm away
+    np.testing.assert_allclose(near.velocity, [0.15, 0.2], rtol=1e-3)  # lands in arrival_time
+    on = controller.plan(weights, None, _straight_inputs([3.0, 4.0]))
+    np.testing.assert_array_equal(on.velocity, [0.0, 0.0])
+    rollouts = controller.rollouts(_straight_inputs([0.0, 0.0]))
+    assert rollouts.shape == (1, len(controller.rollout_times), 2)
+    np.testing.assert_allclose(rollouts[0, -1], [3.0, 4.0])

@@ -9,8 +9,9 @@ A controller plans one control step from what the robot sees and the predictor's
 controller's own rollout times ``controller.rollout_times`` (seconds after now), so the loop
 (:mod:`crowdjax.rollout`) never needs to know which MPC runs. ``weights`` is the swept pytree of
 that controller (``MpcWeights`` for the sampling MPC of this package, ``ReleasedWeights`` for
-the authors' released MPC); ``cost_params`` the fixed scales (``CostParams``; unused by the
-released MPC, whose scales are part of its weights).
+the authors' released MPC, ``StraightToGoalWeights`` for the straight-to-goal robot that ignores
+predictions); ``cost_params`` the fixed scales (``CostParams``; unused by the released MPC, whose
+scales are part of its weights, and by the straight-to-goal robot).
 
 Controllers are built by cached factories from frozen configs, so the same config gives the
 same (hashable) controller and a compiled batch is reused.
@@ -18,12 +19,14 @@ same (hashable) controller and a compiled batch is reused.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from flax import struct
 
 from crowdjax.config import MpcConfig, MpcWeights
 from crowdjax.mpc.candidates import candidate_rollouts
@@ -150,4 +153,62 @@ def released_mpc(config) -> Controller:
         ReleasedWeights,
         config,
         config.dt * config.steps,
+    )
+
+
+# --- the straight-to-goal robot -----------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class StraightToGoalConfig:
+    """Static shape of the straight-to-goal robot: the ``horizon`` steps of ``dt`` s at which it
+    is handed predictions (it ignores them; the online errors at the MPC horizon are scored over
+    the same span as the sampling MPC's) and at which its one figure rollout is drawn."""
+
+    horizon: int = 10  # steps
+    dt: float = 0.1  # s
+
+
+@struct.dataclass
+class StraightToGoalWeights:
+    """Swept parameters of the straight-to-goal robot."""
+
+    speed: jax.Array | float = 0.8  # () m/s, preferred speed
+    arrival_time: jax.Array | float = 0.1  # () s: slows down to reach the goal in this time
+
+
+def _straight_plan(weights: StraightToGoalWeights, cost_params, inputs: ControllerInput):
+    """Towards the goal at ``min(speed, distance / arrival_time)`` (zero on the goal)."""
+    del cost_params
+    offset = inputs.goal - inputs.robot_position
+    distance_sq = jnp.sum(offset * offset)
+    distance = jnp.sqrt(jnp.where(distance_sq > 0, distance_sq, 1.0))
+    gain = jnp.minimum(weights.speed / distance, 1.0 / weights.arrival_time)
+    velocity = jnp.where(distance_sq > 0, offset * gain, 0.0)
+    return Decision(velocity, jnp.asarray(0, jnp.int32), jnp.zeros((1,), velocity.dtype))
+
+
+def _straight_rollouts(config: StraightToGoalConfig, inputs: ControllerInput) -> jax.Array:
+    """The one candidate, for figures: the segment to the goal at ``horizon`` even steps,
+    ``(1, horizon, 2)`` (its speed is a weight, not known here)."""
+    fraction = jnp.arange(1, config.horizon + 1, dtype=jnp.float32) / config.horizon
+    offset = inputs.goal - inputs.robot_position
+    return (inputs.robot_position + fraction[:, None] * offset)[None]
+
+
+@functools.lru_cache(maxsize=None)
+def straight_to_goal(config: StraightToGoalConfig | None = None) -> Controller:
+    """The reference robot: straight at the goal, ignoring every prediction (its speed and
+    arrival time are :class:`StraightToGoalWeights`, swept like any weights)."""
+    if config is None:
+        return straight_to_goal(StraightToGoalConfig())
+    times = tuple(config.dt * (h + 1) for h in range(config.horizon))
+    return Controller(
+        "straight-to-goal",
+        times,
+        _straight_plan,
+        functools.partial(_straight_rollouts, config),
+        StraightToGoalWeights,
+        config,
+        times[-1],
     )
