@@ -1,4 +1,5 @@
-"""crowdjax.sim behaviours, scenarios, world step and rollout (ORCA itself: test_orca.py)."""
+"""crowdjax.sim behaviours, scenarios and world step, run through the one closed-loop driver
+(``crowdjax.rollout.run_trial``) with the straight-to-goal robot (ORCA itself: test_orca.py)."""
 
 from __future__ import annotations
 
@@ -9,35 +10,43 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from crowdjax.evaluate import StudyParams, trial_record
+from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
+from crowdjax.predict import Predictor, get_predictor
+from crowdjax.rollout import TrialConfig, run_trial
 from crowdjax.sim import behaviours, scenarios, world
 from crowdjax.sim.behaviours import BehaviourParams
 from crowdjax.sim.orca import OrcaParams
 
-CONFIG = world.WorldConfig(num_steps=100)  # 10 s: the straight robot needs 7.2 m / 0.8 m/s
+WORLD = world.WorldConfig(num_steps=100)  # 10 s: the straight robot needs 7.2 m / 0.8 m/s
+CONFIG = TrialConfig(world=WORLD, controller=straight_to_goal())
+PREDICTOR = get_predictor("cv")  # the cheapest predictor; the straight robot ignores it
 NUM_TRIALS = 3
 SEPARATION_TOLERANCE = 0.01  # metres below 2 r between ORCA humans (see test_orca)
-TRACES = {"simulate": 0}
+TRACES = {"trials": 0}
 
 
-def _counted_simulate(*args, **kwargs):
-    TRACES["simulate"] += 1
-    return scenarios.simulate(*args, **kwargs)
+def _counted_trials(keys, conditions, study, weights):
+    """Every trial key under every condition: scenes and records with axes ``(C, K)``."""
+    TRACES["trials"] += 1
+
+    def one(key, condition):
+        return trial_record(PREDICTOR, CONFIG, {}, key, condition, weights, study)
+
+    return jax.vmap(jax.vmap(one, in_axes=(0, None)), in_axes=(None, 0))(keys, conditions)
 
 
-_simulate = jax.jit(_counted_simulate, static_argnames=("policy", "config"))
+_trials = jax.jit(_counted_trials)
 
 
-def run(sim_params=None, scenario_params=None, policy_params=None, seed=0):
+def run(sim_params=None, scenario_params=None, weights=None, seed=0):
+    """``(scenes, records, steps)``: ``steps`` the records' per-step world output."""
     keys = scenarios.trial_keys(jax.random.key(seed), NUM_TRIALS)
-    return _simulate(
-        keys,
-        jnp.arange(3),
-        scenario_params or scenarios.ScenarioParams(),
-        sim_params or world.SimParams(),
-        policy_params or world.StraightToGoalParams(),
-        policy=world.straight_to_goal(),
-        config=CONFIG,
+    study = StudyParams(
+        scenario=scenario_params or scenarios.ScenarioParams(), sim=sim_params or world.SimParams()
     )
+    scenes, records = _trials(keys, jnp.arange(3), study, weights or StraightToGoalWeights())
+    return scenes, records, records.control.world
 
 
 @functools.cache
@@ -62,7 +71,7 @@ def test_towards_slows_to_land_on_the_target():
 
 
 def test_distracted_walker_goes_out_turns_and_comes_back():
-    scenes, final, outputs = parked_run()
+    scenes, _, outputs = parked_run()
     c = scenarios.DISTRACTED
     for k in range(NUM_TRIALS):
         start = scenes.behaviour.start[c, k, 0]
@@ -71,7 +80,6 @@ def test_distracted_walker_goes_out_turns_and_comes_back():
         assert np.max(path[:, 0]) == pytest.approx(turn[0], abs=1e-4)
         np.testing.assert_allclose(path[:, 1], start[1], atol=1e-5)  # non-reactive: straight
         np.testing.assert_allclose(path[-1], start, atol=1e-4)  # back home, stopped
-        assert final.behaviour.phase[c, k, 0] == 1
 
 
 def test_aggressive_walker_ignores_the_robot():
@@ -103,7 +111,7 @@ def test_scenes_follow_the_documented_distribution():
     goals = np.array([[0.0, 0.0], [0.0, 4.5], [3.6, 0.0]])
     shapes = None
     for condition in range(3):
-        scene = jax.device_get(_scenes(keys, condition, params, CONFIG))
+        scene = jax.device_get(_scenes(keys, condition, params, WORLD))
         tree_shapes = jax.tree.map(np.shape, scene)
         assert shapes is None or tree_shapes == shapes  # one shape for every condition
         shapes = tree_shapes
@@ -130,55 +138,55 @@ def test_scenes_follow_the_documented_distribution():
             assert np.all((start[:, 0, 1] >= 1.65 - 1e-6) & (start[:, 0, 1] <= 2.85 + 1e-6))
             fraction = (scene.behaviour.turn_point[:, 0, 0] - start[:, 0, 0]) / 3.6
             assert np.all((fraction >= 0.35 - 1e-6) & (fraction <= 0.75 + 1e-6))
-    again = jax.device_get(_scenes(keys, scenarios.DISTRACTED, params, CONFIG))
+    again = jax.device_get(_scenes(keys, scenarios.DISTRACTED, params, WORLD))
     np.testing.assert_array_equal(again.behaviour.turn_point, scene.behaviour.turn_point)
-    other = jax.device_get(_scenes(keys[::-1], scenarios.DISTRACTED, params, CONFIG))
+    other = jax.device_get(_scenes(keys[::-1], scenarios.DISTRACTED, params, WORLD))
     assert not np.array_equal(other.behaviour.turn_point, scene.behaviour.turn_point)
 
 
-# --- rollouts ----------------------------------------------------------------------------------
+# --- trials through the one driver --------------------------------------------------------------
 
 
 def test_rollout_outputs_are_time_first_and_finite():
-    scenes, final, outputs = default_run()
-    c, k, t, n = 3, NUM_TRIALS, CONFIG.num_steps, CONFIG.max_humans
+    scenes, records, outputs = default_run()
+    c, k, t, n = 3, NUM_TRIALS, WORLD.num_steps, WORLD.max_humans
     assert outputs.robot_position.shape == (c, k, t, 2)
     assert outputs.human_positions.shape == (c, k, t, n, 2)
     assert outputs.min_distance.shape == (c, k, t)
     assert all(
         np.all(np.isfinite(x))
-        for x in jax.tree.leaves((scenes, final, outputs))
+        for x in jax.tree.leaves((scenes, records.control.velocity, outputs.robot_position))
         if np.issubdtype(np.asarray(x).dtype, np.floating)
     )
     assert outputs.finite.all()
 
 
-def test_straight_robot_reaches_its_goal_and_the_trial_freezes():
-    _, final, outputs = default_run()
-    assert final.success.all() and not final.timeout.any()
+def test_straight_robot_reaches_its_goal_and_the_trial_ends_there():
+    _, records, outputs = default_run()
+    assert records.success.all() and not records.timeout.any()
     done_step = np.argmax(outputs.done, axis=-1)  # first step after which it is over
-    np.testing.assert_array_equal(final.step, done_step + 1)
     for c in range(3):
         for k in range(NUM_TRIALS):
             d = done_step[c, k]
             assert outputs.active[c, k, : d + 1].all() and not outputs.active[c, k, d + 1 :].any()
-            frozen = outputs.human_positions[c, k, d:]
-            np.testing.assert_array_equal(frozen, np.broadcast_to(frozen[0], frozen.shape))
             end = outputs.robot_position[c, k, d]
             assert np.linalg.norm(end - np.array([3.6, 4.5])) < 0.3
+            assert 0.3 < np.linalg.norm(outputs.robot_position[c, k, d - 1] - [3.6, 4.5])
+    assert (done_step + 1 >= np.hypot(3.6, 4.5) / 0.8 / WORLD.dt - 0.3 / 0.08).all()
     speeds = np.linalg.norm(outputs.robot_velocity, axis=-1)
     assert speeds.max() <= 0.8 + 1e-6
 
 
 def test_timeout_when_the_robot_cannot_move():
-    _, final, outputs = parked_run()
-    assert final.timeout.all() and not final.success.any()
+    _, records, outputs = parked_run()
+    assert records.timeout.all() and not records.success.any()
     np.testing.assert_array_equal(outputs.robot_position, 0.0)
     assert outputs.active.all() and outputs.done[..., -1].all()
 
 
 @pytest.mark.parametrize("which", ["default", "parked"])
 def test_humans_keep_speed_limits_separation_and_padding(which):
+    """Over the steps of each trial (the records after a trial's end are inactive)."""
     scenes, _, outputs = default_run() if which == "default" else parked_run()
     paths = np.concatenate(
         [
@@ -189,80 +197,80 @@ def test_humans_keep_speed_limits_separation_and_padding(which):
         ],
         axis=2,
     )
-    speeds = np.linalg.norm(np.diff(paths, axis=2), axis=-1) / CONFIG.dt
+    speeds = np.linalg.norm(np.diff(paths, axis=2), axis=-1) / WORLD.dt
     valid = np.broadcast_to(scenes.human_valid[:, :, None], speeds.shape)
-    assert speeds[valid].max() <= 1.2 * (1 + 1e-4)
-    assert np.all(speeds[~valid] == 0.0)  # padded humans never move
-    coop = paths[scenarios.COOPERATIVE]  # (K, T, 3, 2), all ORCA humans
+    active = np.broadcast_to(outputs.active[..., None], speeds.shape)
+    assert active.sum() > 0.6 * active.size
+    assert speeds[valid & active].max() <= 1.2 * (1 + 1e-4)
+    assert np.all(speeds[~valid & active] == 0.0)  # padded humans never move
+    coop = paths[scenarios.COOPERATIVE, :, 1:]  # (K, T, 3, 2), all ORCA humans
     gaps = np.linalg.norm(coop[:, :, :, None] - coop[:, :, None], axis=-1) + np.eye(3) * 1e3
-    assert gaps.min() >= 0.6 - SEPARATION_TOLERANCE
+    assert gaps[outputs.active[scenarios.COOPERATIVE]].min() >= 0.6 - SEPARATION_TOLERANCE
 
 
 def test_vmapped_batch_equals_a_loop_over_trials():
-    _, final, outputs = default_run()
-    rollout = jax.jit(world.rollout, static_argnames=("policy", "config"))
+    _, records, outputs = default_run()
+    single = jax.jit(run_trial, static_argnames=("predictor", "config"))
     keys = scenarios.trial_keys(jax.random.key(0), NUM_TRIALS)
     for c in range(3):
         for k in range(NUM_TRIALS):
-            scene_key, policy_key = jax.random.split(keys[k])
-            scene = scenarios.make_scene(scene_key, c, scenarios.ScenarioParams(), CONFIG)
-            carry, single = rollout(
-                policy_key,
+            scene_key, predictor_key = jax.random.split(keys[k])
+            scene = scenarios.make_scene(scene_key, c, scenarios.ScenarioParams(), WORLD)
+            alone = single(
+                predictor_key,
                 scene,
                 world.SimParams(),
-                world.StraightToGoalParams(),
-                policy=world.straight_to_goal(),
+                StraightToGoalWeights(),
+                StudyParams().cost,
+                {},
+                predictor=PREDICTOR,
                 config=CONFIG,
             )
             np.testing.assert_allclose(
-                single.human_positions, outputs.human_positions[c, k], atol=1e-4
+                alone.control.world.human_positions, outputs.human_positions[c, k], atol=1e-4
             )
             np.testing.assert_allclose(
-                single.robot_position, outputs.robot_position[c, k], atol=1e-4
+                alone.control.world.robot_position, outputs.robot_position[c, k], atol=1e-4
             )
-            assert bool(carry.world.success) == bool(final.success[c, k])
+            assert bool(alone.success) == bool(records.success[c, k])
 
 
 def test_rollout_traces_once_for_new_swept_values():
     run()
-    before = TRACES["simulate"]
+    before = TRACES["trials"]
     assert before >= 1
-    run(
+    _, _, slower = run(
         world.SimParams(
             orca=OrcaParams(max_speed=1.0, time_horizon=3.0, radius=0.25),
             robot_radius=0.25,
             goal_tolerance=0.2,
         ),
         scenarios.ScenarioParams(speed=0.9, start_jitter=0.2, turn_low=0.5),
-        world.StraightToGoalParams(speed=0.6),
+        StraightToGoalWeights(speed=0.6),
         seed=5,
     )
     run(world.SimParams(robot_max_speed=0.5), seed=6)
-    assert TRACES["simulate"] == before
+    assert TRACES["trials"] == before
+    speed = np.linalg.norm(np.asarray(slower.robot_velocity), axis=-1).max()
+    assert 0.55 < speed <= 0.6 + 1e-6  # the new weights were used
 
 
-# --- mixed behaviours, replay, a stateful policy, padding at the world level ---------------------
+# --- mixed behaviours, replay, the driver's history, padding at the world level -----------------
 
 SMALL = world.WorldConfig(max_humans=3, num_steps=40, replay_length=41)
+SMALL_CONFIG = TrialConfig(world=SMALL, controller=straight_to_goal())
+HIDDEN = -100.0  # what the history predictor returns for unobserved entries
 
 
-def _history_init(params, observation, key):
+def _history_predict(params, key, history, valid):
+    """The history the driver hands to the predictor, returned as its one sample."""
     del params, key
-    return (jnp.broadcast_to(observation.robot_position, (9, 2)), jnp.asarray(0, jnp.int32))
+    return jnp.where(valid[..., None], history, HIDDEN)[None]
 
 
-def _history_act(params, state, observation, key):
-    """Straight to goal, keeping the MPC's history: 9 positions, one every 4 control steps."""
-    history, count = state
-    sample = (observation.step % 4) == 0
-    history = jnp.where(
-        sample, jnp.roll(history, -1, axis=0).at[-1].set(observation.robot_position), history
-    )
-    command, _, _ = world.straight_to_goal().act(params, (), observation, key)
-    return command, (history, count + sample), {"samples": count + sample}
-
-
-HISTORY_POLICY = world.RobotPolicy(_history_init, _history_act)
+HISTORY_PREDICTOR = Predictor(
+    "history", 1, SMALL_CONFIG.history_length, lambda key: {}, _history_predict
+)
 
 
 def mixed_scene(padded_position):
@@ -291,22 +299,25 @@ def mixed_scene(padded_position):
     )
 
 
-_small_rollout = jax.jit(world.rollout, static_argnames=("policy", "config"))
+_small_trial = jax.jit(run_trial, static_argnames=("predictor", "config"))
 
 
-def test_mixed_behaviours_replay_padding_and_a_stateful_policy():
-    outputs = []
+def test_mixed_behaviours_replay_padding_and_the_drivers_history():
+    records = []
     for padded in ([1.1, 0.1], [50.0, -3.0]):
-        carry, out = _small_rollout(
+        record = _small_trial(
             jax.random.key(0),
             mixed_scene(np.array(padded)),
             world.SimParams(),
-            world.StraightToGoalParams(),
-            policy=HISTORY_POLICY,
-            config=SMALL,
+            StraightToGoalWeights(),
+            StudyParams().cost,
+            {},
+            predictor=HISTORY_PREDICTOR,
+            config=SMALL_CONFIG,
         )
-        outputs.append((jax.device_get(carry), jax.device_get(out)))
-    (carry, out), (_, other) = outputs
+        records.append(jax.device_get(record))
+    record, other = (r.control.world for r in records)
+    out = record
     replay = np.asarray(mixed_scene(np.zeros(2)).behaviour.trajectory[1])
     np.testing.assert_array_equal(out.human_positions[:, 1], replay[1 : SMALL.num_steps + 1])
     np.testing.assert_array_equal(
@@ -319,25 +330,34 @@ def test_mixed_behaviours_replay_padding_and_a_stateful_policy():
     seeker = np.concatenate([[[2.0, 0.0]], out.human_positions[:, 0]])
     assert np.linalg.norm(seeker[-1] - [0.0, 2.0]) < np.linalg.norm(seeker[0] - [0.0, 2.0]) - 1.5
     assert (np.linalg.norm(np.diff(seeker, axis=0), axis=-1) / SMALL.dt).max() <= 1.2 + 1e-4
-    # The policy's state is carried (and frozen after the trial), its info is time-first.
-    history, count = carry.policy_state
-    assert out.policy_info["samples"].shape == (SMALL.num_steps,)
-    assert int(count) == out.policy_info["samples"][-1] == (SMALL.num_steps + 3) // 4
-    np.testing.assert_allclose(history[-1], out.robot_position[35], atol=1e-6)
-    np.testing.assert_allclose(history[-2], out.robot_position[31], atol=1e-6)
+    # The driver keeps the history: the last 9 positions, one every 4 control steps, growing
+    # from t = 0 (earlier entries masked), the robot first, a padded human never observed.
+    ticks = records[0].ticks
+    assert out.active.all() and ticks.samples.shape == (SMALL_CONFIG.num_records, 1, 9, 4, 2)
+    assert records[0].control.choice.shape == (SMALL.num_steps,)  # per-step records time-first
+    robot = np.concatenate([[[0.0, 0.0]], out.robot_position])  # after 0..T control steps
+    for index, step in enumerate(ticks.step):
+        steps = step - SMALL_CONFIG.history_stride * np.arange(8, -1, -1)
+        seen = steps >= 0
+        history = ticks.samples[index, 0]  # (9, 1 + N, 2)
+        np.testing.assert_array_equal(history[seen, 0], robot[steps[seen]])
+        np.testing.assert_array_equal(history[~seen], HIDDEN)
+        np.testing.assert_array_equal(history[:, 3], HIDDEN)
+        assert ticks.observed[index] == seen.sum()
+    assert ticks.observed.max() == 9 and ticks.step[-1] == SMALL.num_steps - 4
 
 
 def test_conditions_figure(tmp_path):
     from crowdjax import plots, tables
 
-    scenes, final, outputs = default_run()
+    scenes, records, outputs = default_run()
     trials = tables.condition_trials(
-        scenes, final, outputs, world.SimParams(), scenarios.CONDITIONS
+        scenes, records, outputs, world.SimParams(), scenarios.CONDITIONS
     )
     assert [t["name"] for t in trials] == list(scenarios.CONDITIONS)
-    assert all(t["end"] <= CONFIG.num_steps for t in trials)
+    assert all(t["end"] <= WORLD.num_steps and t["success"] for t in trials)
     path = tmp_path / "conditions.png"
-    plots.simulated_conditions(trials, path, dt=CONFIG.dt)
+    plots.simulated_conditions(trials, path, dt=WORLD.dt)
     assert path.stat().st_size > 10_000
 
 
@@ -372,3 +392,19 @@ def test_orca_humans_avoid_the_robot_and_non_reactive_humans():
     print("blocked velocities:", blocked)
     for velocity in blocked:
         assert abs(velocity[1]) > 0.05 or velocity[0] > -0.6  # swerves or brakes
+
+
+def test_a_finished_trial_is_frozen_unless_the_world_runs_on():
+    """``world_step`` of a finished trial returns it unchanged (``freeze_when_done``); with
+    ``freeze_when_done=False`` the world moves on and the flags stay set."""
+    scene = mixed_scene(np.zeros(2))
+    done = world.initial_state(scene).replace(success=jnp.asarray(True))
+    command = jnp.array([0.5, 0.0])
+    frozen, output = _world_step(scene, done, command, world.SimParams(), config=SMALL)
+    jax.tree.map(np.testing.assert_array_equal, frozen, done)
+    assert not output.active and output.done
+    running_config = world.WorldConfig(**{**SMALL.__dict__, "freeze_when_done": False})
+    running, _ = _world_step(scene, done, command, world.SimParams(), config=running_config)
+    np.testing.assert_allclose(running.robot_position, [0.05, 0.0], atol=1e-7)
+    assert not np.array_equal(running.human_position, done.human_position)
+    assert running.success and running.step == 1
