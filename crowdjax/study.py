@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import hashlib
+import importlib.resources
 import io
 import itertools
 import json
@@ -41,12 +42,20 @@ DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
 
 def default_checkpoint() -> str:
-    """The committed ETH model (as in the paper): ``checkpoints/sgan_eth`` under the working
-    directory, else next to the installed package (an editable install from a clone)."""
-    for root in (Path.cwd(), Path(__file__).resolve().parents[1]):
-        if (root / "checkpoints" / "sgan_eth").is_dir():
-            return str(root / "checkpoints" / "sgan_eth")
-    return "checkpoints/sgan_eth"
+    """The committed ETH model (as in the paper), wherever crowdjax is installed: the package's
+    ``models/sgan_eth`` in a wheel (pyproject maps ``checkpoints/sgan_eth`` there), else the
+    clone's ``checkpoints/sgan_eth`` beside the package (an editable install)."""
+    package = Path(str(importlib.resources.files("crowdjax")))
+    places = (package / "models" / "sgan_eth", package.parent / "checkpoints" / "sgan_eth")
+    for place in places:
+        if place.is_dir():
+            return str(place)
+    raise FileNotFoundError(
+        f"the default S-GAN model sgan_eth (config.json, generator.msgpack, provenance.json) "
+        f"is in neither {places[0]} (an installed wheel) nor {places[1]} (a clone); reinstall "
+        "crowdjax from its repository (python -m pip install .) or pass --checkpoint DIR, e.g. "
+        "a clone's checkpoints/sgan_eth"
+    )
 
 
 def profile_checkpoint(profile: Profile, checkpoint: str | None) -> str:

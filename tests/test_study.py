@@ -174,6 +174,22 @@ def test_default_checkpoint_is_found_from_any_directory(tmp_path, monkeypatch):
     assert Path(default_checkpoint()) == CHECKPOINT
 
 
+def test_default_checkpoint_prefers_the_packaged_model_and_names_what_is_missing(
+    tmp_path, monkeypatch
+):
+    import importlib.resources
+
+    from crowdjax.study import default_checkpoint
+
+    package = tmp_path / "site-packages" / "crowdjax"
+    monkeypatch.setattr(importlib.resources, "files", lambda name: package)
+    with pytest.raises(FileNotFoundError, match=r"sgan_eth .*generator\.msgpack.*--checkpoint"):
+        default_checkpoint()
+    (package / "models" / "sgan_eth").mkdir(parents=True)  # as an installed wheel holds it
+    (tmp_path / "site-packages" / "checkpoints" / "sgan_eth").mkdir(parents=True)
+    assert Path(default_checkpoint()) == package / "models" / "sgan_eth"
+
+
 def test_a_results_folder_is_never_mixed(tmp_path, capsys):
     out = tmp_path / "study"
     argv = ["run", "--smoke", "--trials", "1", "--predictors", "cv", "--conditions", "aggressive"]
