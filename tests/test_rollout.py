@@ -142,7 +142,6 @@ def _hand_built_trial():
         ~active,
         jnp.ones(steps, bool),
         jnp.zeros((steps, 1), bool),
-        None,
     )
     tick_robot = jnp.stack([dt * jnp.minimum(4 * jnp.arange(ticks), 8), jnp.zeros(ticks)], -1)
     positions = jnp.stack([tick_robot, jnp.broadcast_to(jnp.array([0.4, 1.0]), (ticks, 2))], 1)

@@ -27,23 +27,13 @@ condition ids batches the three conditions in one compile.
 
 from __future__ import annotations
 
-from typing import Any
-
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.sim import behaviours
 from crowdjax.sim.behaviours import BehaviourParams
-from crowdjax.sim.world import (
-    RobotPolicy,
-    Scene,
-    SimParams,
-    StepOutput,
-    WorldConfig,
-    WorldState,
-    rollout,
-)
+from crowdjax.sim.world import Scene, WorldConfig
 
 COOPERATIVE = 0
 AGGRESSIVE = 1
@@ -186,33 +176,3 @@ def make_scene(
 def trial_keys(key: jax.Array, num_trials: int) -> jax.Array:
     """``fold_in(key, i)`` for ``i < num_trials``: the keys shared by every compared method."""
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(num_trials))
-
-
-def simulate(
-    keys: jax.Array,
-    conditions: jax.Array,
-    scenario_params: ScenarioParams,
-    sim_params: SimParams,
-    policy_params: Any,
-    *,
-    policy: RobotPolicy,
-    config: WorldConfig,
-) -> tuple[Scene, WorldState, StepOutput]:
-    """Every trial key ``keys (K,)`` under every condition ``conditions (C,)``, in one call.
-
-    Each trial key splits into a scene key and a policy key. Returns ``scenes``, final
-    ``WorldState`` and ``StepOutput``, each with leading axes ``(C, K)``, outputs then time,
-    ``(C, K, T, ...)``. Jit it with ``policy`` and ``config`` static.
-    """
-
-    def one(key, condition):
-        scene_key, policy_key = jax.random.split(key)
-        scene = make_scene(scene_key, condition, scenario_params, config)
-        final, outputs = rollout(
-            policy_key, scene, sim_params, policy_params, policy=policy, config=config
-        )
-        return scene, final.world, outputs
-
-    over_trials = jax.vmap(one, in_axes=(0, None))
-    with jax.named_scope("simulate"):
-        return jax.vmap(over_trials, in_axes=(None, 0))(keys, conditions)

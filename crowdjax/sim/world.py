@@ -10,11 +10,11 @@ One step (``world_step``) of a trial, given the robot's velocity command ``u``:
 4. ``p <- p + v dt`` for humans and robot (replayed humans land on their recorded frame);
 5. success when ``|p_robot - goal| < goal_tolerance``; timeout after ``num_steps`` steps; a
    collision when a valid human is closer than ``robot_radius + human radius``, recorded and the
-   trial goes on (``config.end_on_collision``: it ends there, a failure). A finished trial is frozen: further steps return the state unchanged (unless
-   ``config.freeze_when_done`` is false; the flags stay set).
+   trial goes on (``config.end_on_collision``: it ends there, a failure). A finished trial is
+   frozen: further steps return the state unchanged (unless ``config.freeze_when_done`` is
+   false; the flags stay set).
 
-``rollout`` scans ``world_step`` for ``config.num_steps`` under a robot policy, a pair of pure
-functions (``RobotPolicy``), and returns the final carry and a time-first ``StepOutput``.
+The closed loop that scans ``world_step`` under a robot controller is :mod:`crowdjax.rollout`.
 
 Shapes: ``N = config.max_humans`` (padded, ``Scene.human_valid``); metres, seconds, m/s.
 """
@@ -22,8 +22,7 @@ Shapes: ``N = config.max_humans`` (padded, ``Scene.human_valid``); metres, secon
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -111,32 +110,8 @@ class WorldState:
         return self.success | self.timeout | self.stopped
 
 
-class Observation(NamedTuple):
-    """What a robot policy sees at the start of a step (fully observed world)."""
-
-    step: jax.Array  # () int32
-    robot_position: jax.Array  # (2,) metres
-    robot_velocity: jax.Array  # (2,) m/s
-    robot_goal: jax.Array  # (2,) metres
-    human_positions: jax.Array  # (N, 2) metres
-    human_velocities: jax.Array  # (N, 2) m/s
-    human_valid: jax.Array  # (N,) bool
-
-
-class RobotPolicy(NamedTuple):
-    """A robot policy as a pair of pure functions (hashable: pass it as a static argument).
-
-    ``init(params, observation, key) -> state``;
-    ``act(params, state, observation, key) -> (velocity_command (2,), new_state, info)``,
-    ``info`` a small pytree recorded every step.
-    """
-
-    init: Callable[[Any, Observation, jax.Array], Any]
-    act: Callable[[Any, Any, Observation, jax.Array], tuple[jax.Array, Any, Any]]
-
-
 class StepOutput(NamedTuple):
-    """Per-step record; ``rollout`` stacks it time-first ``(T, ...)``."""
+    """Per-step record of ``world_step``; the closed loop stacks it time-first ``(T, ...)``."""
 
     robot_position: jax.Array  # (2,) metres after the step
     robot_velocity: jax.Array  # (2,) m/s applied during the step
@@ -146,12 +121,6 @@ class StepOutput(NamedTuple):
     done: jax.Array  # () bool: the trial is over after this step
     finite: jax.Array  # () bool: the whole state is finite (failure flag, never a silent NaN)
     orca_infeasible: jax.Array  # (N,) bool: ORCA used its 3-D fallback for this human
-    policy_info: Any  # what the policy's ``act`` returned as info
-
-
-class RolloutCarry(NamedTuple):
-    world: WorldState
-    policy_state: Any
 
 
 def initial_state(scene: Scene) -> WorldState:
@@ -166,18 +135,6 @@ def initial_state(scene: Scene) -> WorldState:
         timeout=jnp.asarray(False),
         collided=jnp.asarray(False),
         stopped=jnp.asarray(False),
-    )
-
-
-def observe(scene: Scene, state: WorldState) -> Observation:
-    return Observation(
-        step=state.step,
-        robot_position=state.robot_position,
-        robot_velocity=state.robot_velocity,
-        robot_goal=scene.robot_goal,
-        human_positions=state.human_position,
-        human_velocities=state.human_velocity,
-        human_valid=scene.human_valid,
     )
 
 
@@ -224,7 +181,7 @@ def world_step(
 ) -> tuple[WorldState, StepOutput]:
     """Advance one control step under the robot's ``robot_command (2,)`` m/s (module docstring).
 
-    Returns the new state and the step's record (``policy_info`` left as ``None``).
+    Returns the new state and the step's record.
     """
     with jax.named_scope("world_step"):
         dt = config.dt
@@ -295,77 +252,5 @@ def world_step(
             done=new.done,
             finite=finite,
             orca_infeasible=info.infeasible & reactive & ~was_done,
-            policy_info=None,
         )
     return new, output
-
-
-def rollout(
-    key: jax.Array,
-    scene: Scene,
-    sim_params: SimParams,
-    policy_params: Any,
-    *,
-    policy: RobotPolicy,
-    config: WorldConfig,
-) -> tuple[RolloutCarry, StepOutput]:
-    """One trial: ``lax.scan`` of observe -> policy -> ``world_step`` for ``config.num_steps``.
-
-    ``key`` feeds the policy (``init`` and one folded-in key per step). Returns the final carry
-    and the ``StepOutput`` stacked time-first, ``(num_steps, ...)``. Jit it with ``policy`` and
-    ``config`` static; vmap it over keys, scenes and parameters.
-    """
-    init_key, step_key = jax.random.split(key)
-    world = initial_state(scene)
-    carry = RolloutCarry(world, policy.init(policy_params, observe(scene, world), init_key))
-
-    def body(carry: RolloutCarry, step: jax.Array):
-        observation = observe(scene, carry.world)
-        command, policy_state, info = policy.act(
-            policy_params, carry.policy_state, observation, jax.random.fold_in(step_key, step)
-        )
-        world, output = world_step(scene, carry.world, command, sim_params, config)
-        if config.freeze_when_done:
-            was_done = carry.world.done
-            policy_state = jax.tree.map(
-                lambda old, fresh: jnp.where(was_done, old, fresh),
-                carry.policy_state,
-                policy_state,
-            )
-        return RolloutCarry(world, policy_state), output._replace(policy_info=info)
-
-    with jax.named_scope("rollout"):
-        return jax.lax.scan(body, carry, jnp.arange(config.num_steps))
-
-
-# --- the reference policy ------------------------------------------------------------------------
-
-
-@struct.dataclass
-class StraightToGoalParams:
-    speed: jax.Array | float = 0.8  # () m/s
-    arrival_time: jax.Array | float = 0.1  # () s: slows down to reach the goal in this time
-
-
-def _straight_init(params, observation, key):
-    del params, observation, key
-    return ()
-
-
-def _straight_act(params, state, observation, key):
-    del key
-    offset = observation.robot_goal - observation.robot_position
-    distance_sq = jnp.sum(offset * offset)
-    distance = jnp.sqrt(jnp.where(distance_sq > 0, distance_sq, 1.0))
-    gain = jnp.minimum(params.speed / distance, 1.0 / params.arrival_time)
-    command = jnp.where(distance_sq > 0, offset * gain, 0.0)
-    return command, state, ()
-
-
-STRAIGHT_TO_GOAL = RobotPolicy(_straight_init, _straight_act)
-
-
-def straight_to_goal() -> RobotPolicy:
-    """Drive straight at the goal at ``StraightToGoalParams.speed``, stopping on it (speed
-    ``min(speed, distance / arrival_time)``); stateless, empty info."""
-    return STRAIGHT_TO_GOAL
