@@ -286,7 +286,7 @@ def run(args) -> None:
 
 
 def sweep(args) -> None:
-    from crowdjax.study import DEFAULT_GRID, RELEASED_GRID, run_sweep
+    from crowdjax.sweep import DEFAULT_GRID, RELEASED_GRID, run_sweep
 
     grid = dict(DEFAULT_GRID if args.profile == "crowdjax" else RELEASED_GRID)
     for field in ("goal", "danger", "personal_space", "consistency"):
