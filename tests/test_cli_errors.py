@@ -126,13 +126,14 @@ def no_work(monkeypatch):
     import crowdjax.predict.sgan.torch_import
     import crowdjax.predict.sgan.train
     import crowdjax.study
+    import crowdjax.sweep
 
     def started(*args, **kwargs):
         raise AssertionError("work started before the input was checked")
 
     for module, name in [
         (crowdjax.study, "run_study"),
-        (crowdjax.study, "run_sweep"),
+        (crowdjax.sweep, "run_sweep"),
         (crowdjax.offline, "run_offline"),
         (crowdjax.predict.sgan.train, "make_steps"),  # train_and_evaluate reads the data first
         (crowdjax.predict.sgan.evaluate, "get_predictor"),  # evaluate_all reads the data first
