@@ -150,7 +150,7 @@ def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_pat
 
 
 def test_report_reading_survives_conditions_where_nobody_arrives():
-    from crowdjax.study import _best_per_condition
+    from crowdjax.report import _best_per_condition
 
     summary = pd.DataFrame(
         {
