@@ -184,13 +184,15 @@ def _sweep_predictor(
     settings = weight_grid(grid, batch.profile.wiring(name).weights)
     labels = [weights_label(w) for w in settings]
     params = predictor.init(jax.random.key(seed))
-    summary = _sweep_summary(batch, name, predictor, params, settings, seed)
+    host = evaluate_settings(batch, name, predictor, params, settings, seed)
+    summary = _sweep_summary(batch, name, settings, seed, host)
     ranking = rank_settings(summary, batch.num_trials)
     best, confirm = ranking.iloc[0], None
     if confirm_seed is not None:
-        finalists = [settings[labels.index(label)] for label in ranking.index[:finalists_count]]
+        finalists = [settings[labels.index(text)] for text in ranking.index[:finalists_count]]
         label = f"{name} (confirm)"
-        confirm = _sweep_summary(batch, name, predictor, params, finalists, confirm_seed, label)
+        host = evaluate_settings(batch, name, predictor, params, finalists, confirm_seed, label)
+        confirm = _sweep_summary(batch, name, finalists, confirm_seed, host)
         best = choose_setting(confirm, batch.num_trials)
         confirm["chosen"] = confirm["weights"] == best.name
         confirm["pareto"] = False
@@ -205,18 +207,10 @@ def _sweep_predictor(
     return Choice(summary, confirm, chosen, ranking.index[0], grid_edges(grid, chosen))
 
 
-def _sweep_summary(
-    batch: Batch,
-    name: str,
-    predictor: Predictor,
-    params,
-    settings: list,
-    seed: int,
-    label: str | None = None,
-) -> pd.DataFrame:
-    """One batched call over ``settings``, per condition and setting: mean Safety, Time to goal
-    (failures at the time limit), success and collision rates, ADE, and the seed."""
-    host = evaluate_settings(batch, name, predictor, params, settings, seed, label)
+def _sweep_summary(batch: Batch, name: str, settings: list, seed: int, host: dict) -> pd.DataFrame:
+    """Per condition and setting of one batched call over ``settings`` on ``seed`` (its host
+    arrays): mean Safety, Time to goal (failures at the time limit), success and collision
+    rates, ADE, and the seed."""
     labels = [weights_label(w) for w in settings]
     trials = tables.trials_frame(host, name, batch.conditions, labels)
     summary = (
