@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import jax
 import numpy as np
 import pandas as pd
 
+from crowdjax import stats
 from crowdjax.stats import mean_confidence_interval
 
 OFFLINE_COLUMNS = ["scene", "predictor", "protocol", "ade", "fde", "n_trajectories"]
@@ -111,26 +113,7 @@ def write_csv_and_markdown(
 
 # --- the closed-loop study -------------------------------------------------------------------------
 
-TRIAL_COLUMNS = [
-    "success",
-    "collision",
-    "timeout",
-    "safety",
-    "time_to_goal",
-    "path_length",
-    "mean_speed",
-    "mean_acceleration",
-    "mean_jerk",
-    "ade",
-    "fde",
-    "ade_mean",
-    "fde_mean",
-    "ade_mpc",
-    "fde_mpc",
-    "ego_ade",
-    "ego_fde",
-    "finite",
-]
+FLAGS = ["success", "collision", "timeout"]
 NAVIGATION_METRICS = ["safety", "time_to_goal", "path_length", "mean_speed", "mean_jerk"]
 PREDICTION_METRICS = [
     "ade",
@@ -141,6 +124,17 @@ PREDICTION_METRICS = [
     "fde_mpc",
     "ego_ade",
     "ego_fde",
+]
+TRIAL_COLUMNS = [
+    *FLAGS,
+    "safety",
+    "time_to_goal",
+    "path_length",
+    "mean_speed",
+    "mean_acceleration",
+    "mean_jerk",
+    *PREDICTION_METRICS,
+    "finite",
 ]
 
 
@@ -235,16 +229,15 @@ def summary_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     :func:`safety_quantiles_frame`'s (5/50/95 % Safety quantiles and the fraction of trials with
     Safety below 0.2 m).
     """
-    from crowdjax.stats import bootstrap_confidence_interval
-
     rows = []
     keys = ["condition", "predictor", "weights"]
     for group, frame in trials.groupby(keys, sort=False):
         row = dict(zip(keys, group), n_trials=len(frame))
-        for flag in ("success", "collision", "timeout"):
+        for flag in FLAGS:
             row[f"{flag}_rate"] = frame[flag].mean()
         for metric in NAVIGATION_METRICS + PREDICTION_METRICS:
-            mean, low, high = bootstrap_confidence_interval(frame[metric].to_numpy(), seed=seed)
+            values = frame[metric].to_numpy()
+            mean, low, high = stats.bootstrap_confidence_interval(values, seed=seed)
             row[metric], row[f"{metric}_low"], row[f"{metric}_high"] = mean, low, high
         rows.append(row)
     summary = pd.DataFrame(rows)
@@ -268,8 +261,6 @@ def safety_quantiles_frame(
     ``safety_below = #{safety < threshold} / n`` over all trials, successful or not, with
     ``safety_threshold`` (m) beside it; NaN Safety values are dropped from both counts.
     """
-    from crowdjax import stats
-
     keys = [key for key in ("condition", "predictor", "weights") if key in trials.columns]
     rows = []
     for group, frame in trials.groupby(keys, sort=False):
@@ -339,6 +330,62 @@ def _paired_flags(frame: pd.DataFrame, first: str, second: str, metric: str):
     return tuple(s.reindex(index).to_numpy(float) for s in series)
 
 
+def _rank_test(frame: pd.DataFrame, first: str, second: str, metric: str, time_limit: float):
+    """Mann-Whitney U and Wilcoxon signed-rank columns of one pair (:func:`pairwise_tests_frame`)."""
+    a, b = (_metric_values(frame, name, metric, time_limit) for name in (first, second))
+    u, p_u, r_u = stats.mann_whitney(a, b)
+    w, p_w, r_w = stats.wilcoxon_paired(a, b)
+    return dict(
+        n_first=int(np.isfinite(a).sum()),
+        n_second=int(np.isfinite(b).sum()),
+        mean_first=_finite_mean(a),
+        mean_second=_finite_mean(b),
+        mannwhitney_u=u,
+        mannwhitney_p=p_u,
+        rank_biserial=r_u,
+        wilcoxon_w=w,
+        wilcoxon_p=p_w,
+        paired_rank_biserial=r_w,
+        p=p_u,
+        note="" if np.isfinite(p_u) else "a sample has no finite value",
+    )
+
+
+def _mcnemar_test(frame: pd.DataFrame, first: str, second: str, metric: str, time_limit: float):
+    """Exact McNemar columns of one pair of flags (``time_limit`` unused)."""
+    result = stats.mcnemar_exact(*_paired_flags(frame, first, second, metric))
+    return dict(
+        n_first=result.n,
+        n_second=result.n,
+        mean_first=result.rate_first,
+        mean_second=result.rate_second,
+        mcnemar_b=result.b,
+        mcnemar_c=result.c,
+        rate_difference=result.difference,
+        odds_ratio=result.odds_ratio,
+        p=result.p,
+        note=result.reason,
+    )
+
+
+def _ks_test(frame: pd.DataFrame, first: str, second: str, metric: str, time_limit: float):
+    """Two-sample Kolmogorov-Smirnov columns of one pair."""
+    a, b = (_metric_values(frame, name, metric, time_limit) for name in (first, second))
+    result = stats.distribution_test(a, b)
+    return dict(
+        n_first=result.n_first,
+        n_second=result.n_second,
+        mean_first=_finite_mean(a),
+        mean_second=_finite_mean(b),
+        ks_statistic=result.statistic,
+        p=result.p,
+        note=result.reason,
+    )
+
+
+PAIRWISE_TESTS = dict(rank=_rank_test, mcnemar=_mcnemar_test, ks=_ks_test)
+
+
 def pairwise_tests_frame(
     trials: pd.DataFrame,
     metrics: Sequence[str],
@@ -377,80 +424,17 @@ def pairwise_tests_frame(
     other metric enter for every trial, successful or not; NaN values (e.g. an FDE with no
     full-horizon prediction) drop the trial (the pair for Wilcoxon and McNemar).
     """
-    from crowdjax import stats
-
+    tests = [(metric, "rank") for metric in metrics]
+    tests += [(metric, "mcnemar") for metric in binary_metrics]
+    tests += [(metric, "ks") for metric in distribution_metrics]
     rows = []
     for condition, frame in trials.groupby("condition", sort=False):
         names = list(dict.fromkeys(frame["predictor"]))
         pairs = [(first, second) for i, first in enumerate(names) for second in names[i + 1 :]]
-        for metric in metrics:
-            values = {name: _metric_values(frame, name, metric, time_limit) for name in names}
-            for first, second in pairs:
-                u, p_u, r_u = stats.mann_whitney(values[first], values[second])
-                w, p_w, r_w = stats.wilcoxon_paired(values[first], values[second])
-                rows.append(
-                    dict(
-                        condition=condition,
-                        metric=metric,
-                        test="rank",
-                        first=first,
-                        second=second,
-                        n_first=int(np.isfinite(values[first]).sum()),
-                        n_second=int(np.isfinite(values[second]).sum()),
-                        mean_first=_finite_mean(values[first]),
-                        mean_second=_finite_mean(values[second]),
-                        mannwhitney_u=u,
-                        mannwhitney_p=p_u,
-                        rank_biserial=r_u,
-                        wilcoxon_w=w,
-                        wilcoxon_p=p_w,
-                        paired_rank_biserial=r_w,
-                        p=p_u,
-                        note="" if np.isfinite(p_u) else "a sample has no finite value",
-                    )
-                )
-        for metric in binary_metrics:
-            for first, second in pairs:
-                result = stats.mcnemar_exact(*_paired_flags(frame, first, second, metric))
-                rows.append(
-                    dict(
-                        condition=condition,
-                        metric=metric,
-                        test="mcnemar",
-                        first=first,
-                        second=second,
-                        n_first=result.n,
-                        n_second=result.n,
-                        mean_first=result.rate_first,
-                        mean_second=result.rate_second,
-                        mcnemar_b=result.b,
-                        mcnemar_c=result.c,
-                        rate_difference=result.difference,
-                        odds_ratio=result.odds_ratio,
-                        p=result.p,
-                        note=result.reason,
-                    )
-                )
-        for metric in distribution_metrics:
-            values = {name: _metric_values(frame, name, metric, time_limit) for name in names}
-            for first, second in pairs:
-                result = stats.distribution_test(values[first], values[second])
-                rows.append(
-                    dict(
-                        condition=condition,
-                        metric=metric,
-                        test="ks",
-                        first=first,
-                        second=second,
-                        n_first=result.n_first,
-                        n_second=result.n_second,
-                        mean_first=_finite_mean(values[first]),
-                        mean_second=_finite_mean(values[second]),
-                        ks_statistic=result.statistic,
-                        p=result.p,
-                        note=result.reason,
-                    )
-                )
+        for (metric, test), (first, second) in itertools.product(tests, pairs):
+            key = dict(condition=condition, metric=metric, test=test, first=first, second=second)
+            values = PAIRWISE_TESTS[test](frame, first, second, metric, time_limit)
+            rows.append({**key, **values})
     table = pd.DataFrame(rows, columns=PAIRWISE_COLUMNS)
     table["mannwhitney_p_holm"] = stats.holm(table["mannwhitney_p"])
     table["wilcoxon_p_holm"] = stats.holm(table["wilcoxon_p"])
@@ -463,8 +447,6 @@ def pairwise_tests_frame(
 def correlation_frame(trials: pd.DataFrame) -> pd.DataFrame:
     """Spearman correlation of per-trial ADE with Safety and with Time to goal (H3), per
     condition and predictor and pooled over predictors (``all``); time over successes only."""
-    from crowdjax import stats
-
     rows = []
     for condition, frame in trials.groupby("condition", sort=False):
         groups = [(name, part) for name, part in frame.groupby("predictor", sort=False)]
