@@ -1,8 +1,8 @@
 """The batch: trials x conditions x MPC weight settings in one jitted call per predictor.
 
 ``evaluate`` builds, for one predictor, ``f(params, trial_indices (B,), conditions (C,),
-weights (W,), ...) -> TrialMetrics`` with axes ``(C, W, B)``: a ``vmap`` over trials inside a
-``vmap`` over weight settings inside a ``vmap`` over conditions, jitted once. Trial ``b`` uses
+weights (W,), ...) -> TrialMetrics`` with axes ``(C, W, B)``: the ``C · W · B`` trials run in
+lockstep as one batch (:func:`crowdjax.rollout.run_trials`), jitted once. Trial ``b`` uses
 ``key_b = fold_in(key(seed), b)``, split into a scene key and a predictor key, the same for every
 predictor, condition and weight setting, so every comparison is paired on the same scenes and
 the same predictor noise. Trials run in chunks of a fixed size (the last one padded), sized so
@@ -23,7 +23,7 @@ from crowdjax.config import CostParams, MpcWeights
 from crowdjax.metrics import TrialMetrics, snapshot, trial_metrics
 from crowdjax.mpc.controller import ControllerInput
 from crowdjax.predict import Predictor
-from crowdjax.rollout import TrialConfig, run_trial
+from crowdjax.rollout import TrialConfig, run_trial, run_trials
 from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, make_scene
 from crowdjax.sim.world import SimParams
 
@@ -37,6 +37,26 @@ class StudyParams:
     cost: CostParams = struct.field(default_factory=CostParams)
 
 
+def _scene_and_key(key: jax.Array, condition: jax.Array, study: StudyParams, config: TrialConfig):
+    """Trial key -> (scene, predictor key): the key splits into a scene key and a predictor key."""
+    scene_key, predictor_key = jax.random.split(key)
+    return make_scene(scene_key, condition, study.scenario, config.world), predictor_key
+
+
+def _metrics(record, scene, study: StudyParams, config: TrialConfig) -> TrialMetrics:
+    metrics = trial_metrics(
+        record,
+        scene,
+        study.sim.robot_radius,
+        study.sim.human_radius,
+        config.world.dt,
+        config.history_stride,
+        config.mpc_horizon,
+        config.score_window,
+    )
+    return metrics._replace(snapshot=_snapshot(record, scene, study, config))
+
+
 def trial_record(
     predictor: Predictor,
     config: TrialConfig,
@@ -46,10 +66,8 @@ def trial_record(
     weights: MpcWeights,
     study: StudyParams,
 ):
-    """The scene and the closed-loop record of the trial with key ``key``: the key splits into
-    a scene key and a predictor key."""
-    scene_key, predictor_key = jax.random.split(key)
-    scene = make_scene(scene_key, condition, study.scenario, config.world)
+    """The scene and the closed-loop record of the trial with key ``key`` (run alone)."""
+    scene, predictor_key = _scene_and_key(key, condition, study, config)
     record = run_trial(
         predictor_key,
         scene,
@@ -72,19 +90,9 @@ def one_trial(
     weights: MpcWeights,
     study: StudyParams,
 ) -> TrialMetrics:
-    """Scene, closed loop and metrics of one trial."""
+    """Scene, closed loop and metrics of one trial run alone."""
     scene, record = trial_record(predictor, config, params, key, condition, weights, study)
-    metrics = trial_metrics(
-        record,
-        scene,
-        study.sim.robot_radius,
-        study.sim.human_radius,
-        config.world.dt,
-        config.history_stride,
-        config.mpc_horizon,
-        config.score_window,
-    )
-    return metrics._replace(snapshot=_snapshot(record, scene, study, config))
+    return _metrics(record, scene, study, config)
 
 
 def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
@@ -115,19 +123,35 @@ def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
     returning :class:`TrialMetrics` with axes ``(C, W, B)``; ``key = jax.random.key(seed)``.
     Cached, and the seed, the predictor's parameters (a checkpoint) and the weights are
     arguments: one compilation per predictor and trial shape serves every seed, checkpoint
-    and weight grid."""
+    and weight grid. The ``C · W · B`` trials run in lockstep (:func:`run_trials`)."""
 
     def batch(params, key, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
+        setup = functools.partial(_scene_and_key, study=study, config=config)
+        scenes, predictor_keys = jax.vmap(jax.vmap(setup, in_axes=(0, None)), in_axes=(None, 0))(
+            keys, conditions
+        )  # (C, B)
+        shape = (len(conditions), jax.tree.leaves(weights)[0].shape[0], len(trial_indices))
 
-        def per_trial(key, condition, weight):
-            return one_trial(predictor, config, params, key, condition, weight, study)
+        def flat(x, axis):  # (C, B, ...) or (W, ...) -> (C · W · B, ...)
+            x = jnp.expand_dims(x, axis)
+            return jnp.broadcast_to(x, shape + x.shape[3:]).reshape((-1, *x.shape[3:]))
 
-        over_trials = jax.vmap(per_trial, in_axes=(0, None, None))
-        over_weights = jax.vmap(over_trials, in_axes=(None, None, 0))
-        over_conditions = jax.vmap(over_weights, in_axes=(None, 0, None))
+        scenes = jax.tree.map(lambda x: flat(x, 1), scenes)
+        weights = jax.tree.map(lambda w: flat(w[None, :], 2), weights)
         with jax.named_scope(f"evaluate_{predictor.name}"):
-            return over_conditions(keys, conditions, weights)
+            records = run_trials(
+                flat(predictor_keys, 1),
+                scenes,
+                study.sim,
+                weights,
+                study.cost,
+                params,
+                predictor=predictor,
+                config=config,
+            )
+            metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
+        return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
 
     return jax.jit(batch)
 

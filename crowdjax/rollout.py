@@ -18,16 +18,19 @@ first observation (t = 0) and the missing steps are masked (``valid (T, N)``), a
 released code does. A prediction made from fewer than two observed positions has no velocity to
 go on; the metrics leave it out (:mod:`crowdjax.metrics`).
 
-The loop is nested: a ``lax.while_loop`` over ticks (predict once) of a ``lax.scan`` over
-``steps_per_prediction`` control steps (plan and step), so the predictor runs once per tick
-without ``lax.cond``, and a trial stops at the first tick that begins after it ended; the records
-keep their full time-first length, later steps marked inactive. Predictions are recorded every
+A batch of trials runs in lockstep (:func:`run_trials`): one ``lax.while_loop`` over ticks
+(predict once) of a ``lax.scan`` over ``steps_per_prediction`` control steps (plan and step),
+with the ``vmap`` over trials inside the tick, so the predictor runs once per tick without
+``lax.cond``, the loop's predicate is one scalar (some trial still running), and every tick
+writes its records in place at one slot shared by the batch. A trial that is over keeps its
+state and records; the records keep their full length, later steps marked inactive. Predictions are recorded every
 ``record_every`` ticks (one per history step: the online error is scored on the history grid).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -134,6 +137,76 @@ class LoopState(NamedTuple):
     observed: jax.Array  # (buffer_length,) bool: the buffer step was observed (t >= 0)
 
 
+def run_trials(
+    keys: jax.Array,
+    scenes: Scene,
+    sim_params: SimParams,
+    weights: Any,
+    cost_params: Any,
+    predictor_params: Any,
+    *,
+    predictor: Predictor,
+    config: TrialConfig,
+) -> TrialRecord:
+    """Run a batch of trials in lockstep for at most ``config.world.num_steps`` control steps.
+
+    ``keys (P,)``, ``scenes`` and ``weights`` have a leading trial axis ``P``; the records too
+    (:class:`TrialRecord` with ``(P, ...)`` leaves). Trial ``p``'s predictor uses
+    ``fold_in(keys[p], τ)`` at tick ``τ``. The tick loop is outside the ``vmap`` over trials:
+    its predicate is one scalar (a trial is still running), the ticks write their records at
+    one shared slot, and a trial that is over keeps its state and records (every result is the
+    one of a trial run alone, :func:`run_trial`).
+    """
+    per_trial = functools.partial(
+        _tick, sim_params, cost_params, predictor_params, predictor=predictor, config=config
+    )
+    tick = jax.vmap(per_trial, in_axes=(None, 0, 0, 0, 0))
+    loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
+    ticks, control = _empty_records(
+        jax.eval_shape(tick, jnp.asarray(0), loop, keys, scenes, weights)[1:], config
+    )
+
+    def still_running(carry):
+        tick_index, loop = carry[0], carry[1]
+        return (tick_index < config.num_ticks) & ~jnp.all(loop.world.done)
+
+    def body(carry):
+        tick_index, loop, ticks, control = carry
+        running = ~loop.world.done  # (P,)
+        updated, tick_record, control_record = tick(tick_index, loop, keys, scenes, weights)
+        loop = _where(running, updated, loop)
+        slot = tick_index // config.record_every
+        keep = running & ((tick_index % config.record_every) == 0)
+        ticks = jax.tree.map(
+            lambda buffer, x: buffer.at[slot].set(_where(keep, x, buffer[slot])),
+            ticks,
+            tick_record,
+        )
+        begin = tick_index * config.steps_per_prediction
+        control = jax.tree.map(
+            lambda buffer, x: _write_steps(buffer, jnp.moveaxis(x, 1, 0), begin, running),
+            control,
+            control_record,
+        )
+        return tick_index + 1, loop, ticks, control
+
+    with jax.named_scope("run_trials"):
+        # Stops at the first tick that starts with every trial over: the rest of the time
+        # limit costs nothing.
+        _, final, ticks, control = jax.lax.while_loop(
+            still_running, body, (jnp.asarray(0), loop, ticks, control)
+        )
+    world = final.world
+    first = functools.partial(jnp.moveaxis, source=0, destination=1)
+    return TrialRecord(
+        jax.tree.map(first, control),
+        jax.tree.map(first, ticks),
+        world.success,
+        world.collided,
+        world.timeout,
+    )
+
+
 def run_trial(
     key: jax.Array,
     scene: Scene,
@@ -145,26 +218,100 @@ def run_trial(
     predictor: Predictor,
     config: TrialConfig,
 ) -> TrialRecord:
-    """Run one trial for ``config.world.num_steps`` control steps (frozen once done).
+    """One trial: :func:`run_trials` on a batch of one."""
+    one = functools.partial(jax.tree.map, lambda x: jnp.asarray(x)[None])
+    record = run_trials(
+        key[None],
+        one(scene),
+        sim_params,
+        one(weights),
+        cost_params,
+        predictor_params,
+        predictor=predictor,
+        config=config,
+    )
+    return jax.tree.map(lambda x: x[0], record)
 
-    ``key`` drives the predictor: tick ``τ`` uses ``fold_in(key, τ)``.
-    """
-    controller = config.controller
-    dt = config.world.dt
-    valid = jnp.concatenate([jnp.ones((1,), bool), scene.human_valid])
+
+def _where(mask: jax.Array, new: Any, old: Any) -> Any:
+    """``new`` where ``mask (P,)``, else ``old`` (pytrees with a leading ``P`` axis)."""
+
+    def select(n, o):
+        return jnp.where(mask.reshape(mask.shape + (1,) * (n.ndim - 1)), n, o)
+
+    return jax.tree.map(select, new, old)
+
+
+def _write_steps(buffer, steps, begin, running):
+    """Write ``steps (S, P, ...)`` into ``buffer (T, P, ...)`` from step ``begin``, for the
+    running trials only."""
+    old = jax.lax.dynamic_slice_in_dim(buffer, begin, steps.shape[0], axis=0)
+    new = jax.vmap(_where, in_axes=(None, 0, 0))(running, steps, old)
+    return jax.lax.dynamic_update_slice_in_dim(buffer, new, begin, axis=0)
+
+
+def _initial_loop(scene: Scene, *, config: TrialConfig) -> LoopState:
     world = initial_state(scene)
     start = agent_positions(world)
-    loop = LoopState(
+    return LoopState(
         world,
         jnp.broadcast_to(start, (config.buffer_length, *start.shape)),
         jnp.arange(config.buffer_length) == config.buffer_length - 1,
     )
-    rollout_times = jnp.asarray(controller.rollout_times, jnp.float32)
 
-    def control_step(loop: LoopState, offset, samples, origin):
+
+def _empty_records(shapes, config: TrialConfig):
+    """Time-first record buffers ``(num_records, P, ...)`` and ``(num_steps, P, ...)``; steps
+    after a trial's end keep these values ("inactive")."""
+    tick_shape, control_shape = shapes
+    ticks = jax.tree.map(lambda x: jnp.zeros((config.num_records, *x.shape), x.dtype), tick_shape)
+    steps = jnp.arange(config.num_records, dtype=jnp.int32) * config.history_stride
+    ticks = ticks._replace(step=jnp.broadcast_to(steps[:, None], ticks.step.shape))
+    control = jax.tree.map(
+        lambda x: jnp.zeros((config.world.num_steps, x.shape[0], *x.shape[2:]), x.dtype),
+        control_shape,
+    )
+    control = control._replace(
+        world=control.world._replace(
+            finite=jnp.ones_like(control.world.finite),
+            min_distance=jnp.full_like(control.world.min_distance, jnp.inf),
+        )
+    )
+    return ticks, control
+
+
+def _tick(
+    sim_params: SimParams,
+    cost_params: Any,
+    predictor_params: Any,
+    tick_index: jax.Array,
+    loop: LoopState,
+    key: jax.Array,
+    scene: Scene,
+    weights: Any,
+    *,
+    predictor: Predictor,
+    config: TrialConfig,
+):
+    """One tick of one trial: predict once, then ``steps_per_prediction`` control steps."""
+    controller = config.controller
+    dt = config.world.dt
+    valid = jnp.concatenate([jnp.ones((1,), bool), scene.human_valid])
+    rollout_times = jnp.asarray(controller.rollout_times, jnp.float32)
+    now = agent_positions(loop.world)
+    history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
+    observed = loop.observed[:: config.history_stride]
+    samples = predictor.predict(
+        predictor_params,
+        jax.random.fold_in(key, tick_index),
+        history,
+        observed[:, None] & valid[None, :],
+    )
+
+    def control_step(loop: LoopState, offset):
         state = loop.world
         futures = resample_samples(
-            origin, samples, config.grid_seconds, offset * dt + rollout_times
+            now, samples, config.grid_seconds, offset * dt + rollout_times
         )  # (K, H, 1 + N, 2)
         inputs = ControllerInput(
             robot_position=state.robot_position,
@@ -181,78 +328,14 @@ def run_trial(
         decision = controller.plan(weights, cost_params, inputs)
         command = jnp.where(state.done, 0.0, decision.velocity)
         state, output = world_step(scene, state, command, sim_params, config.world)
-        now = agent_positions(state)
         loop = LoopState(
             state,
-            jnp.concatenate([loop.buffer[1:], now[None]]),
+            jnp.concatenate([loop.buffer[1:], agent_positions(state)[None]]),
             jnp.concatenate([loop.observed[1:], jnp.ones((1,), bool)]),
         )
         return loop, ControlRecord(output, decision.choice.astype(jnp.int32), command)
 
-    def tick(tick_index, loop: LoopState):
-        now = agent_positions(loop.world)
-        history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
-        observed = loop.observed[:: config.history_stride]
-        history_valid = observed[:, None] & valid[None, :]
-        samples = predictor.predict(
-            predictor_params, jax.random.fold_in(key, tick_index), history, history_valid
-        )
-        loop, control = jax.lax.scan(
-            lambda s, c: control_step(s, c, samples, now),
-            loop,
-            jnp.arange(config.steps_per_prediction),
-        )
-        record = TickRecord(
-            now,
-            samples,
-            tick_index * config.steps_per_prediction,
-            observed.sum().astype(jnp.int32),
-        )
-        return loop, record, control
-
-    # Buffers for the whole trial, filled tick by tick; steps after the end stay "inactive".
-    tick_shape, control_shape = jax.eval_shape(lambda: tick(jnp.asarray(0), loop)[1:])
-    ticks = jax.tree.map(lambda x: jnp.zeros((config.num_records, *x.shape), x.dtype), tick_shape)
-    ticks = ticks._replace(
-        step=jnp.arange(config.num_records, dtype=jnp.int32) * config.history_stride
-    )
-    control = jax.tree.map(
-        lambda x: jnp.zeros((config.world.num_steps, *x.shape[1:]), x.dtype), control_shape
-    )
-    control = control._replace(
-        world=control.world._replace(
-            finite=jnp.ones_like(control.world.finite),
-            min_distance=jnp.full_like(control.world.min_distance, jnp.inf),
-        )
-    )
-
-    def still_running(carry):
-        tick_index, loop = carry[0], carry[1]
-        return (tick_index < config.num_ticks) & ~loop.world.done
-
-    def body(carry):
-        tick_index, loop, ticks, control = carry
-        loop, tick_record, control_record = tick(tick_index, loop)
-        slot = tick_index // config.record_every
-        keep = (tick_index % config.record_every) == 0
-        ticks = jax.tree.map(
-            lambda buffer, x: buffer.at[slot].set(jnp.where(keep, x, buffer[slot])),
-            ticks,
-            tick_record,
-        )
-        begin = tick_index * config.steps_per_prediction
-        control = jax.tree.map(
-            lambda buffer, x: jax.lax.dynamic_update_slice_in_dim(buffer, x, begin, axis=0),
-            control,
-            control_record,
-        )
-        return tick_index + 1, loop, ticks, control
-
-    with jax.named_scope("run_trial"):
-        # Stops at the first tick that starts with the trial over (all trials of a vmapped
-        # batch over): the rest of the time limit costs nothing.
-        _, final, ticks, control = jax.lax.while_loop(
-            still_running, body, (jnp.asarray(0), loop, ticks, control)
-        )
-    world = final.world
-    return TrialRecord(control, ticks, world.success, world.collided, world.timeout)
+    loop, control = jax.lax.scan(control_step, loop, jnp.arange(config.steps_per_prediction))
+    step = tick_index * config.steps_per_prediction
+    record = TickRecord(now, samples, step, observed.sum().astype(jnp.int32))
+    return loop, record, control

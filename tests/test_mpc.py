@@ -28,17 +28,26 @@ def test_hand_computed_cost_terms():
     human = jnp.broadcast_to(jnp.array([1.0, 0.6]), (10, 1, 2))  # standing still
     valid = jnp.array([True])
     # Closest approach at (1.0, 0): distance 0.6 -> exp(0) = 1.
-    np.testing.assert_allclose(costs.danger_cost(rollout, human, valid, PARAMS), 1.0, rtol=1e-5)
-    np.testing.assert_allclose(costs.danger_cost(rollout, human, ~valid, PARAMS), 0.0)
-    np.testing.assert_allclose(costs.goal_cost(rollout, jnp.array([2.0, 0.0]), 1.0), 1.0)
+    # Every term is (candidates, samples): one of each here.
+    rollouts, humans = rollout[None], human[None]
+    danger = costs.danger_cost(rollouts, humans, valid, PARAMS)
+    assert danger.shape == (1, 1)
+    np.testing.assert_allclose(danger, 1.0, rtol=1e-5)
+    np.testing.assert_allclose(costs.danger_cost(rollouts, humans, ~valid, PARAMS), 0.0)
+    np.testing.assert_allclose(costs.goal_cost(rollouts, jnp.array([2.0, 0.0]), 1.0), 1.0)
     ego = rollout + jnp.array([0.0, 0.3])
-    np.testing.assert_allclose(costs.consistency_cost(rollout, ego), 0.09, rtol=1e-5)
-    # Personal space: human heading +x; the robot at (x, 0) relative to a human at the origin.
-    one = jnp.zeros((1, 1, 2))
-    heading = jnp.array([[[1.0, 0.0]]])  # facing +x
-    ahead = costs.personal_space_cost(jnp.array([[0.5, 0.0]]), one, heading, valid, PARAMS)
-    behind = costs.personal_space_cost(jnp.array([[-0.5, 0.0]]), one, heading, valid, PARAMS)
-    side = costs.personal_space_cost(jnp.array([[0.0, 0.5]]), one, heading, valid, PARAMS)
+    np.testing.assert_allclose(costs.consistency_cost(rollouts, ego[None]), 0.09, rtol=1e-5)
+    # Personal space: a human at the origin walking +x; the robot at (x, y) relative to it.
+    walker = jnp.array([[[[0.1, 0.0]]]])  # (M, H, N, 2): one step of 0.1 m along +x ...
+    heading = costs.predicted_headings(jnp.zeros((1, 2)), walker)  # ... from the origin
+    np.testing.assert_allclose(jnp.stack(heading).ravel(), [1.0, 0.0], atol=1e-6)
+    here = jnp.zeros((1, 1, 1, 2))
+
+    def personal(robot):
+        cost = costs.personal_space_cost(jnp.array([[robot]]), here, heading, valid, PARAMS)
+        return cost[0, 0]
+
+    ahead, behind, side = personal([0.5, 0.0]), personal([-0.5, 0.0]), personal([0.0, 0.5])
     np.testing.assert_allclose(ahead, np.exp(-0.25 / 2), rtol=1e-5)
     np.testing.assert_allclose(behind, np.exp(-0.25 / (2 * 0.33**2)), rtol=1e-5)
     np.testing.assert_allclose(side, np.exp(-0.25 / (2 * 0.66**2)), rtol=1e-5)

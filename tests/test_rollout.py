@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.evaluate import StudyParams, evaluate, make_batch, one_trial, stack_weights
+from crowdjax.evaluate import StudyParams, evaluate, make_batch, stack_weights
 from crowdjax.metrics import trial_metrics
 from crowdjax.predict import get_predictor
 from crowdjax.rollout import ControlRecord, TickRecord, TrialConfig, TrialRecord
@@ -50,21 +50,45 @@ def aggressive_cv(shared_predictor):
     return run
 
 
-def test_vmapped_batch_equals_a_loop_over_trials(cvn, cvn_trials):
-    single = jax.jit(one_trial, static_argnums=(0, 1))
-    for c in range(len(CONDITIONS)):
-        for w in range(2):
-            setting = jax.tree.map(lambda x, w=w: x[w], WEIGHTS)
-            for trial in range(3):
-                key = jax.random.fold_in(jax.random.key(SEED), trial)
-                alone = single(cvn, CONFIG, {}, key, jnp.asarray(c), setting, StudyParams())
-                for name in ("safety", "path_length", "ade", "success", "collision"):
-                    np.testing.assert_allclose(
-                        getattr(cvn_trials, name)[c, w, trial],
-                        getattr(alone, name),
-                        rtol=1e-5,
-                        atol=1e-6,
-                    )
+def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
+    """The C x W x B trials of a batch run in lockstep (one tick loop): each one is the trial
+    run alone, with its own scene, key and weights: the same decisions at every step, and the
+    same path up to float rounding (XLA vectorises a batch differently). This caught XLA
+    miscomputing a gather fused into the MPC costs at batch sizes above 4 (see
+    :func:`crowdjax.predict.resample.resample_future`)."""
+    from crowdjax.evaluate import _scene_and_key, trial_record
+    from crowdjax.rollout import run_trials
+
+    study = StudyParams()
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(SEED), i))(jnp.arange(3))
+    settings = [(c, w, t) for c in range(len(CONDITIONS)) for w in range(2) for t in range(3)]
+    scenes, predictor_keys = jax.vmap(
+        lambda c, t: _scene_and_key(keys[t], c, study, CONFIG)
+    )(jnp.asarray([c for c, _, _ in settings]), jnp.asarray([t for _, _, t in settings]))
+    weights = jax.tree.map(lambda x: x[jnp.asarray([w for _, w, _ in settings])], WEIGHTS)
+    batch = jax.jit(
+        lambda k, s, w: run_trials(
+            k, s, study.sim, w, study.cost, {}, predictor=cvn, config=CONFIG
+        )
+    )(predictor_keys, scenes, weights)
+    alone = jax.jit(
+        lambda key, c, w: trial_record(cvn, CONFIG, {}, key, c, w, study)[1]
+    )
+    for p, (c, w, t) in enumerate(settings):
+        setting = jax.tree.map(lambda x, w=w: x[w], WEIGHTS)
+        record = alone(keys[t], jnp.asarray(c), setting)
+        mine = jax.tree.map(lambda x, p=p: x[p], batch)
+        np.testing.assert_array_equal(mine.ticks.positions[0], record.ticks.positions[0])
+        np.testing.assert_array_equal(mine.control.choice, record.control.choice)
+        np.testing.assert_allclose(
+            mine.control.world.robot_position, record.control.world.robot_position, atol=1e-4
+        )
+        np.testing.assert_allclose(
+            mine.control.world.human_positions, record.control.world.human_positions, atol=1e-4
+        )
+    # The weights reach their own trials: the two settings of one scene choose differently.
+    choices = np.asarray(batch.control.choice).reshape(len(CONDITIONS), 2, 3, -1)
+    assert (choices[:, 0] != choices[:, 1]).any()
 
 
 def test_paired_trials_share_scenes_across_predictors(cvn_trials, aggressive_cv):

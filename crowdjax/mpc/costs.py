@@ -1,4 +1,4 @@
-"""MPC cost terms, one pure function each, for one candidate rollout and one prediction sample.
+"""MPC cost terms, one pure function each, over every candidate rollout and prediction sample.
 
 Notation: ``s[h]`` the candidate's robot positions, ``h = 1..H`` (``(H, 2)`` metres);
 ``ŝ_i[h]`` one predicted sample of human ``i`` at the same times (``(H, N, 2)`` metres, ``valid
@@ -19,6 +19,11 @@ forms, which the paper leaves open, are:
   position in human ``i``'s predicted frame (x along its predicted heading), ``σ_x = 1.0`` m in
   front, ``0.33`` m behind, ``σ_y = 0.66`` m to the side (released values); counted in steps.
 * consistency ``J_c = (mean_h ||s[h] - ê[h]||)²`` (m²; the released code's squared mean).
+
+Each term takes every candidate ``rollouts (K, H, 2)`` and every sample ``humans (M, H, N, 2)``
+at once and returns ``(K, M)``. Inside, x and y are kept apart (:func:`offsets`, ``(K, M, H,
+N)`` each), so that no innermost axis of length 2 stops the CPU from vectorising: about five
+times faster than a ``vmap`` of per-pair functions.
 """
 
 from __future__ import annotations
@@ -30,20 +35,26 @@ from crowdjax.config import CostParams
 from crowdjax.geometry import safe_norm
 
 
-def goal_cost(rollout: jax.Array, goal: jax.Array, rollout_length: float) -> jax.Array:
-    """``J_g``: remaining distance to ``goal`` after the rollout over its length (no unit)."""
-    return safe_norm(rollout[-1] - goal) / rollout_length
+def offsets(rollouts: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Robot-minus-human offsets ``(x, y)``, each ``(K, M, H, N)``, of ``rollouts (K, H, 2)``
+    and ``humans (M, H, N, 2)``."""
+    return tuple(rollouts[:, None, :, None, c] - humans[None, ..., c] for c in (0, 1))
 
 
-def danger_cost(rollout, humans, valid, params: CostParams) -> jax.Array:
-    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with no human).
+def goal_cost(rollouts: jax.Array, goal: jax.Array, rollout_length: float) -> jax.Array:
+    """``J_g (K,)``: remaining distance to ``goal`` after each rollout over its length."""
+    return safe_norm(rollouts[:, -1] - goal) / rollout_length
+
+
+def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:
+    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with none): ``(K, M)``.
 
     Computed as ``exp(-(min_{h,i} d_ih - r) / σ_d)`` (the exponential is monotone): one square
     root and one exponential per candidate and sample.
     """
-    offset = rollout[:, None, :] - humans  # (H, N, 2)
-    squared = jnp.sum(offset * offset, axis=-1)
-    nearest_squared = jnp.min(jnp.where(valid[None, :], squared, jnp.inf))
+    x, y = offsets(rollouts, humans)
+    squared = jnp.where(valid, x * x + y * y, jnp.inf)
+    nearest_squared = jnp.min(squared, axis=(2, 3))
     nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
     return jnp.where(
         jnp.isfinite(nearest_squared),
@@ -52,33 +63,36 @@ def danger_cost(rollout, humans, valid, params: CostParams) -> jax.Array:
     )
 
 
-def personal_space_cost(rollout, humans, human_headings, valid, params: CostParams) -> jax.Array:
-    """``J_p``: asymmetric Gaussians around each predicted human, summed over steps and humans.
-
-    ``human_headings (H, N, 2)``: unit vectors of each human's predicted heading at each step
-    (:func:`predicted_headings`).
-    """
-    offset = rollout[:, None, :] - humans  # (H, N, 2)
-    cos, sin = human_headings[..., 0], human_headings[..., 1]
-    along = cos * offset[..., 0] + sin * offset[..., 1]
-    across = -sin * offset[..., 0] + cos * offset[..., 1]
+def personal_space_cost(rollouts, humans, human_headings, valid, params: CostParams):
+    """``J_p (K, M)``: asymmetric Gaussians around each predicted human, summed over steps and
+    humans. ``human_headings``: each human's predicted unit heading ``(cos, sin)``, each ``(M,
+    H, N)`` (:func:`predicted_headings`)."""
+    x, y = offsets(rollouts, humans)
+    cos, sin = human_headings
+    along = cos * x + sin * y
+    across = -sin * x + cos * y
     inverse_front = 0.5 / jnp.square(params.sigma_front)
     inverse_rear = 0.5 / jnp.square(params.sigma_rear)
     inverse_along = jnp.where(along >= 0, inverse_front, inverse_rear)
     exponent = along * along * inverse_along + across * across * (0.5 / params.sigma_side**2)
-    exponent = jnp.where(valid[None, :], exponent, jnp.inf)
-    return jnp.sum(jnp.exp(-exponent))
+    return jnp.sum(jnp.where(valid, jnp.exp(-exponent), 0.0), axis=(2, 3))
 
 
-def consistency_cost(rollout: jax.Array, ego_prediction: jax.Array) -> jax.Array:
-    """``J_c = (mean_h ||s[h] - ê[h]||)²`` in m²."""
-    return jnp.mean(safe_norm(rollout - ego_prediction)) ** 2
+def consistency_cost(rollouts: jax.Array, ego_predictions: jax.Array) -> jax.Array:
+    """``J_c (K, M) = (mean_h ||s[h] - ê[h]||)²`` in m², ``ego_predictions (M, H, 2)``."""
+    x, y = (rollouts[:, None, :, c] - ego_predictions[None, :, :, c] for c in (0, 1))
+    return jnp.mean(jnp.sqrt(x * x + y * y), axis=-1) ** 2
 
 
-def predicted_headings(start: jax.Array, path: jax.Array) -> jax.Array:
-    """Unit heading of each step of ``path (H, N, 2)`` that starts from ``start (N, 2)``:
-    ``(H, N, 2)``; a human predicted to stand still faces +x (as ``atan2(0, 0) = 0``)."""
-    previous = jnp.concatenate([start[None], path[:-1]], axis=0)
-    step = path - previous
-    length = safe_norm(step)[..., None]
-    return jnp.where(length > 1e-9, step / jnp.maximum(length, 1e-9), jnp.array([1.0, 0.0]))
+def predicted_headings(start: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Unit heading ``(cos, sin)``, each ``(M, H, N)``, of each step of the samples ``humans
+    (M, H, N, 2)`` that start from ``start (N, 2)``; a human predicted to stand still faces +x
+    (as ``atan2(0, 0) = 0``)."""
+    previous = jnp.concatenate(
+        [jnp.broadcast_to(start, (humans.shape[0], 1, *start.shape)), humans[:, :-1]], axis=1
+    )
+    step_x, step_y = (humans[..., c] - previous[..., c] for c in (0, 1))
+    length = jnp.sqrt(step_x * step_x + step_y * step_y)
+    moving = length > 1e-9
+    inverse = 1.0 / jnp.maximum(length, 1e-9)
+    return jnp.where(moving, step_x * inverse, 1.0), jnp.where(moving, step_y * inverse, 0.0)

@@ -1,7 +1,7 @@
 """One MPC decision: score every candidate rollout under every prediction sample, pick the best.
 
 ``plan`` evaluates ``J[k] = a_g J_g[k] + mean_m (a_d J_d[k, m] + a_p J_p[k, m] + a_c J_c[k, m])``
-(:mod:`crowdjax.mpc.costs`) with a double ``vmap`` over candidates ``k`` and samples ``m``, and
+(:mod:`crowdjax.mpc.costs`, every candidate ``k`` and sample ``m`` at once), and
 returns the velocity of ``argmin_k J`` for one control step (receding horizon).
 """
 
@@ -49,27 +49,13 @@ def expected_costs(
     """Cost terms of ``rollouts (K, H, 2)`` under ``human_samples (M, H, N, 2)`` and
     ``ego_samples (M, H, 2)``; ``human_start (N, 2)`` the humans' current positions."""
     rollout_length = config.speed * config.horizon * config.dt
-    headings = jax.vmap(costs.predicted_headings, in_axes=(None, 0))(human_start, human_samples)
-
-    def per_sample(rollout, humans, heading, ego):
-        return (
-            costs.danger_cost(rollout, humans, valid, params),
-            costs.personal_space_cost(rollout, humans, heading, valid, params),
-            costs.consistency_cost(rollout, ego),
-        )
-
-    def per_candidate(rollout):
-        danger, personal, consistency = jax.vmap(per_sample, in_axes=(None, 0, 0, 0))(
-            rollout, human_samples, headings, ego_samples
-        )
-        return CostTerms(
-            costs.goal_cost(rollout, goal, rollout_length),
-            danger.mean(),
-            personal.mean(),
-            consistency.mean(),
-        )
-
-    return jax.vmap(per_candidate)(rollouts)
+    headings = costs.predicted_headings(human_start, human_samples)
+    return CostTerms(
+        costs.goal_cost(rollouts, goal, rollout_length),
+        costs.danger_cost(rollouts, human_samples, valid, params).mean(axis=1),
+        costs.personal_space_cost(rollouts, human_samples, headings, valid, params).mean(axis=1),
+        costs.consistency_cost(rollouts, ego_samples).mean(axis=1),
+    )
 
 
 def total_cost(terms: CostTerms, weights: MpcWeights) -> jax.Array:

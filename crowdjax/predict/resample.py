@@ -22,9 +22,13 @@ def resample_future(
     """
     path = jnp.concatenate([origin[None], future], axis=0)  # (T + 1, ..., 2)
     position = jnp.clip(query_seconds / grid_seconds, 0.0, future.shape[0])
-    lower = jnp.minimum(jnp.floor(position).astype(jnp.int32), future.shape[0] - 1)
-    fraction = (position - lower).reshape((-1,) + (1,) * (path.ndim - 1))
-    return (1 - fraction) * path[lower] + fraction * path[lower + 1]
+    # Hat weights (1 - |position - j|)+ over the grid points j instead of a gather of the two
+    # neighbours: the same interpolation, and XLA's CPU compiler miscomputed the gather fused
+    # into the MPC costs in batched programs (jax 0.10.2; tests/test_rollout.py
+    # test_lockstep_batch_runs_each_trial_as_if_alone).
+    grid = jnp.arange(path.shape[0], dtype=position.dtype)
+    weights = jnp.maximum(0.0, 1.0 - jnp.abs(position[:, None] - grid[None, :]))  # (Q, T + 1)
+    return jnp.tensordot(weights, path, axes=(1, 0))
 
 
 resample_samples = jax.vmap(resample_future, in_axes=(None, 0, None, None))
