@@ -21,9 +21,9 @@ forms, which the paper leaves open, are:
 * consistency ``J_c = (mean_h ||s[h] - ê[h]||)²`` (m²; the released code's squared mean).
 
 Each term takes every candidate ``rollouts (K, H, 2)`` and every sample ``humans (M, H, N, 2)``
-at once and returns ``(K, M)``. Inside, x and y are kept apart (:func:`offsets`, ``(K, M, H,
-N)`` each), so that no innermost axis of length 2 stops the CPU from vectorising: about five
-times faster than a ``vmap`` of per-pair functions.
+at once and returns ``(K, M)``. Inside, x and y are kept apart and laid out ``(H, N, K, M)``
+(:func:`offsets`), so that the CPU vectorises over candidates and samples rather than over a
+coordinate pair or three humans: about five times faster than a ``vmap`` of per-pair functions.
 """
 
 from __future__ import annotations
@@ -36,9 +36,16 @@ from crowdjax.geometry import safe_norm
 
 
 def offsets(rollouts: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Robot-minus-human offsets ``(x, y)``, each ``(K, M, H, N)``, of ``rollouts (K, H, 2)``
+    """Robot-minus-human offsets ``(x, y)``, each ``(H, N, K, M)``, of ``rollouts (K, H, 2)``
     and ``humans (M, H, N, 2)``."""
-    return tuple(rollouts[:, None, :, None, c] - humans[None, ..., c] for c in (0, 1))
+    rx, ry = (rollouts[..., c].T[:, None, :, None] for c in (0, 1))  # (H, 1, K, 1)
+    hx, hy = (_steps_first(humans[..., c])[:, :, None, :] for c in (0, 1))  # (H, N, 1, M)
+    return rx - hx, ry - hy
+
+
+def _steps_first(values: jax.Array) -> jax.Array:
+    """``(M, H, N) -> (H, N, M)``: the sample axis last."""
+    return jnp.moveaxis(values, 0, -1)
 
 
 def goal_cost(rollouts: jax.Array, goal: jax.Array, rollout_length: float) -> jax.Array:
@@ -53,8 +60,8 @@ def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:
     root and one exponential per candidate and sample.
     """
     x, y = offsets(rollouts, humans)
-    squared = jnp.where(valid, x * x + y * y, jnp.inf)
-    nearest_squared = jnp.min(squared, axis=(2, 3))
+    squared = jnp.where(valid[:, None, None], x * x + y * y, jnp.inf)
+    nearest_squared = jnp.min(squared, axis=(0, 1))
     nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
     return jnp.where(
         jnp.isfinite(nearest_squared),
@@ -65,8 +72,8 @@ def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:
 
 def personal_space_cost(rollouts, humans, human_headings, valid, params: CostParams):
     """``J_p (K, M)``: asymmetric Gaussians around each predicted human, summed over steps and
-    humans. ``human_headings``: each human's predicted unit heading ``(cos, sin)``, each ``(M,
-    H, N)`` (:func:`predicted_headings`)."""
+    humans. ``human_headings``: each human's predicted unit heading ``(cos, sin)``, each ``(H,
+    N, 1, M)`` (:func:`predicted_headings`)."""
     x, y = offsets(rollouts, humans)
     cos, sin = human_headings
     along = cos * x + sin * y
@@ -75,7 +82,7 @@ def personal_space_cost(rollouts, humans, human_headings, valid, params: CostPar
     inverse_rear = 0.5 / jnp.square(params.sigma_rear)
     inverse_along = jnp.where(along >= 0, inverse_front, inverse_rear)
     exponent = along * along * inverse_along + across * across * (0.5 / params.sigma_side**2)
-    return jnp.sum(jnp.where(valid, jnp.exp(-exponent), 0.0), axis=(2, 3))
+    return jnp.sum(jnp.where(valid[:, None, None], jnp.exp(-exponent), 0.0), axis=(0, 1))
 
 
 def consistency_cost(rollouts: jax.Array, ego_predictions: jax.Array) -> jax.Array:
@@ -85,14 +92,16 @@ def consistency_cost(rollouts: jax.Array, ego_predictions: jax.Array) -> jax.Arr
 
 
 def predicted_headings(start: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """Unit heading ``(cos, sin)``, each ``(M, H, N)``, of each step of the samples ``humans
+    """Unit heading ``(cos, sin)``, each ``(H, N, 1, M)``, of each step of the samples ``humans
     (M, H, N, 2)`` that start from ``start (N, 2)``; a human predicted to stand still faces +x
     (as ``atan2(0, 0) = 0``)."""
     previous = jnp.concatenate(
         [jnp.broadcast_to(start, (humans.shape[0], 1, *start.shape)), humans[:, :-1]], axis=1
     )
-    step_x, step_y = (humans[..., c] - previous[..., c] for c in (0, 1))
+    step_x, step_y = (_steps_first(humans[..., c] - previous[..., c]) for c in (0, 1))
     length = jnp.sqrt(step_x * step_x + step_y * step_y)
     moving = length > 1e-9
     inverse = 1.0 / jnp.maximum(length, 1e-9)
-    return jnp.where(moving, step_x * inverse, 1.0), jnp.where(moving, step_y * inverse, 0.0)
+    cos = jnp.where(moving, step_x * inverse, 1.0)
+    sin = jnp.where(moving, step_y * inverse, 0.0)
+    return cos[:, :, None, :], sin[:, :, None, :]
