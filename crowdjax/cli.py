@@ -220,7 +220,7 @@ def _study_progress():
 
     def progress(name, done, total):
         if name not in bars:
-            bars[name] = _progress_bar(total, f"{name} trials", unit="trial")
+            bars[name] = _progress_bar(total, f"{name} trials on {_devices()}", unit="trial")
         bars[name].update(done - bars[name].n)
         if done >= total:
             bars[name].close()
@@ -280,6 +280,7 @@ def run(args) -> None:
         profile=args.profile,
         weights_file=args.weights_file,
         overwrite=args.overwrite,
+        chunk_trials=args.chunk_trials,
     )
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
@@ -312,6 +313,7 @@ def sweep(args) -> None:
         profile=args.profile,
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
+        chunk_trials=args.chunk_trials,
     )
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
@@ -384,6 +386,23 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
         action="store_true",
         help="replace the results already in --out (default: refuse, before any work)",
     )
+    command.add_argument(
+        "--chunk-trials",
+        type=positive_int,
+        default=512,
+        help="trials per chunk, the unit of work of one device and of resuming (default: 512; "
+        "the results do not depend on the number of devices)",
+    )
+
+
+def _devices() -> str:
+    """The devices the trials are split across, one chunk each, for the progress bars."""
+    import jax
+
+    devices = jax.devices()
+    kinds = "/".join(sorted({d.platform for d in devices}))
+    processes = f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""
+    return f"{len(devices)} {kinds} device{'s' if len(devices) > 1 else ''}{processes}"
 
 
 def build_parser() -> argparse.ArgumentParser:

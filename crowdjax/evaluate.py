@@ -12,11 +12,13 @@ that one chunk's intermediate arrays stay under ``memory_budget_bytes``.
 from __future__ import annotations
 
 import functools
+import os
 from collections.abc import Callable, Sequence
 from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from crowdjax.config import CostParams, MpcWeights
@@ -117,13 +119,12 @@ def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
     return snapshot(record, scene, rollouts, index, config.history_length)
 
 
-@functools.lru_cache(maxsize=32)
-def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
+def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
     """Jitted ``f(params, key, trial_indices (B,), conditions (C,), weights (W,), study)``
     returning :class:`TrialMetrics` with axes ``(C, W, B)``; ``key = jax.random.key(seed)``.
-    Cached, and the seed, the predictor's parameters (a checkpoint) and the weights are
-    arguments: one compilation per predictor and trial shape serves every seed, checkpoint
-    and weight grid. The ``C · W · B`` trials run in lockstep (:func:`run_trials`)."""
+    The seed, the predictor's parameters (a checkpoint) and the weights are arguments: one
+    compilation per predictor and trial shape serves every seed, checkpoint and weight grid.
+    The ``C · W · B`` trials run in lockstep (:func:`run_trials`)."""
 
     def batch(params, key, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
@@ -153,7 +154,40 @@ def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
             metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
         return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
 
-    return jax.jit(batch)
+    return batch
+
+
+@functools.lru_cache(maxsize=32)
+def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
+    """The jitted batch of one chunk of trials (see :func:`_batch`), cached."""
+    return jax.jit(_batch(predictor, config))
+
+
+@functools.lru_cache(maxsize=32)
+def make_device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
+    """The batch of ``len(devices)`` chunks at once, chunk ``d`` on device ``d``: ``f(params,
+    key, trial_indices (D, B), conditions, weights, study)`` -> axes ``(D, C, W, B)``.
+
+    A ``shard_map`` over a mesh of the devices: every device runs the one-chunk program on its
+    own chunk, the same program whatever the number of devices, so a chunk's results do not
+    depend on how many devices share the work. Under ``jax.distributed`` the mesh spans every
+    process's devices."""
+    batch = _batch(predictor, config)
+    mesh = jax.sharding.Mesh(np.asarray(devices), ("chunks",))
+    chunks, everywhere = jax.sharding.PartitionSpec("chunks"), jax.sharding.PartitionSpec()
+
+    def on_device(params, key, trial_indices, conditions, weights, study):
+        result = batch(params, key, trial_indices[0], conditions, weights, study)
+        return jax.tree.map(lambda x: x[None], result)
+
+    mapped = jax.shard_map(
+        on_device,
+        mesh=mesh,
+        in_specs=(everywhere, everywhere, chunks, everywhere, everywhere, everywhere),
+        out_specs=chunks,
+        check_vma=False,  # the loops' carries start unsharded; nothing is communicated
+    )
+    return jax.jit(mapped)
 
 
 class ChunkStore(Protocol):
@@ -198,14 +232,19 @@ def evaluate(
     memory_budget_bytes: int = 2 * 2**30,
     progress: Callable[[int], None] | None = None,
     store: ChunkStore | None = None,
+    chunk_trials: int = 512,
 ) -> TrialMetrics:
     """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
     is called after every chunk. With a ``store``, every finished chunk is handed to
     ``store.save(begin, result)`` and a chunk the store already holds (``store.load(begin,
-    like)``, from an interrupted earlier run of the same request) is not recomputed: the chunk
-    size is a function of the request alone, so the result is the same either way.
+    like)``, from an interrupted earlier run of the same request) is not recomputed.
+
+    Chunks hold at most ``chunk_trials`` trials (fewer where ``memory_budget_bytes`` demands)
+    and run one per device (:func:`make_device_batch`). The chunk size is a function of the
+    request alone, never of the devices: the same request gives byte-identical results on one
+    device or many, resumed or not.
     """
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
@@ -214,20 +253,61 @@ def evaluate(
     condition_array = condition_ids(conditions)
     settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
-    chunk = min(num_trials, per_chunk)
-    batch = make_batch(predictor, config)
+    chunk = min(num_trials, per_chunk, chunk_trials)
+    devices = tuple(jax.devices())
+    batch = make_device_batch(predictor, config, devices)
     key = jax.random.key(seed)
+    begins = list(range(0, num_trials, chunk))
+    arguments = (params, key, condition_array, weights, study)
+    _check_results_fit(batch, len(devices), chunk, num_trials, arguments)
     parts = []
-    for begin in range(0, num_trials, chunk):
-        indices = jnp.arange(begin, begin + chunk)  # the last chunk overruns, then is cut
-        arguments = (params, key, indices, condition_array, weights, study)
-        result = None if store is None else store.load(begin, jax.eval_shape(batch, *arguments))
-        if result is None:
-            result = jax.block_until_ready(batch(*arguments))
-            if store is not None:
-                store.save(begin, result)
-        keep = min(chunk, num_trials - begin)
-        parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
-        if progress is not None:
-            progress(keep)
+    for group in range(0, len(begins), len(devices)):
+        # One chunk per device; past the last chunk, devices run overrunning chunks (cut).
+        starts = [begins[group] + chunk * d for d in range(len(devices))]
+        results = _group(batch, store, starts, chunk, arguments)
+        for begin, result in zip(starts, results):
+            if begin < num_trials:
+                keep = min(chunk, num_trials - begin)
+                parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
+                if progress is not None:
+                    progress(keep)
     return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)
+
+
+def _check_results_fit(batch, num_devices: int, chunk: int, num_trials: int, arguments) -> None:
+    """Refuse, before any trial runs, a request whose per-trial results would not fit in half
+    of this machine's memory (the chunks' working memory is bounded; their results are kept)."""
+    params, key, conditions, weights, study = arguments
+    indices = jax.ShapeDtypeStruct((num_devices, chunk), jnp.int32)
+    shapes = jax.eval_shape(batch, params, key, indices, conditions, weights, study)
+    per_trial = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(shapes))
+    per_trial /= num_devices * chunk
+    needed = per_trial * num_trials
+    try:
+        available = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE") / 2
+    except (ValueError, OSError, AttributeError):
+        return
+    if needed > available:
+        raise ValueError(
+            f"{num_trials} trials would keep {needed / 2**30:.1f} GiB of results per predictor "
+            f"({per_trial / 1024:.1f} KiB per trial for these settings); this machine has "
+            f"{2 * available / 2**30:.0f} GiB: run fewer trials per call"
+        )
+
+
+def _group(batch, store, starts, chunk, arguments):
+    """The results of the chunks beginning at ``starts`` (one per device), from the store where
+    it has them, else computed together (and saved)."""
+    params, key, conditions, weights, study = arguments
+    indices = np.arange(chunk)[None, :] + np.asarray(starts)[:, None]
+    like = jax.eval_shape(batch, params, key, indices, conditions, weights, study)
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like)
+    stored = [None if store is None else store.load(begin, like) for begin in starts]
+    if any(result is None for result in stored):
+        computed = jax.device_get(batch(params, key, indices, conditions, weights, study))
+        for d, begin in enumerate(starts):
+            if stored[d] is None:
+                stored[d] = jax.tree.map(lambda x, d=d: x[d], computed)
+                if store is not None:
+                    store.save(begin, stored[d])
+    return stored

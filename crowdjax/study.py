@@ -126,6 +126,7 @@ class Batch:
     chunks: Path  # where finished chunks are kept (:func:`chunks_folder`)
     progress: Callable[[str, int, int], None] | None = None  # (label, done, total) trials
     memory_budget_bytes: int = 2 * 2**30
+    chunk_trials: int = 512  # trials per chunk, the unit of work of one device
 
 
 def evaluate_settings(
@@ -146,7 +147,14 @@ def evaluate_settings(
     request = repr((describe(batch.profile), name, batch.smoke, list(map(weights_label, settings))))
     digest = hashlib.sha256(
         repr(
-            (request, batch.num_trials, batch.conditions, seed, batch.memory_budget_bytes)
+            (
+                request,
+                batch.num_trials,
+                batch.conditions,
+                seed,
+                batch.memory_budget_bytes,
+                batch.chunk_trials,
+            )
         ).encode()
         + b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(params))
     ).hexdigest()[:16]
@@ -160,6 +168,7 @@ def evaluate_settings(
         study_params(batch.profile),
         seed,
         memory_budget_bytes=batch.memory_budget_bytes,
+        chunk_trials=batch.chunk_trials,
         progress=_chunk_progress(batch.progress, label or name, batch.num_trials),
         store=ChunkFolder(batch.chunks / digest),
     )
@@ -277,6 +286,7 @@ def run_study(
     weights_file: Path | None = None,
     overwrite: bool = False,
     memory_budget_bytes: int = 2 * 2**30,
+    chunk_trials: int = 512,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
@@ -296,7 +306,14 @@ def run_study(
     chosen = {**from_file, **(weights_override or {})}
     chunks = chunks_folder(final)
     batch = Batch(
-        profile, tuple(conditions), num_trials, smoke, chunks, progress, memory_budget_bytes
+        profile,
+        tuple(conditions),
+        num_trials,
+        smoke,
+        chunks,
+        progress,
+        memory_budget_bytes,
+        chunk_trials,
     )
     hosts, weights = {}, {}
     for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):

@@ -138,6 +138,7 @@ def run_sweep(
     confirm_seed: int | None = None,
     finalists_count: int = 3,
     overwrite: bool = False,
+    chunk_trials: int = 512,
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
     predictor. With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run again
@@ -149,7 +150,10 @@ def run_sweep(
     grid = grid or (DEFAULT_GRID if profile.name == "crowdjax" else RELEASED_GRID)
     final = Path(out)
     check_output_folder(final, overwrite)
-    batch = Batch(profile, tuple(conditions), num_trials, smoke, chunks_folder(final), progress)
+    batch = Batch(
+        profile, tuple(conditions), num_trials, smoke, chunks_folder(final), progress,
+        chunk_trials=chunk_trials,
+    )
     choices = {
         name: _sweep_predictor(batch, name, predictor, grid, seed, confirm_seed, finalists_count)
         for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint)

@@ -1,0 +1,30 @@
+"""The study split across devices: the same trials.csv on one CPU device and on four."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def _run(tmp_path, devices: int):
+    out = tmp_path / f"devices_{devices}"
+    env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    argv = [
+        sys.executable, "-m", "crowdjax.cli", "run", "--smoke", "--trials", "5",
+        "--predictors", "cv,cvn", "--conditions", "cooperative,aggressive",
+        "--chunk-trials", "2", "--out", str(out),
+    ]  # fmt: skip
+    done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert f"on {devices} cpu device" in done.stderr
+    return (out / "trials.csv").read_bytes()
+
+
+@pytest.mark.slow
+def test_one_and_four_devices_give_the_same_trials(tmp_path):
+    """5 trials in chunks of 2: three chunks, run one after another on one device and side by
+    side on four (the fourth device runs a padding chunk that is cut)."""
+    one, four = _run(tmp_path, 1), _run(tmp_path, 4)
+    assert one.count(b"\n") == 1 + 2 * 2 * 5  # header, 2 predictors x 2 conditions x 5 trials
+    assert one == four
