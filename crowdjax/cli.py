@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -517,12 +518,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def start_distributed() -> None:
+    """Join a multi-process run when ``CROWDJAX_COORDINATOR`` (``host:port`` of process 0) is
+    set, with ``CROWDJAX_NUM_PROCESSES`` and ``CROWDJAX_PROCESS_ID`` (``jax.distributed``;
+    on CPUs the collectives run over gloo). Every process runs the same command; the trials
+    are split over all their devices and process 0 writes the results."""
+    address = os.environ.get("CROWDJAX_COORDINATOR")
+    if not address:
+        return
+    import jax
+
+    try:
+        count, index = (int(os.environ[k]) for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID"))
+    except (KeyError, ValueError):
+        raise ValueError(
+            "CROWDJAX_COORDINATOR is set: CROWDJAX_NUM_PROCESSES and CROWDJAX_PROCESS_ID must be "
+            "integers too"
+        ) from None
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(address, num_processes=count, process_id=index)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit:  # a bad option (one line, 2) or --help (0): a status, no raise
         return exit.code if isinstance(exit.code, int) else int(exit.code is not None)
     try:
+        if args.command in ("run", "sweep"):
+            start_distributed()
         status = args.run(args)
     except (DataError, ValueError, FileNotFoundError, FloatingPointError) as error:
         message = " ".join(str(error).split())  # one line

@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
+from jax.experimental import multihost_utils
 
 from crowdjax.config import CostParams, MpcWeights
 from crowdjax.metrics import TrialMetrics, snapshot, trial_metrics
@@ -248,6 +249,8 @@ def evaluate(
     """
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
+    if jax.process_count() > 1:
+        store = None  # processes must agree on what to compute: no resuming across hosts
     study = StudyParams() if study is None else study
     config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
@@ -304,7 +307,10 @@ def _group(batch, store, starts, chunk, arguments):
     like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like)
     stored = [None if store is None else store.load(begin, like) for begin in starts]
     if any(result is None for result in stored):
-        computed = jax.device_get(batch(params, key, indices, conditions, weights, study))
+        computed = batch(params, key, indices, conditions, weights, study)
+        if jax.process_count() > 1:  # every process gets every chunk (jax.distributed)
+            computed = multihost_utils.process_allgather(computed, tiled=True)
+        computed = jax.device_get(computed)
         for d, begin in enumerate(starts):
             if stored[d] is None:
                 stored[d] = jax.tree.map(lambda x, d=d: x[d], computed)

@@ -254,7 +254,12 @@ def check_output_folder(out: Path, overwrite: bool) -> None:
 def results_folder(out: Path, overwrite: bool):
     """Write into a fresh hidden folder beside ``out`` and put it in place only when every
     file is written: a complete folder appears, or nothing (an interrupted or failed run leaves
-    the old results as they were)."""
+    the old results as they were). Under ``jax.distributed`` only process 0 writes; the others
+    write into a temporary folder that is then removed."""
+    if jax.process_index() != 0:
+        with tempfile.TemporaryDirectory() as scratch:
+            yield Path(scratch)
+        return
     check_output_folder(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
