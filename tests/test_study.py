@@ -138,15 +138,34 @@ def test_run_errors_are_one_line(tmp_path, capsys, argv, message):
     assert len(error) == 1 and message in error[0], error
 
 
+@pytest.mark.slow  # a training on the real eth split (the default model's steps compile)
 def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_path):
+    """The predictor built from the command's folder carries the weights training wrote: every
+    leaf equal to the best generator of the saved training state and of generator.msgpack."""
+    import numpy as np
+    from flax import serialization, traverse_util
+
     from crowdjax.predict import get_predictor
+    from crowdjax.predict.sgan import checkpoint as ckpt
 
     out = tmp_path / "sgan_eth"
     argv = ["train", "--scene", "eth", "--data", str(data_dir), "--out", str(out), "--smoke"]
     assert main([*argv, "--no-progress"]) == 0
     assert (out / "curves.png").stat().st_size > 5_000
     predictor = get_predictor("sgan-20", checkpoint=str(out))
-    assert predictor.num_samples == 20 and predictor.init(None) is not None
+    assert predictor.num_samples == 20
+    loaded = traverse_util.flatten_dict(serialization.to_state_dict(predictor.init(None)))
+    written = {
+        "generator.msgpack": ckpt.read_msgpack(out / ckpt.GENERATOR_FILE),
+        "train_state.msgpack best_generator": ckpt.read_msgpack(out / ckpt.TRAIN_STATE_FILE)[
+            "best_generator"
+        ],
+    }
+    for name, tree in written.items():
+        flat = traverse_util.flatten_dict(tree)
+        assert sorted(flat) == sorted(loaded), name
+        for path, value in flat.items():
+            np.testing.assert_array_equal(loaded[path], value, err_msg=f"{name}: {path}")
 
 
 def test_report_reading_survives_conditions_where_nobody_arrives():
