@@ -32,15 +32,23 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
-from typing import Any, NamedTuple
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-from crowdjax.mpc.controller import Controller, ControllerInput, sampling_mpc
+from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
-from crowdjax.sim.world import Scene, SimParams, StepOutput, WorldConfig, initial_state, world_step
+from crowdjax.sim.world import SimParams, WorldConfig, initial_state, world_step
+from crowdjax.types import (
+    ControllerInput,
+    ControlRecord,
+    LoopState,
+    Scene,
+    TickRecord,
+    TrialRecord,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,42 +107,9 @@ class TrialConfig:
         return (self.history_length - 1) * self.history_stride + 1
 
 
-class ControlRecord(NamedTuple):
-    """Per control step, stacked ``(T, ...)``: the world's record and the controller's choice."""
-
-    world: StepOutput
-    choice: jax.Array  # () int32 chosen candidate
-    velocity: jax.Array  # (2,) m/s commanded
-
-
-class TickRecord(NamedTuple):
-    """Per recorded prediction, stacked ``(num_records, ...)``; agent 0 is the robot."""
-
-    positions: jax.Array  # (1 + N, 2) metres at prediction time
-    samples: jax.Array  # (K, pred_len, 1 + N, 2) metres, predicted on the history grid
-    step: jax.Array  # () int32 control step of the prediction
-    observed: jax.Array  # () int32 observed positions in the history (1..history_length)
-
-
-class TrialRecord(NamedTuple):
-    control: ControlRecord
-    ticks: TickRecord
-    success: jax.Array  # () bool
-    collided: jax.Array  # () bool
-    timeout: jax.Array  # () bool
-
-
 def agent_positions(state) -> jax.Array:
     """``[robot, humans...]`` positions ``(1 + N, 2)``."""
     return jnp.concatenate([state.robot_position[None], state.human_position])
-
-
-class LoopState(NamedTuple):
-    """The carry of the control loop."""
-
-    world: Any  # WorldState
-    buffer: jax.Array  # (buffer_length, 1 + N, 2) positions of the last control steps
-    observed: jax.Array  # (buffer_length,) bool: the buffer step was observed (t >= 0)
 
 
 def run_trials(

@@ -31,27 +31,7 @@ from flax import struct
 from crowdjax.config import MpcConfig, MpcWeights
 from crowdjax.mpc.candidates import candidate_rollouts
 from crowdjax.mpc.plan import plan
-
-
-class ControllerInput(NamedTuple):
-    """What a controller sees at one control step (one trial; metres, m/s)."""
-
-    robot_position: jax.Array  # (2,)
-    robot_velocity: jax.Array  # (2,) the last applied command
-    goal: jax.Array  # (2,)
-    human_position: jax.Array  # (N, 2)
-    human_velocity: jax.Array  # (N, 2)
-    human_valid: jax.Array  # (N,) bool
-    human_samples: jax.Array  # (M, H, N, 2) predicted humans at the rollout times
-    ego_samples: jax.Array  # (M, H, 2) predicted robot (ego-prediction) at the rollout times
-    robot_radius: jax.Array  # ()
-    human_radius: jax.Array  # () or (N,)
-
-
-class Decision(NamedTuple):
-    velocity: jax.Array  # (2,) m/s to apply for one control step
-    choice: jax.Array  # () int32 index of the chosen candidate
-    total: jax.Array  # (K,) total cost of every candidate
+from crowdjax.types import ControllerInput, Decision
 
 
 class Controller(NamedTuple):

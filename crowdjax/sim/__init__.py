@@ -13,14 +13,8 @@ from crowdjax.sim.scenarios import (
     make_scene,
     trial_keys,
 )
-from crowdjax.sim.world import (
-    Scene,
-    SimParams,
-    StepOutput,
-    WorldConfig,
-    WorldState,
-    world_step,
-)
+from crowdjax.sim.world import SimParams, WorldConfig, world_step
+from crowdjax.types import Scene, StepOutput, WorldState
 
 __all__ = [
     "CONDITIONS",

@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from flax import struct
+
+from crowdjax.types import BehaviourParams, BehaviourState
 
 GOAL_SEEKER = 0
 STRAIGHT_WALKER = 1
@@ -29,25 +30,6 @@ BEHAVIOUR_NAMES = ("goal_seeker", "straight_walker", "distracted_walker", "repla
 
 # A distracted walker turns back when it is this close to its turn point (metres).
 ARRIVAL_TOLERANCE = 1e-3
-
-
-@struct.dataclass
-class BehaviourParams:
-    """What each human does; fixed for a trial."""
-
-    kind: jax.Array  # (N,) int32 behaviour id
-    start: jax.Array  # (N, 2) metres: where the human starts (distracted walkers return here)
-    goal: jax.Array  # (N, 2) metres: goal of goal seekers and straight walkers
-    turn_point: jax.Array  # (N, 2) metres: where a distracted walker turns back
-    preferred_speed: jax.Array  # (N,) m/s
-    trajectory: jax.Array  # (N, R, 2) metres: replayed positions, one per control step
-
-
-@struct.dataclass
-class BehaviourState:
-    """What changes during a trial."""
-
-    phase: jax.Array  # (N,) int32: distracted walkers 0 outbound, 1 returning; 0 otherwise
 
 
 def init_state(params: BehaviourParams) -> BehaviourState:

@@ -32,8 +32,8 @@ import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.sim import behaviours
-from crowdjax.sim.behaviours import BehaviourParams
-from crowdjax.sim.world import Scene, WorldConfig
+from crowdjax.sim.world import WorldConfig
+from crowdjax.types import BehaviourParams, Scene
 
 COOPERATIVE = 0
 AGGRESSIVE = 1

@@ -22,15 +22,14 @@ Shapes: ``N = config.max_humans`` (padded, ``Scene.human_valid``); metres, secon
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.sim import behaviours
-from crowdjax.sim.behaviours import BehaviourParams, BehaviourState
 from crowdjax.sim.orca import OrcaParams, orca_velocities
+from crowdjax.types import Scene, StepOutput, WorldState
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,52 +74,6 @@ class SimParams:
     arrival_time: jax.Array | float = 0.1  # () s: 0.1 = dt lands on the goal in one step
     robot_max_speed: jax.Array | float = 0.8  # () m/s: commands are clipped to this speed
     goal_tolerance: jax.Array | float = 0.3  # () metres: success radius around the goal
-
-
-@struct.dataclass
-class Scene:
-    """The initial conditions of one trial."""
-
-    condition: jax.Array  # () int32 condition id (scenarios.CONDITIONS)
-    human_valid: jax.Array  # (N,) bool: real humans; padded ones never move nor matter
-    human_position: jax.Array  # (N, 2) metres at t = 0
-    human_velocity: jax.Array  # (N, 2) m/s at t = 0
-    behaviour: BehaviourParams  # (N, ...) what each human does
-    robot_position: jax.Array  # (2,) metres at t = 0
-    robot_goal: jax.Array  # (2,) metres
-
-
-@struct.dataclass
-class WorldState:
-    """The state after ``step`` control steps."""
-
-    step: jax.Array  # () int32 control steps taken
-    human_position: jax.Array  # (N, 2) metres
-    human_velocity: jax.Array  # (N, 2) m/s, the velocity of the last step
-    behaviour: BehaviourState  # (N,) behaviour phases
-    robot_position: jax.Array  # (2,) metres
-    robot_velocity: jax.Array  # (2,) m/s, the last applied command
-    success: jax.Array  # () bool: robot reached its goal
-    timeout: jax.Array  # () bool: time limit reached without success
-    collided: jax.Array  # () bool: a robot-human collision has happened
-    stopped: jax.Array  # () bool: the collision ended the trial (``end_on_collision``)
-
-    @property
-    def done(self) -> jax.Array:
-        return self.success | self.timeout | self.stopped
-
-
-class StepOutput(NamedTuple):
-    """Per-step record of ``world_step``; the closed loop stacks it time-first ``(T, ...)``."""
-
-    robot_position: jax.Array  # (2,) metres after the step
-    robot_velocity: jax.Array  # (2,) m/s applied during the step
-    human_positions: jax.Array  # (N, 2) metres after the step
-    min_distance: jax.Array  # () metres robot-to-nearest valid human centre (inf if none)
-    active: jax.Array  # () bool: the trial was running during this step
-    done: jax.Array  # () bool: the trial is over after this step
-    finite: jax.Array  # () bool: the whole state is finite (failure flag, never a silent NaN)
-    orca_infeasible: jax.Array  # (N,) bool: ORCA used its 3-D fallback for this human
 
 
 def initial_state(scene: Scene) -> WorldState:

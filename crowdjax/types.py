@@ -1,0 +1,139 @@
+"""The state types of crowdjax, in one place: what a trial is made of at run time.
+
+All are pytrees (``flax.struct`` dataclasses or ``NamedTuple``), batched with leading axes by
+``vmap``. The configs that fix their shapes live with their modules (``WorldConfig``,
+``TrialConfig``, ...; :mod:`crowdjax.config` for the MPC's).
+
+* the crowd: :class:`BehaviourParams` (what each human does), :class:`BehaviourState`;
+* the world: :class:`Scene` (a trial's initial conditions), :class:`WorldState`,
+  :class:`StepOutput` (one control step's record);
+* the controller: :class:`ControllerInput` (what it sees), :class:`Decision`;
+* the closed loop: :class:`LoopState` (its carry), :class:`ControlRecord`, :class:`TickRecord`,
+  :class:`TrialRecord` (what a trial leaves for the metrics).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+from flax import struct
+
+
+@struct.dataclass
+class BehaviourParams:
+    """What each human does; fixed for a trial."""
+
+    kind: jax.Array  # (N,) int32 behaviour id
+    start: jax.Array  # (N, 2) metres: where the human starts (distracted walkers return here)
+    goal: jax.Array  # (N, 2) metres: goal of goal seekers and straight walkers
+    turn_point: jax.Array  # (N, 2) metres: where a distracted walker turns back
+    preferred_speed: jax.Array  # (N,) m/s
+    trajectory: jax.Array  # (N, R, 2) metres: replayed positions, one per control step
+
+
+@struct.dataclass
+class BehaviourState:
+    """What changes during a trial."""
+
+    phase: jax.Array  # (N,) int32: distracted walkers 0 outbound, 1 returning; 0 otherwise
+
+
+@struct.dataclass
+class Scene:
+    """The initial conditions of one trial."""
+
+    condition: jax.Array  # () int32 condition id (scenarios.CONDITIONS)
+    human_valid: jax.Array  # (N,) bool: real humans; padded ones never move nor matter
+    human_position: jax.Array  # (N, 2) metres at t = 0
+    human_velocity: jax.Array  # (N, 2) m/s at t = 0
+    behaviour: BehaviourParams  # (N, ...) what each human does
+    robot_position: jax.Array  # (2,) metres at t = 0
+    robot_goal: jax.Array  # (2,) metres
+
+
+@struct.dataclass
+class WorldState:
+    """The state after ``step`` control steps."""
+
+    step: jax.Array  # () int32 control steps taken
+    human_position: jax.Array  # (N, 2) metres
+    human_velocity: jax.Array  # (N, 2) m/s, the velocity of the last step
+    behaviour: BehaviourState  # (N,) behaviour phases
+    robot_position: jax.Array  # (2,) metres
+    robot_velocity: jax.Array  # (2,) m/s, the last applied command
+    success: jax.Array  # () bool: robot reached its goal
+    timeout: jax.Array  # () bool: time limit reached without success
+    collided: jax.Array  # () bool: a robot-human collision has happened
+    stopped: jax.Array  # () bool: the collision ended the trial (``end_on_collision``)
+
+    @property
+    def done(self) -> jax.Array:
+        return self.success | self.timeout | self.stopped
+
+
+class StepOutput(NamedTuple):
+    """Per-step record of ``world_step``; the closed loop stacks it time-first ``(T, ...)``."""
+
+    robot_position: jax.Array  # (2,) metres after the step
+    robot_velocity: jax.Array  # (2,) m/s applied during the step
+    human_positions: jax.Array  # (N, 2) metres after the step
+    min_distance: jax.Array  # () metres robot-to-nearest valid human centre (inf if none)
+    active: jax.Array  # () bool: the trial was running during this step
+    done: jax.Array  # () bool: the trial is over after this step
+    finite: jax.Array  # () bool: the whole state is finite (failure flag, never a silent NaN)
+    orca_infeasible: jax.Array  # (N,) bool: ORCA used its 3-D fallback for this human
+
+
+class ControllerInput(NamedTuple):
+    """What a controller sees at one control step (one trial; metres, m/s)."""
+
+    robot_position: jax.Array  # (2,)
+    robot_velocity: jax.Array  # (2,) the last applied command
+    goal: jax.Array  # (2,)
+    human_position: jax.Array  # (N, 2)
+    human_velocity: jax.Array  # (N, 2)
+    human_valid: jax.Array  # (N,) bool
+    human_samples: jax.Array  # (M, H, N, 2) predicted humans at the rollout times
+    ego_samples: jax.Array  # (M, H, 2) predicted robot (ego-prediction) at the rollout times
+    robot_radius: jax.Array  # ()
+    human_radius: jax.Array  # () or (N,)
+
+
+class Decision(NamedTuple):
+    velocity: jax.Array  # (2,) m/s to apply for one control step
+    choice: jax.Array  # () int32 index of the chosen candidate
+    total: jax.Array  # (K,) total cost of every candidate
+
+
+class ControlRecord(NamedTuple):
+    """Per control step, stacked ``(T, ...)``: the world's record and the controller's choice."""
+
+    world: StepOutput
+    choice: jax.Array  # () int32 chosen candidate
+    velocity: jax.Array  # (2,) m/s commanded
+
+
+class TickRecord(NamedTuple):
+    """Per recorded prediction, stacked ``(num_records, ...)``; agent 0 is the robot."""
+
+    positions: jax.Array  # (1 + N, 2) metres at prediction time
+    samples: jax.Array  # (K, pred_len, 1 + N, 2) metres, predicted on the history grid
+    step: jax.Array  # () int32 control step of the prediction
+    observed: jax.Array  # () int32 observed positions in the history (1..history_length)
+
+
+class TrialRecord(NamedTuple):
+    control: ControlRecord
+    ticks: TickRecord
+    success: jax.Array  # () bool
+    collided: jax.Array  # () bool
+    timeout: jax.Array  # () bool
+
+
+class LoopState(NamedTuple):
+    """The carry of the control loop."""
+
+    world: WorldState
+    buffer: jax.Array  # (buffer_length, 1 + N, 2) positions of the last control steps
+    observed: jax.Array  # (buffer_length,) bool: the buffer step was observed (t >= 0)
