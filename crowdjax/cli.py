@@ -166,6 +166,12 @@ def existing_file(text: str) -> str:
     return text
 
 
+def existing_folder(text: str) -> str:
+    if not Path(text).is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such folder")
+    return text
+
+
 def _progress_bar(total: int, description: str, unit: str = "win"):
     from tqdm import tqdm
 
@@ -177,7 +183,6 @@ def offline(args) -> None:
     from crowdjax.offline import run_offline
 
     out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     bars = {}
 
     def progress(label, done, total):
@@ -201,6 +206,7 @@ def offline(args) -> None:
     )
     for bar in bars.values():
         bar.close()
+    out.mkdir(parents=True, exist_ok=True)  # only once there is something to write
     table = tables.offline_table(results)
     steps = results[0].errors.steps_min.shape[-1] if results else 0
     tables.write_csv_and_markdown(
@@ -423,7 +429,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=list(SCENES),
         help="comma-separated scenes (default: all five)",
     )
-    command.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
+    command.add_argument(
+        "--data", type=existing_folder, default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)"
+    )
     command.add_argument("--out", type=out_dir, default="out/offline", help="output folder")
     command.add_argument(
         "--checkpoints", default="checkpoints", help="folder holding sgan_<scene> checkpoints"
@@ -529,7 +537,9 @@ def start_distributed() -> None:
     import jax
 
     try:
-        count, index = (int(os.environ[k]) for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID"))
+        count, index = (
+            int(os.environ[k]) for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID")
+        )
     except (KeyError, ValueError):
         raise ValueError(
             "CROWDJAX_COORDINATOR is set: CROWDJAX_NUM_PROCESSES and CROWDJAX_PROCESS_ID must be "

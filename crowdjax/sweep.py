@@ -151,7 +151,12 @@ def run_sweep(
     final = Path(out)
     check_output_folder(final, overwrite)
     batch = Batch(
-        profile, tuple(conditions), num_trials, smoke, chunks_folder(final), progress,
+        profile,
+        tuple(conditions),
+        num_trials,
+        smoke,
+        chunks_folder(final),
+        progress,
         chunk_trials=chunk_trials,
     )
     choices = {

@@ -84,6 +84,7 @@ CASES = [
     (["run", "--weights-file", "{missing}.json", "--out", "{out}"], "--weights-file"),
     # data: found by the library, before any step is compiled
     ([*TRAIN, "--data", "{missing}", "--out", "{out}"], "missing"),
+    (["offline", "--data", "{missing}", "--out", "{out}"], "missing"),  # and no --out made
     ([*TRAIN, "--data", "{data}/binary", "--out", "{out}"], "biwi_eth_train.txt:2: not a text"),
     ([*TRAIN, "--data", "{data}/gap", "--out", "{out}"], "biwi_eth_train.txt:5: 2 missing"),
     ([*TRAIN, "--data", "{data}/grid", "--out", "{out}"], "biwi_eth_train.txt:3: frame 15"),
