@@ -166,9 +166,9 @@ def existing_file(text: str) -> str:
     return text
 
 
-def existing_folder(text: str) -> str:
+def data_folder(text: str) -> str:
     if not Path(text).is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r}: no such folder")
+        raise argparse.ArgumentTypeError(f"ETH/UCY directory not found: {text}")
     return text
 
 
@@ -430,7 +430,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="comma-separated scenes (default: all five)",
     )
     command.add_argument(
-        "--data", type=existing_folder, default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)"
+        "--data", type=data_folder, default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)"
     )
     command.add_argument("--out", type=out_dir, default="out/offline", help="output folder")
     command.add_argument(
