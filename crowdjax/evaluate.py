@@ -158,14 +158,24 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
     return batch
 
 
-@functools.lru_cache(maxsize=32)
 def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
-    """The jitted batch of one chunk of trials (see :func:`_batch`), cached."""
+    """The jitted batch of one chunk of trials (see :func:`_batch`), cached by the predictor's
+    shape and ``predict`` function (its ``init``, e.g. which checkpoint, does not matter)."""
+    return _jitted_batch(predictor._replace(init=None), config)
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_batch(predictor: Predictor, config: TrialConfig) -> Callable:
     return jax.jit(_batch(predictor, config))
 
 
-@functools.lru_cache(maxsize=32)
 def make_device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
+    """:func:`_device_batch`, cached like :func:`make_batch`."""
+    return _device_batch(predictor._replace(init=None), config, devices)
+
+
+@functools.lru_cache(maxsize=32)
+def _device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
     """The batch of ``len(devices)`` chunks at once, chunk ``d`` on device ``d``: ``f(params,
     key, trial_indices (D, B), conditions, weights, study)`` -> axes ``(D, C, W, B)``.
 

@@ -33,6 +33,8 @@ excluded from pooling and never change real agents' futures; their own futures a
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -123,6 +125,16 @@ def sgan_predictor(
             return weights
         return init_generator(key, config)
 
+    predict = _predict_function(config, num_samples, horizon, noise, first_step)
+    return Predictor(name, num_samples, horizon, init, predict)
+
+
+@functools.lru_cache(maxsize=None)
+def _predict_function(config: SGANConfig, num_samples: int, horizon: int, noise: str, first_step):
+    """``predict(params, key, history, valid)``, one function per model shape and options (not
+    per checkpoint: the weights are its argument), so that every checkpoint of a shape shares
+    one compiled study (:func:`crowdjax.evaluate.make_batch`)."""
+
     def draw_noise(key, num_agents):
         if noise == "ones":
             return jnp.ones((num_samples, num_agents, config.noise_dim))
@@ -136,7 +148,7 @@ def sgan_predictor(
             params, config, displacements, history[-1], present, z, mask, horizon
         )
 
-    return Predictor(name, num_samples, horizon, init, predict)
+    return predict
 
 
 @register("sgan-1")

@@ -1,0 +1,42 @@
+"""One compilation per predictor kind and trial shape, whatever the seed, checkpoint or weights."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
+from crowdjax.predict import get_predictor
+from crowdjax.profiles import get_profile
+from crowdjax.study import study_params
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
+
+
+def test_a_second_checkpoint_seed_and_weights_reuse_the_compiled_study():
+    profile = get_profile("crowdjax")
+    config = profile.trial_config("sgan-1", True)
+    base = profile.wiring("sgan-1").weights
+    eth = get_predictor("sgan-1", checkpoint=str(CHECKPOINTS / "sgan_eth"))
+    hotel = get_predictor("sgan-1", checkpoint=str(CHECKPOINTS / "sgan_hotel"))
+    batch = make_device_batch(eth, config, tuple(jax.devices()))
+    assert make_device_batch(hotel, config, tuple(jax.devices())) is batch
+
+    def run(predictor, seed, weights):
+        return jax.device_get(
+            evaluate(
+                predictor, predictor.init(None), 2, ["cooperative"], stack_weights([weights]),
+                config, study_params(profile), seed=seed,
+            )
+        )  # fmt: skip
+
+    first = run(eth, 0, base)
+    compiled = batch._cache_size()
+    other_model = run(hotel, 0, base)
+    other_seed = run(eth, 7, base)
+    other_weights = run(eth, 0, base.replace(goal=0.1 * base.goal))
+    assert batch._cache_size() == compiled  # no new compilation
+    # ... and each of them was used: the online errors (or the paths) change.
+    assert not np.array_equal(first.ade, other_model.ade)
+    assert not np.array_equal(first.safety, other_seed.safety)
+    assert not np.array_equal(first.path_length, other_weights.path_length)
