@@ -12,6 +12,7 @@ samples that all agree is ``-log(1 + 1e-8)`` in float64 (a cost of 1e-15) and 0 
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -52,11 +53,7 @@ def _fixture_cases():
 
 
 CASES = _fixture_cases()
-# One compilation per configuration and shape (eager dispatch of the vmapped terms is slow).
-TERMS = jax.jit(released_cost_terms, static_argnums=11)
-PLAN = jax.jit(released_plan, static_argnums=11)
-CANDIDATES = jax.jit(released_candidates, static_argnums=3)
-VELOCITIES = jax.jit(prediction_velocities, static_argnums=2)
+PLAN = jax.jit(released_plan, static_argnums=11)  # the hand-built cases' (one config, shape)
 CASE_IDS = [f"{path.stem}-case{c}" for path, c in CASES]
 
 
@@ -89,11 +86,17 @@ def _weights(case) -> ReleasedWeights:
     )
 
 
-def _terms(case, use_deviation=True):
-    state = case["state"]
-    config = _config(case, use_deviation=use_deviation)
-    predictions = jnp.asarray(case["predictions"])
-    return TERMS(
+def _centre_heading(case) -> float:
+    """The heading the fixture's candidates fan around (the released ``sim_heading``, which
+    the fixture does not store): first candidate's heading + span / 2."""
+    first = case["actions"][0, 0]
+    return math.atan2(first[3], first[2]) + _config(case).span / 2
+
+
+def _terms_arguments(case) -> tuple:
+    """``released_cost_terms``' arrays for the fixture's candidates (the config comes apart)."""
+    state, predictions = case["state"], jnp.asarray(case["predictions"])
+    return (
         jnp.asarray(case["actions"]),
         jnp.asarray(state[0, :2]),
         jnp.asarray(case["goal"]),
@@ -105,15 +108,80 @@ def _terms(case, use_deviation=True):
         jnp.asarray(case["ego"]),
         jnp.ones(state.shape[0] - 1, bool),
         _weights(case),
-        config,
     )
 
 
-def _centre_heading(case) -> float:
-    """The heading the fixture's candidates fan around (the released ``sim_heading``, which
-    the fixture does not store): first candidate's heading + span / 2."""
-    first = case["actions"][0, 0]
-    return math.atan2(first[3], first[2]) + _config(case).span / 2
+def _plan_arguments(case, use_deviation: bool) -> tuple:
+    """``released_plan``'s arrays from the robot's state alone: its velocity points along the
+    heading the fixture's candidates fan around; the predictions' velocities are the
+    fixture's (the config comes apart)."""
+    state, predictions = case["state"], case["predictions"]
+    heading = _centre_heading(case)
+    velocity = float(case["vpref"]) * np.array([math.cos(heading), math.sin(heading)])
+    return (
+        jnp.asarray(state[0, :2]),
+        jnp.asarray(velocity),
+        jnp.asarray(case["goal"]),
+        jnp.asarray(predictions[..., :2]),
+        jnp.asarray(state[1:, :2]),
+        jnp.asarray(state[1:, 2:4]),
+        float(state[0, 4]),
+        jnp.asarray(state[1:, 4]),
+        jnp.asarray(case["ego"]) if use_deviation else None,
+        jnp.ones(state.shape[0] - 1, bool),
+        _weights(case),
+        jnp.asarray(predictions[..., 2:]),
+    )
+
+
+def _candidate_arguments(case) -> tuple:
+    state = case["state"]
+    return jnp.asarray(state[0, :2]), jnp.asarray(_centre_heading(case)), jnp.asarray(case["goal"])
+
+
+@functools.cache
+def _float32_results(path: Path, index: int) -> dict:
+    """Everything the float32 tests read of one fixture case, from one compiled program: the
+    cost terms of the fixture's candidates, the candidates themselves and ``released_plan``
+    without and with deviation. The cases differ in shapes and configs (one compilation each);
+    the tests of a case share it."""
+    case = _case(path, index)
+    plan_configs = [_config(case, use_deviation=d) for d in (False, True)]
+
+    @jax.jit
+    def run(terms_arguments, plans_arguments, candidate_arguments):
+        return dict(
+            terms=released_cost_terms(*terms_arguments, _config(case, use_deviation=True)),
+            plans=[
+                released_plan(*arguments[:-1], config, sample_velocities=arguments[-1])
+                for arguments, config in zip(plans_arguments, plan_configs)
+            ],
+            candidates=released_candidates(*candidate_arguments, _config(case)),
+        )
+
+    plans = [_plan_arguments(case, use_deviation) for use_deviation in (False, True)]
+    return jax.device_get(run(_terms_arguments(case), plans, _candidate_arguments(case)))
+
+
+@functools.cache
+def _float64_results(path: Path, index: int) -> dict:
+    """The float64 (``jax.enable_x64``) terms, candidates and prediction velocities of one
+    fixture case, from one compiled program."""
+    case = _case(path, index)
+    with jax.enable_x64(True):
+        predictions = jnp.asarray(case["predictions"])
+
+        @jax.jit
+        def run(terms_arguments, candidate_arguments, current, samples):
+            return dict(
+                terms=released_cost_terms(*terms_arguments, _config(case, use_deviation=True)),
+                candidates=released_candidates(*candidate_arguments, _config(case)),
+                velocities=prediction_velocities(current, samples, float(case["dt"])),
+            )
+
+        current = jnp.asarray(case["state"][1:, :2])
+        arguments = (_terms_arguments(case), _candidate_arguments(case), current)
+        return jax.device_get(run(*arguments, predictions[..., :2]))
 
 
 def _assert_terms_match(case, terms, tolerance):
@@ -143,8 +211,8 @@ def test_fixtures_are_there():
 def test_fixture_terms_and_choices_float32(path, index):
     case = _case(path, index)
     assert _config(case).steps == case["actions"].shape[1]
-    terms = _terms(case)
-    assert terms.goal.dtype == jnp.float32
+    terms = _float32_results(path, index)["terms"]
+    assert terms.goal.dtype == np.float32
     _assert_terms_match(case, terms, FLOAT32_TOLERANCE)
     best_without, best_with = _best(terms)
     assert best_without == int(case["best_without_deviation"])
@@ -154,10 +222,10 @@ def test_fixture_terms_and_choices_float32(path, index):
 @pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
 def test_fixture_terms_float64(path, index):
     case = _case(path, index)
+    terms = _float64_results(path, index)["terms"]
+    assert terms.goal.dtype == np.float64
+    _assert_terms_match(case, terms, FLOAT64_TOLERANCE)
     with jax.enable_x64(True):
-        terms = _terms(case)
-        assert terms.goal.dtype == jnp.float64
-        _assert_terms_match(case, terms, FLOAT64_TOLERANCE)
         assert _best(terms) == (
             int(case["best_without_deviation"]),
             int(case["best_with_deviation"]),
@@ -168,21 +236,11 @@ def test_fixture_terms_float64(path, index):
 def test_fixture_candidates(path, index):
     """The fixture's actions, given the heading they fan around (not in the fixture)."""
     case = _case(path, index)
-    state = case["state"]
-    with jax.enable_x64(True):
-        candidates = CANDIDATES(
-            jnp.asarray(state[0, :2]),
-            jnp.asarray(_centre_heading(case)),
-            jnp.asarray(case["goal"]),
-            _config(case),
-        )
-        np.testing.assert_allclose(candidates, case["actions"], rtol=0, atol=1e-12)
-    candidates32 = CANDIDATES(
-        jnp.asarray(state[0, :2], jnp.float32),
-        jnp.float32(_centre_heading(case)),
-        jnp.asarray(case["goal"], jnp.float32),
-        _config(case),
-    )
+    candidates = _float64_results(path, index)["candidates"]
+    assert candidates.dtype == np.float64
+    np.testing.assert_allclose(candidates, case["actions"], rtol=0, atol=1e-12)
+    candidates32 = _float32_results(path, index)["candidates"]
+    assert candidates32.dtype == np.float32
     np.testing.assert_allclose(candidates32, case["actions"], rtol=0, atol=1e-5)
 
 
@@ -191,25 +249,8 @@ def test_fixture_plan_end_to_end(path, index):
     """released_plan from the robot's state alone picks the fixture's candidate: the robot's
     velocity points along the heading the fixture's candidates fan around."""
     case = _case(path, index)
-    state, predictions = case["state"], case["predictions"]
-    heading = _centre_heading(case)
-    velocity = float(case["vpref"]) * np.array([math.cos(heading), math.sin(heading)])
-    for use_deviation, key in ((False, "best_without_deviation"), (True, "best_with_deviation")):
-        result = PLAN(
-            jnp.asarray(state[0, :2]),
-            jnp.asarray(velocity),
-            jnp.asarray(case["goal"]),
-            jnp.asarray(predictions[..., :2]),
-            jnp.asarray(state[1:, :2]),
-            jnp.asarray(state[1:, 2:4]),
-            float(state[0, 4]),
-            jnp.asarray(state[1:, 4]),
-            jnp.asarray(case["ego"]) if use_deviation else None,
-            jnp.ones(state.shape[0] - 1, bool),
-            _weights(case),
-            _config(case, use_deviation=use_deviation),
-            sample_velocities=jnp.asarray(predictions[..., 2:]),
-        )
+    plans = _float32_results(path, index)["plans"]
+    for result, key in zip(plans, ("best_without_deviation", "best_with_deviation")):
         assert int(result.choice) == int(case[key])
         np.testing.assert_allclose(
             result.velocity, case["actions"][int(case[key]), 0, 2:], rtol=0, atol=1e-5
@@ -223,12 +264,8 @@ def test_fixture_prediction_velocities(path, index):
     constant-velocity cases."""
     case = _case(path, index)
     predictions, state = case["predictions"], case["state"]
-    with jax.enable_x64(True):
-        velocities = np.asarray(
-            VELOCITIES(
-                jnp.asarray(state[1:, :2]), jnp.asarray(predictions[..., :2]), float(case["dt"])
-            )
-        )
+    velocities = _float64_results(path, index)["velocities"]
+    assert velocities.dtype == np.float64
     np.testing.assert_allclose(velocities[:, :-1], predictions[:, :-1, :, 2:], atol=1e-9)
     times = float(case["dt"]) * np.arange(1, predictions.shape[1] + 1)[:, None, None]
     constant = state[1:, :2] + times * state[1:, 2:4]
