@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.evaluate import StudyParams, evaluate, make_batch, stack_weights
+from crowdjax.evaluate import StudyParams, evaluate, make_device_batch, stack_weights
 from crowdjax.metrics import trial_metrics
 from crowdjax.predict import get_predictor
 from crowdjax.rollout import ControlRecord, TickRecord, TrialConfig, TrialRecord
@@ -106,11 +106,15 @@ def test_paired_trials_share_scenes_across_predictors(cvn_trials, aggressive_cv)
 
 
 def test_new_weight_values_and_seeds_do_not_retrace(shared_predictor):
-    batch = make_batch(shared_predictor("cv"), CONFIG)
+    """The program ``evaluate`` runs (one chunk of 4 trials per device, the shapes of
+    ``aggressive_cv``'s calls: compiled once for both)."""
+    devices = tuple(jax.devices())
+    batch = make_device_batch(shared_predictor("cv"), CONFIG, devices)
+    trials = jnp.arange(4 * len(devices)).reshape(len(devices), 4)
     first = batch(
         {},
         jax.random.key(0),
-        jnp.arange(4),
+        trials,
         jnp.array([0]),
         stack_weights([MpcWeights()]),
         StudyParams(),
@@ -119,13 +123,13 @@ def test_new_weight_values_and_seeds_do_not_retrace(shared_predictor):
     second = batch(
         {},
         jax.random.key(5),
-        jnp.arange(4),
+        trials,
         jnp.array([0]),
         stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
         StudyParams(cost=CostParams(danger_scale=0.3)),
     )
     assert compiled >= 1 and batch._cache_size() == compiled
-    assert first.safety.shape == second.safety.shape == (1, 1, 4)
+    assert first.safety.shape == second.safety.shape == (len(devices), 1, 1, 4)
     assert not np.array_equal(first.safety, second.safety)  # the new values were used
 
 
