@@ -51,6 +51,7 @@ def test_evaluate_keeps_window_order(data_dir, cv):
     np.testing.assert_allclose(errors.fde_joint, expected, rtol=1e-4, atol=1e-5)
 
 
+@pytest.mark.slow  # the command on two real scenes, CV and CVN
 def test_offline_command_writes_table_and_figure(data_dir, tmp_path):
     out = tmp_path / "out"
     code = main(
@@ -80,21 +81,11 @@ def test_offline_command_writes_table_and_figure(data_dir, tmp_path):
     assert (out / "offline_multistep.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow  # two runs of the command
 def test_same_seed_same_table(data_dir, tmp_path):
     for name in ("a", "b"):
-        main(
-            [
-                "offline",
-                "--data",
-                str(data_dir),
-                "--scenes",
-                "eth",
-                "--predictors",
-                "cvn",
-                "--out",
-                str(tmp_path / name),
-            ]
-        )
+        argv = ["offline", "--data", str(data_dir), "--scenes", "eth", "--predictors", "cvn"]
+        assert main([*argv, "--out", str(tmp_path / name)]) == 0
     assert (tmp_path / "a" / "offline.csv").read_text() == (
         tmp_path / "b" / "offline.csv"
     ).read_text()

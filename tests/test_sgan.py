@@ -168,6 +168,7 @@ def test_fast_generator_gradient_equals_naive():
         np.testing.assert_allclose(a, b, atol=1e-6)
 
 
+@pytest.mark.slow  # compiles the training steps (shared with the tiny training)
 def test_generator_step_lowers_variety_loss_and_traces_once(tiny_train_config):
     """The steps of the shared tiny training (make_steps is cached per config) on batches of
     its shape (8 windows of 4 slots): the training has compiled them already."""
@@ -193,6 +194,7 @@ def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
+@pytest.mark.slow  # two trainings (the shared one and another)
 def test_training_is_deterministic_and_round_trips(tiny_train_config, tiny_training, tmp_path):
     """A second training of the same config gives the same state, bit for bit, as the shared
     one (conftest). Stopped and resumed runs: test_train_resume."""

@@ -459,6 +459,7 @@ def test_eth_16_frame_windows_match_the_reference_count(data_dir):
     assert windows.windows[0].shape[0] == 16
 
 
+@pytest.mark.slow  # two runs of the offline command, one with S-GAN
 def test_offline_with_the_authors_checkpoint_uses_its_pred_len(authors, data_dir, tmp_path):
     import pandas as pd
 

@@ -26,6 +26,7 @@ RUN_FILES = [
 ]
 
 
+@pytest.mark.slow  # the whole study of the four predictors at smoke size, from the command
 def test_run_writes_every_output(tmp_path):
     out = tmp_path / "study"
     code = main(
@@ -67,6 +68,7 @@ def test_run_writes_every_output(tmp_path):
     assert "| `world.num_steps` | 300 | 490 |" in report  # the profile differences table
 
 
+@pytest.mark.slow  # two runs of the command
 def test_same_seed_same_tables(tmp_path):
     for name in ("a", "b"):
         assert (
@@ -90,6 +92,7 @@ def test_same_seed_same_tables(tmp_path):
         assert (tmp_path / "a" / file).read_text() == (tmp_path / "b" / file).read_text()
 
 
+@pytest.mark.slow  # a sweep from the command
 def test_sweep_writes_pareto_and_choice(tmp_path):
     out = tmp_path / "sweep"
     code = main(
@@ -209,6 +212,7 @@ def test_default_checkpoint_prefers_the_packaged_model_and_names_what_is_missing
     assert Path(default_checkpoint()) == package / "models" / "sgan_eth"
 
 
+@pytest.mark.slow  # two runs of the command (and one refused)
 def test_a_results_folder_is_never_mixed(tmp_path, capsys):
     out = tmp_path / "study"
     argv = ["run", "--smoke", "--trials", "1", "--predictors", "cv", "--conditions", "aggressive"]
@@ -226,6 +230,7 @@ def test_a_results_folder_is_never_mixed(tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
 
 
+@pytest.mark.slow  # three runs of the study, one trial per chunk
 def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     """A run stopped after its first chunk keeps that chunk; the rerun reuses it and ends with
     the tables of an uninterrupted run."""

@@ -193,6 +193,7 @@ def tiny_config(tiny, **changes) -> train.TrainConfig:
     return dataclasses.replace(tiny, **changes)
 
 
+@pytest.mark.slow  # four trainings after the shared one
 def test_stopped_runs_resume_exactly_with_best_score(tiny, finished, tmp_path):
     config = tiny_config(tiny)
     for stop in (3, 6, 7):  # mid-epoch, at a validation, mid-log of the next epoch
@@ -208,6 +209,7 @@ def test_stopped_runs_resume_exactly_with_best_score(tiny, finished, tmp_path):
     assert_same_training(tmp_path, finished)
 
 
+@pytest.mark.slow  # two trainings after the shared one
 def test_first_format_state_resumes(tiny, finished, tmp_path):
     """State files of the first format (the committed checkpoints'): the state alone in the
     msgpack, counters in the json."""
@@ -234,6 +236,7 @@ def copy_model(source: Path, target: Path) -> None:
         (target / name).write_bytes((source / name).read_bytes())
 
 
+@pytest.mark.slow  # a training after the shared one
 def test_a_better_model_without_state_is_never_replaced(tiny, finished, tmp_path):
     """The issue's loss: a model saved before any training state (killed early, old code); the
     rerun starts from batch 0 but keeps that model unless it validates better."""
@@ -255,6 +258,7 @@ def test_a_model_without_a_score_is_not_trained_over(tiny, tmp_path):
         train.train_and_evaluate(tiny_config(tiny), tmp_path, progress=False)
 
 
+@pytest.mark.slow  # a training after the shared one
 @pytest.mark.parametrize("damage", ["older model", "garbage"])
 def test_model_files_are_repaired_from_the_state(tiny, finished, tmp_path, damage):
     """A kill between writing the state and the model files leaves an older or torn model
