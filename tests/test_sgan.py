@@ -305,3 +305,9 @@ def test_committed_checkpoints_load_and_predict(config_path):
         predictor.init(None), jax.random.PRNGKey(2), history, jnp.ones(4, bool)
     )
     assert futures.shape == (20, 12, 4, 2) and bool(jnp.all(jnp.isfinite(futures)))
+    # Trained weights: the best of the 20 samples continues each steady walk (1 m/s) like a
+    # constant velocity would, within 1 m on average over the agents (measured: 0.45 m for
+    # eth to 0.73 m for zara1; random weights of this config: 1.7 m or more).
+    steady = history[-1] + jnp.arange(1, 13)[:, None, None] * (history[-1] - history[-2])
+    best = jnp.linalg.norm(futures - steady, axis=-1).mean(axis=1).min(axis=0)  # (4,) m
+    assert float(best.mean()) < 1.0, best
