@@ -35,6 +35,9 @@ FIXTURES = sorted((SHARED / "fixtures" / "sgan_parity").glob("*.npz"))
 PARITY_ATOL = 2e-5
 
 torch = pytest.importorskip("torch", reason='PyTorch not installed (pip install "crowdjax[torch]")')
+# The model on given noise, jitted once for the module (one compilation per config and shape;
+# op by op, every call dispatches and many compile hundreds of small programs).
+GENERATE_WITH_NOISE = jax.jit(generate_with_noise, static_argnums=1)
 
 
 @pytest.fixture(scope="module")
@@ -57,13 +60,12 @@ def test_authors_checkpoint_matches_original_code(authors, path):
     fixture = np.load(path)
     windows = windows_of(fixture)
     assert windows, f"{path.name} holds no w{{n}}_obs"
-    run = jax.jit(generate_with_noise, static_argnums=1)
     worst = 0.0
     for n in windows:
         observed = fixture[f"w{n}_obs"]
         expected = fixture[f"w{n}_pred_abs"]
         noise = fixture[f"w{n}_noise"]
-        futures = run(
+        futures = GENERATE_WITH_NOISE(
             authors.params, authors.config, observed, np.ones(observed.shape[1], bool), noise
         )
         assert futures.shape == expected.shape
@@ -218,7 +220,7 @@ def test_conversion_matches_an_independent_torch_forward(tmp_path, changes):
     noise = np.random.default_rng(1).normal(size=(2, 4, 3)).astype(np.float32)
     if args["noise_mix_type"] == "global":
         noise[:] = noise[:, :1]
-    ours = generate_with_noise(loaded.params, loaded.config, observed, np.ones(4, bool), noise)
+    ours = GENERATE_WITH_NOISE(loaded.params, loaded.config, observed, np.ones(4, bool), noise)
     for s in range(2):
         expected = torch_generate(root, args, observed, noise[s])
         np.testing.assert_allclose(ours[s], expected, atol=1e-5, rtol=1e-5)
@@ -355,7 +357,7 @@ def test_noise_ones_is_the_mode_and_random_noise_is_sample_noise(toy, toy_predic
     loaded, history = toy
     config, valid = loaded.config, np.ones(5, bool)
     out = toy_predict("sgan-1", noise="ones")(loaded.params, jax.random.key(1), history[1:], valid)
-    expected = generate_with_noise(loaded.params, config, history[1:], valid, np.ones((1, 3)))
+    expected = GENERATE_WITH_NOISE(loaded.params, config, history[1:], valid, np.ones((1, 3)))
     np.testing.assert_allclose(out, expected, atol=1e-6)
     many = toy_predict("sgan-20", noise="ones")
     same = many(loaded.params, jax.random.key(2), history[1:], valid)
@@ -364,7 +366,7 @@ def test_noise_ones_is_the_mode_and_random_noise_is_sample_noise(toy, toy_predic
     noise = jax.vmap(lambda k: sample_noise(k, config, 5))(jax.random.split(key, 20))
     np.testing.assert_allclose(
         toy_predict("sgan-20")(loaded.params, key, history[1:], valid),
-        generate_with_noise(loaded.params, config, history[1:], valid, noise),
+        GENERATE_WITH_NOISE(loaded.params, config, history[1:], valid, noise),
         atol=1e-6,
     )
     with pytest.raises(ValueError, match="noise"):
@@ -387,7 +389,7 @@ def test_unobserved_leading_steps_equal_the_shorter_history(toy, toy_predict, st
         keys = jax.random.split(jax.random.key(4), predictor.num_samples)
         z = jax.vmap(lambda k: sample_noise(k, loaded.config, 5))(keys)
         z = z if noise == "random" else jnp.ones_like(z)
-        alone = generate_with_noise(
+        alone = GENERATE_WITH_NOISE(
             loaded.params, loaded.config, history[unobserved:], np.ones(5, bool), z
         )
         np.testing.assert_allclose(grown, alone, atol=1e-5)
@@ -476,7 +478,7 @@ def test_offline_with_the_authors_checkpoint_uses_its_pred_len(authors, data_dir
     assert offline(tmp_path / "b", "--predictors", "cv", "--pred-len", "12") == ({181}, 12)
 
 
-def test_skip_first_step_encodes_only_true_displacements(toy):
+def test_skip_first_step_encodes_only_true_displacements(toy, toy_predict):
     """``first_step="skip"`` (the authors' growing history): an agent observed for L positions
     is encoded on its L - 1 true displacements; with every step observed it is the default."""
     from crowdjax.predict.sgan.predictor import history_inputs
@@ -495,17 +497,14 @@ def test_skip_first_step_encodes_only_true_displacements(toy):
         own = np.diff(history[starts[agent] :, agent : agent + 1], axis=0)
         np.testing.assert_allclose(hidden[agent], encoder.apply(variables, own)[0], atol=1e-6)
     full = np.ones((9, 5), bool)
-    zero = get_predictor("sgan-20", checkpoint=loaded)
-    skip = get_predictor("sgan-20", checkpoint=loaded, first_step="skip")
+    zero, skip = toy_predict("sgan-20"), toy_predict("sgan-20", first_step="skip")
     key = jax.random.key(2)
     np.testing.assert_allclose(
-        skip.predict(loaded.params, key, history, full),
-        zero.predict(loaded.params, key, history, full),
-        atol=1e-6,
+        skip(loaded.params, key, history, full), zero(loaded.params, key, history, full), atol=1e-6
     )
     assert not np.allclose(
-        skip.predict(loaded.params, key, history, mask)[:, :, 1:4],
-        zero.predict(loaded.params, key, history, mask)[:, :, 1:4],
+        skip(loaded.params, key, history, mask)[:, :, 1:4],
+        zero(loaded.params, key, history, mask)[:, :, 1:4],
     )
     with pytest.raises(ValueError, match="first_step"):
         get_predictor("sgan-1", checkpoint=loaded, first_step="drop")
