@@ -53,6 +53,7 @@ def test_hand_computed_cost_terms():
     np.testing.assert_allclose(side, np.exp(-0.25 / (2 * 0.66**2)), rtol=1e-5)
 
 
+@jax.jit  # one compilation per shape (op by op, a plan dispatches and compiles every op)
 def _plan(humans, valid, weights=None):
     """humans: (M, H, N, 2) predicted; ego-prediction = straight at the goal."""
     straight = candidate_rollouts(jnp.zeros(2), GOAL, CONFIG).rollouts[0]
