@@ -62,21 +62,24 @@ def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
     study = StudyParams()
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(SEED), i))(jnp.arange(3))
     settings = [(c, w, t) for c in range(len(CONDITIONS)) for w in range(2) for t in range(3)]
-    scenes, predictor_keys = jax.vmap(
-        lambda c, t: _scene_and_key(keys[t], c, study, CONFIG)
-    )(jnp.asarray([c for c, _, _ in settings]), jnp.asarray([t for _, _, t in settings]))
-    weights = jax.tree.map(lambda x: x[jnp.asarray([w for _, w, _ in settings])], WEIGHTS)
-    batch = jax.jit(
-        lambda k, s, w: run_trials(
-            k, s, study.sim, w, study.cost, {}, predictor=cvn, config=CONFIG
+    conditions, weight_index, trials = (jnp.asarray(column) for column in zip(*settings))
+
+    @jax.jit
+    def lockstep(keys, conditions, trials, weights):  # the batch as evaluate builds it
+        scenes, predictor_keys = jax.vmap(lambda c, t: _scene_and_key(keys[t], c, study, CONFIG))(
+            conditions, trials
         )
-    )(predictor_keys, scenes, weights)
-    alone = jax.jit(
-        lambda key, c, w: trial_record(cvn, CONFIG, {}, key, c, w, study)[1]
-    )
+        return run_trials(
+            predictor_keys, scenes, study.sim, weights, study.cost, {}, predictor=cvn, config=CONFIG
+        )
+
+    alone = jax.jit(lambda key, c, w: trial_record(cvn, CONFIG, {}, key, c, w, study)[1])
+    weights = jax.tree.map(lambda x: x[weight_index], WEIGHTS)
+    batch = jax.device_get(lockstep(keys, conditions, trials, weights))  # sliced on the host
+    host_weights = jax.device_get(WEIGHTS)
     for p, (c, w, t) in enumerate(settings):
-        setting = jax.tree.map(lambda x, w=w: x[w], WEIGHTS)
-        record = alone(keys[t], jnp.asarray(c), setting)
+        setting = jax.tree.map(lambda x, w=w: x[w], host_weights)
+        record = jax.device_get(alone(keys[t], np.int32(c), setting))
         mine = jax.tree.map(lambda x, p=p: x[p], batch)
         np.testing.assert_array_equal(mine.ticks.positions[0], record.ticks.positions[0])
         np.testing.assert_array_equal(mine.control.choice, record.control.choice)
