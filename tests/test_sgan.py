@@ -284,10 +284,17 @@ def test_predictor_histories_and_registry(tmp_path):
         4,
         2,
     )
+    # Without a checkpoint: random weights of the default config, shaped like the committed
+    # models' (traced, not run: initialising and compiling the default model would double this
+    # test's time; test_committed_checkpoints_load_and_predict runs that model).
     fresh = get_predictor("sgan-1")
-    assert jax.jit(fresh.predict)(
-        fresh.init(jax.random.PRNGKey(0)), jax.random.PRNGKey(2), history, valid
-    ).shape == (1, 12, 4, 2)
+    weights = jax.eval_shape(fresh.init, jax.random.PRNGKey(0))
+    committed = ckpt.load_checkpoint(REPO / "checkpoints" / "sgan_eth").params
+    assert jax.tree.map(lambda x: (x.shape, x.dtype), weights) == jax.tree.map(
+        lambda x: (x.shape, x.dtype), committed
+    )
+    futures = jax.eval_shape(fresh.predict, weights, jax.random.PRNGKey(2), history, valid)
+    assert futures.shape == (1, 12, 4, 2)
 
 
 COMMITTED = sorted((REPO / "checkpoints").glob("sgan_*/config.json"))
