@@ -211,11 +211,12 @@ def test_humans_keep_speed_limits_separation_and_padding(which):
 def test_vmapped_batch_equals_a_loop_over_trials():
     _, records, outputs = default_run()
     single = jax.jit(run_trial, static_argnames=("predictor", "config"))
+    make_scene = jax.jit(scenarios.make_scene, static_argnames="config")  # not op by op
     keys = scenarios.trial_keys(jax.random.key(0), NUM_TRIALS)
     for c in range(3):
         for k in range(NUM_TRIALS):
             scene_key, predictor_key = jax.random.split(keys[k])
-            scene = scenarios.make_scene(scene_key, c, scenarios.ScenarioParams(), WORLD)
+            scene = make_scene(scene_key, c, scenarios.ScenarioParams(), config=WORLD)
             alone = single(
                 predictor_key,
                 scene,
