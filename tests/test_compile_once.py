@@ -4,6 +4,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
@@ -13,6 +14,7 @@ from crowdjax.study import study_params
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 
 
+@pytest.mark.slow  # compiles the study's S-GAN closed loop (no other default test does)
 def test_a_second_checkpoint_seed_and_weights_reuse_the_compiled_study():
     profile = get_profile("crowdjax")
     config = profile.trial_config("sgan-1", True)

@@ -50,6 +50,7 @@ def aggressive_cv(shared_predictor):
     return run
 
 
+@pytest.mark.slow  # compiles two closed loops of its own (the batch's records, one trial)
 def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
     """The C x W x B trials of a batch run in lockstep (one tick loop): each one is the trial
     run alone, with its own scene, key and weights: the same decisions at every step, and the

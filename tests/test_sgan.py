@@ -131,6 +131,7 @@ def test_variety_loss_formula():
     assert float(variety_loss(predicted, truth, valid)) == pytest.approx(0.5)
 
 
+@pytest.mark.slow  # the training step's gradient, two programs of its own
 def test_fast_generator_gradient_equals_naive():
     """The best-sample re-decode gives the gradient of differentiating through all samples."""
     config = TrainConfig(model=TINY, best_k=4)
