@@ -177,6 +177,7 @@ def test_evaluate_module_is_the_crowdjax_command(paths, no_work, capsys):
         assert lines[0].startswith("crowdjax evaluate-sgan: error:")
 
 
+@pytest.mark.slow  # two processes, each importing JAX
 @pytest.mark.parametrize(
     "command",
     [

@@ -213,6 +213,7 @@ def test_rollouts_keep_separation_and_speed_limits(scene):
         assert distances.min() >= 0.6 - SEPARATION_TOLERANCE
 
 
+@pytest.mark.slow  # ORCA op by op (every op dispatched and compiled on its own)
 def test_jit_equals_no_jit():
     rng = np.random.default_rng(3)
     positions = rng.uniform(-1.0, 1.0, (4, 2)).astype(np.float32)
@@ -371,6 +372,7 @@ def test_parity_with_rvo2():
     assert max(symmetric.values()) <= 0.1, symmetric
 
 
+@pytest.mark.slow  # a second process: JAX imported and the parity scenes compiled again
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 ISA flag")
 def test_parity_with_rvo2_is_exact_without_fma():
     """With FMA off (``--xla_cpu_max_isa=AVX``) float32 arithmetic is RVO2's, op for op."""

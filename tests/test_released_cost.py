@@ -522,6 +522,23 @@ def test_prediction_velocities_with_one_extra_step_are_exact():
     np.testing.assert_allclose(implicit.total, explicit.total, rtol=1e-6)
 
 
+def test_new_weights_do_not_retrace():
+    traces = []
+    humans = [[1.5, 0.2], [3.0, -0.5]]
+    velocities = [[-0.5, 0.0], [0.0, 0.4]]
+
+    @jax.jit
+    def decide(weights):
+        traces.append(1)
+        return _scene(humans, velocities, [True, True], weights=weights, plan=released_plan)
+
+    first = decide(WEIGHTS)
+    other = decide(ReleasedWeights(q_obs=3.0, q_goal=1.0, sigma_side=0.4))
+    assert len(traces) == 1
+    assert not np.allclose(first.total, other.total)  # the new values were used
+
+
+@pytest.mark.slow  # released_plan op by op (every op dispatched and compiled on its own)
 def test_jit_equals_no_jit_and_weights_do_not_retrace():
     traces = []
     humans = [[1.5, 0.2], [3.0, -0.5]]
