@@ -245,6 +245,8 @@ def test_import_save_load_round_trip_and_command(authors, tmp_path, capsys):
     # A .pt works wherever a checkpoint does; the predictor uses the model's own pred_len.
     predictor = get_predictor("sgan-20", checkpoint=str(AUTHORS_PT))
     assert predictor.pred_len == 8
+    for a, b in zip(jax.tree.leaves(predictor.init(None)), expected, strict=True):
+        np.testing.assert_array_equal(a, b)  # the authors' weights, converted on the way
     history = np.cumsum(np.full((9, 3, 2), 0.3, np.float32), 0)
     futures = jax.jit(predictor.predict)(
         predictor.init(None), jax.random.key(0), history, np.ones(3, bool)
