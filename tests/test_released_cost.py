@@ -57,6 +57,28 @@ PLAN = jax.jit(released_plan, static_argnums=11)  # the hand-built cases' (one c
 CASE_IDS = [f"{path.stem}-case{c}" for path, c in CASES]
 
 
+def _case_parameters() -> list:
+    """The fixture cases as test parameters. Every case is its own configuration and shapes
+    (one compilation each): the first case of each discrete cost, control step and number of
+    candidates runs by default, the others with the slow tests."""
+    seen, parameters = set(), []
+    for (path, index), name in zip(CASES, CASE_IDS):
+        with np.load(path) as data:
+            prefix = f"case{index}_"
+            kind = (
+                str(data[prefix + "discrete_cost_type"]),
+                float(data[prefix + "dt"]),
+                data[prefix + "actions"].shape[0],
+            )
+        marks = [pytest.mark.slow] if kind in seen else []
+        seen.add(kind)
+        parameters.append(pytest.param(path, index, id=name, marks=marks))
+    return parameters
+
+
+CASE_PARAMETERS = _case_parameters()
+
+
 def _case(path: Path, index: int) -> dict:
     prefix = f"case{index}_"
     with np.load(path) as data:
@@ -207,7 +229,7 @@ def test_fixtures_are_there():
     assert CASES, f"no fixture in {FIXTURES} (set CROWDJAX_PRED2NAV_FIXTURES)"
 
 
-@pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(("path", "index"), CASE_PARAMETERS)
 def test_fixture_terms_and_choices_float32(path, index):
     case = _case(path, index)
     assert _config(case).steps == case["actions"].shape[1]
@@ -219,7 +241,7 @@ def test_fixture_terms_and_choices_float32(path, index):
     assert best_with == int(case["best_with_deviation"])
 
 
-@pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(("path", "index"), CASE_PARAMETERS)
 def test_fixture_terms_float64(path, index):
     case = _case(path, index)
     terms = _float64_results(path, index)["terms"]
@@ -232,7 +254,7 @@ def test_fixture_terms_float64(path, index):
         )
 
 
-@pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(("path", "index"), CASE_PARAMETERS)
 def test_fixture_candidates(path, index):
     """The fixture's actions, given the heading they fan around (not in the fixture)."""
     case = _case(path, index)
@@ -244,7 +266,7 @@ def test_fixture_candidates(path, index):
     np.testing.assert_allclose(candidates32, case["actions"], rtol=0, atol=1e-5)
 
 
-@pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(("path", "index"), CASE_PARAMETERS)
 def test_fixture_plan_end_to_end(path, index):
     """released_plan from the robot's state alone picks the fixture's candidate: the robot's
     velocity points along the heading the fixture's candidates fan around."""
@@ -257,7 +279,7 @@ def test_fixture_plan_end_to_end(path, index):
         )
 
 
-@pytest.mark.parametrize(("path", "index"), CASES, ids=CASE_IDS)
+@pytest.mark.parametrize(("path", "index"), CASE_PARAMETERS)
 def test_fixture_prediction_velocities(path, index):
     """Velocities are forward differences of the predicted positions over the rollout step:
     exact at steps 1..T-1; the last step (its successor is not stored) is exact for the
