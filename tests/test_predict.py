@@ -1,5 +1,4 @@
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -7,10 +6,14 @@ from crowdjax.predict import available, get_predictor
 
 
 def straight_lines(num_agents=3, obs_len=8):
-    """Agent i walks with velocity (0.1 i + 0.2, -0.05 i) per step from (i, 2i)."""
-    t = jnp.arange(obs_len + 12, dtype=jnp.float32)[:, None, None]
-    start = jnp.stack([jnp.arange(num_agents), 2 * jnp.arange(num_agents)], -1).astype(jnp.float32)
-    velocity = jnp.stack([0.1 * jnp.arange(num_agents) + 0.2, -0.05 * jnp.arange(num_agents)], -1)
+    """Agent i walks with velocity (0.1 i + 0.2, -0.05 i) per step from (i, 2i); float32 on the
+    host (the tests slice it freely; on the device every new slice would compile)."""
+    t = np.arange(obs_len + 12, dtype=np.float32)[:, None, None]
+    agents = np.arange(num_agents, dtype=np.float32)
+    start = np.stack([agents, 2 * agents], -1)
+    velocity = np.stack(
+        [np.float32(0.1) * agents + np.float32(0.2), np.float32(-0.05) * agents], -1
+    )
     return start + t * velocity
 
 
@@ -23,7 +26,7 @@ def test_registry_names_and_unknown_name():
 def test_cv_is_exact_on_straight_lines():
     track = straight_lines()
     predictor = get_predictor("cv")
-    future = predictor.predict({}, jax.random.key(0), track[:8], jnp.ones(3, bool))
+    future = np.asarray(predictor.predict({}, jax.random.key(0), track[:8], np.ones(3, bool)))
     assert future.shape == (1, 12, 3, 2)
     np.testing.assert_allclose(future[0], track[8:], atol=1e-5)
 
@@ -31,19 +34,19 @@ def test_cv_is_exact_on_straight_lines():
 def test_cvn_angle_statistics_and_speed():
     track = straight_lines(num_agents=2)
     predictor = get_predictor("cvn", num_samples=4000)
-    futures = predictor.predict({}, jax.random.key(1), track[:8], jnp.ones(2, bool))
+    futures = np.asarray(predictor.predict({}, jax.random.key(1), track[:8], np.ones(2, bool)))
     assert futures.shape == (4000, 12, 2, 2)
     step = futures[:, 0] - track[7]  # (K, N, 2)
     true_step = track[8] - track[7]
-    angle = jnp.arctan2(step[..., 1], step[..., 0]) - jnp.arctan2(
+    angle = np.arctan2(step[..., 1], step[..., 0]) - np.arctan2(
         true_step[..., 1], true_step[..., 0]
     )
     angle = np.degrees(np.angle(np.exp(1j * np.asarray(angle))))
     assert abs(angle.mean()) < 1.5
     assert 24.0 < angle.std() < 26.0
     np.testing.assert_allclose(
-        jnp.linalg.norm(step, axis=-1),
-        jnp.broadcast_to(jnp.linalg.norm(true_step, axis=-1), (4000, 2)),
+        np.linalg.norm(step, axis=-1),
+        np.broadcast_to(np.linalg.norm(true_step, axis=-1), (4000, 2)),
         rtol=1e-5,
     )
     # Each sample is a straight line: step t is t times the first step.
@@ -60,10 +63,10 @@ def test_jit_equals_no_jit_and_padded_agents_stand_still(name, options):
     slot position; real agents keep their own (cv: exact) straight-line futures."""
     predictor = get_predictor(name, **options)
     track = straight_lines(num_agents=3)
-    track = track.at[:, 2].set(50.0 + 10.0 * track[:, 2])
-    valid = jnp.array([True, True, False])
+    track[:, 2] = 50.0 + 10.0 * track[:, 2]
+    valid = np.array([True, True, False])
     key = jax.random.key(3)
-    eager = predictor.predict({}, key, track[:8], valid)
+    eager = np.asarray(predictor.predict({}, key, track[:8], valid))
     jitted = jax.jit(predictor.predict)({}, key, track[:8], valid)
     np.testing.assert_allclose(eager, jitted, atol=1e-6)
     np.testing.assert_array_equal(
@@ -85,8 +88,9 @@ def test_an_agent_observed_once_stands_still(name):
     last two steps has its last displacement (cv: its exact future)."""
     predictor = get_predictor(name)
     track = straight_lines(num_agents=3)
-    valid = jnp.ones((8, 3), bool).at[:7, 1].set(False).at[:6, 0].set(False)
-    futures = predictor.predict({}, jax.random.key(0), track[:8], valid)
+    valid = np.ones((8, 3), bool)
+    valid[:7, 1] = valid[:6, 0] = False
+    futures = np.asarray(predictor.predict({}, jax.random.key(0), track[:8], valid))
     np.testing.assert_array_equal(
         futures[:, :, 1], np.broadcast_to(track[7, 1], futures[:, :, 1].shape)
     )
@@ -103,7 +107,7 @@ def test_cvn_one_angle_per_sample_turns_every_agent_alike():
     predictor = get_predictor("cvn", num_samples=50, angle_per="sample")
     track = straight_lines(num_agents=3)
     key = jax.random.key(2)
-    futures = predictor.predict({}, key, track[:8], jnp.array([True, True, False]))
+    futures = np.asarray(predictor.predict({}, key, track[:8], np.array([True, True, False])))
     step = futures[:, 0] - track[7]
     true_step = track[8] - track[7]
     angle = np.arctan2(step[..., 1], step[..., 0]) - np.arctan2(
@@ -112,15 +116,15 @@ def test_cvn_one_angle_per_sample_turns_every_agent_alike():
     angle = np.angle(np.exp(1j * angle))
     assert np.degrees(angle[:, 0]).std() > 10.0  # the samples do turn
     np.testing.assert_allclose(angle[:, 1], angle[:, 0], atol=1e-4)
-    alone = predictor.predict({}, key, track[:8, :2], jnp.array([True, True]))
+    alone = predictor.predict({}, key, track[:8, :2], np.array([True, True]))
     np.testing.assert_allclose(alone, futures[:, :, :2], atol=1e-6)
 
 
 def test_vmap_over_scenes_matches_loop():
     predictor = get_predictor("cvn", num_samples=5)
-    tracks = jnp.stack([straight_lines() + i for i in range(4)])
+    tracks = np.stack([straight_lines() + i for i in range(4)])
     keys = jax.random.split(jax.random.key(0), 4)
-    valid = jnp.ones((4, 3), bool)
+    valid = np.ones((4, 3), bool)
     batched = jax.vmap(predictor.predict, in_axes=(None, 0, 0, 0))({}, keys, tracks[:, :8], valid)
     for i in range(4):
         np.testing.assert_allclose(
