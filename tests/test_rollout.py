@@ -17,7 +17,11 @@ CONDITIONS = ["cooperative", "aggressive", "distracted"]
 
 
 SEED = 0
-WEIGHTS = stack_weights([MpcWeights(), MpcWeights(danger=4.0)])
+NUM_TRIALS = 3
+WEIGHTS = stack_weights(
+    [MpcWeights(danger=64.0, personal_space=0.0, consistency=1.0), MpcWeights(danger=4.0)]
+)
+AGGRESSIVE = CONDITIONS.index("aggressive")
 
 
 @pytest.fixture(scope="module")
@@ -27,25 +31,29 @@ def cvn(shared_predictor):
 
 @pytest.fixture(scope="module")
 def cvn_trials(cvn):
-    """3 trials of every condition and 2 weight settings with CVN: one compiled batch, read
-    by the tests below."""
-    return jax.device_get(evaluate(cvn, {}, 3, CONDITIONS, WEIGHTS, CONFIG, seed=SEED))
+    """3 trials of every condition and 2 weight settings with CVN (the shapes of
+    :func:`cv_trials`)."""
+    return jax.device_get(evaluate(cvn, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, seed=SEED))
 
 
 @pytest.fixture(scope="module")
-def aggressive_cv(shared_predictor):
-    """``run(sim=None)``: 4 aggressive trials of CV with fixed weights; every call (and
-    test_new_weight_values_and_seeds_do_not_retrace) runs the same compiled batch."""
-    cv = shared_predictor("cv")
-    weights = stack_weights([MpcWeights(danger=64.0, personal_space=0.0, consistency=1.0)])
+def cv_trials(shared_predictor):
+    """``run(sim=None)``: 3 trials of every condition and 2 weight settings with CV, axes
+    ``(C, W, B)``. Every call, whatever ``sim``, and
+    test_new_weight_values_and_seeds_do_not_retrace run the one compiled batch of these
+    shapes: the only closed loop the default run of this module compiles."""
+    from crowdjax.sim.world import SimParams
+
+    cv, results = shared_predictor("cv"), {}
 
     def run(sim=None):
-        from crowdjax.sim.world import SimParams
-
-        study = StudyParams(sim=sim or SimParams())
-        return jax.device_get(
-            evaluate(cv, {}, 4, ["aggressive"], weights, CONFIG, study, seed=SEED)
-        )
+        sim = sim or SimParams()
+        if sim not in results:
+            study = StudyParams(sim=sim)
+            results[sim] = jax.device_get(
+                evaluate(cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, study, seed=SEED)
+            )
+        return results[sim]
 
     return run
 
@@ -95,50 +103,55 @@ def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
     assert (choices[:, 0] != choices[:, 1]).any()
 
 
-def test_paired_trials_share_scenes_across_predictors(cvn_trials, aggressive_cv):
+def test_paired_trials_share_scenes_across_weights(cv_trials):
     """The aggressive human ignores the robot: its path depends on the trial key only."""
-    cv = aggressive_cv()
+    cv = cv_trials()
+    # Same trial keys give the same scene: the first prediction tick sees identical positions,
+    # so the distances robot-human at t = 0 agree, whatever the weights.
+    np.testing.assert_allclose(
+        cv.distance[AGGRESSIVE, 0, :, 0], cv.distance[AGGRESSIVE, 1, :, 0], rtol=1e-6
+    )
+    assert not np.allclose(cv.distance[AGGRESSIVE, 0, 0, 0], cv.distance[AGGRESSIVE, 0, 1, 0])
+
+
+@pytest.mark.slow  # compiles the CVN closed loop (the default run compiles CV's alone)
+def test_paired_trials_share_scenes_across_predictors(cvn_trials, cv_trials):
+    """The aggressive human ignores the robot: its path depends on the trial key only."""
+    cv = cv_trials()
     cvn = cvn_trials
-    aggressive = CONDITIONS.index("aggressive")
     # Same trial keys give the same scene: the first prediction tick sees identical positions,
     # so the distances robot-human at t = 0 agree, whatever the predictor and the weights.
     for w in range(2):
         np.testing.assert_allclose(
-            cv.distance[0, 0, :3, 0], cvn.distance[aggressive, w, :, 0], rtol=1e-6
+            cv.distance[AGGRESSIVE, 0, :, 0], cvn.distance[AGGRESSIVE, w, :, 0], rtol=1e-6
         )
-    assert not np.allclose(cv.distance[0, 0, 0, 0], cv.distance[0, 0, 1, 0])  # scenes differ
+    assert not np.allclose(cv.distance[AGGRESSIVE, 0, 0, 0], cv.distance[AGGRESSIVE, 0, 1, 0])
 
 
 def test_new_weight_values_and_seeds_do_not_retrace(shared_predictor):
-    """The program ``evaluate`` runs (one chunk of 4 trials per device, the shapes of
-    ``aggressive_cv``'s calls: compiled once for both)."""
+    """The program ``evaluate`` runs (one chunk of 3 trials per device, 3 conditions and 2
+    weight settings: the shapes of ``cv_trials``' calls, compiled once for all)."""
     devices = tuple(jax.devices())
     batch = make_device_batch(shared_predictor("cv"), CONFIG, devices)
-    trials = jnp.arange(4 * len(devices)).reshape(len(devices), 4)
-    first = batch(
-        {},
-        jax.random.key(0),
-        trials,
-        jnp.array([0]),
-        stack_weights([MpcWeights()]),
-        StudyParams(),
-    )
+    trials = jnp.arange(NUM_TRIALS * len(devices)).reshape(len(devices), NUM_TRIALS)
+    conditions = jnp.arange(len(CONDITIONS))
+    first = batch({}, jax.random.key(0), trials, conditions, WEIGHTS, StudyParams())
     compiled = batch._cache_size()  # other tests may have called it with these shapes first
     second = batch(
         {},
         jax.random.key(5),
         trials,
-        jnp.array([0]),
-        stack_weights([MpcWeights(goal=0.5, danger=9.0)]),
+        conditions,
+        stack_weights([MpcWeights(goal=0.5, danger=9.0), MpcWeights(consistency=2.0)]),
         StudyParams(cost=CostParams(danger_scale=0.3)),
     )
     assert compiled >= 1 and batch._cache_size() == compiled
-    assert first.safety.shape == second.safety.shape == (len(devices), 1, 1, 4)
+    assert first.safety.shape == second.safety.shape == (len(devices), 3, 2, NUM_TRIALS)
     assert not np.array_equal(first.safety, second.safety)  # the new values were used
 
 
-def test_closed_loop_invariants_over_conditions(cvn_trials):
-    metrics = cvn_trials
+def test_closed_loop_invariants_over_conditions(cv_trials):
+    metrics = cv_trials()
     assert bool(metrics.finite.all())
     speed = np.asarray(metrics.mean_speed)
     assert (speed <= 0.8 + 1e-5).all() and (speed > 0.5).all()
@@ -245,23 +258,23 @@ def test_unknown_condition_is_a_clear_error():
         evaluate(get_predictor("cv"), {}, 2, ["crowded"], stack_weights([MpcWeights()]), CONFIG)
 
 
-def test_cv_online_error_on_the_straight_walker_is_near_zero(aggressive_cv):
+def test_cv_online_error_on_the_straight_walker_is_near_zero(cv_trials):
     """The aggressive walker is straight and non-reactive: CV, scored only on predictions made
     from a real history (two observed positions), is nearly exact at every horizon."""
-    metrics = aggressive_cv()
+    metrics = jax.tree.map(lambda x: x[AGGRESSIVE], cv_trials())  # both weight settings
     for name in ("ade", "fde", "ade_mpc", "fde_mpc"):
         values = np.asarray(getattr(metrics, name))
         assert np.isfinite(values).all() and (values < 0.1).all(), (name, values)
 
 
-def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted(aggressive_cv):
+def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted(cv_trials):
     """A tighter goal tolerance makes every trial last longer with the same robot path until
     the old end (the plan does not read the tolerance): the per-trial errors stay the same."""
     from crowdjax.sim.world import SimParams
 
     short, long = (
-        aggressive_cv(SimParams(goal_tolerance=0.3)),
-        aggressive_cv(SimParams(goal_tolerance=0.05)),
+        jax.tree.map(lambda x: x[AGGRESSIVE], cv_trials(SimParams(goal_tolerance=tolerance)))
+        for tolerance in (0.3, 0.05)
     )
     assert (np.asarray(long.time_to_goal) > np.asarray(short.time_to_goal)).all()
     for name in ("ade", "fde", "ade_mpc", "fde_mpc", "ade_mean"):
