@@ -9,8 +9,14 @@ Compiled programs are shared between tests in two ways:
   program. Fresh per session: timings and results never depend on what an earlier run left
   behind, and nothing is written under ``~/.cache``. ``CROWDJAX_TEST_JAX_CACHE=DIR`` keeps the
   cache in ``DIR`` instead (reused across runs, for quick local iterations).
-* the session-scoped predictors below: ``crowdjax.evaluate.make_batch`` caches its jitted batch
-  per (predictor, config), and a predictor built twice is two different keys.
+* the session-scoped predictors below: ``crowdjax.evaluate`` caches its jitted batch per
+  predictor and config (``make_batch``, ``make_device_batch``), and a CV or CVN predictor built
+  twice is two different keys; calls with the same shapes (trials per chunk, conditions, weight
+  settings) then run one compilation (test_rollout's ``cv_trials``).
+
+Tests that are long (end-to-end command runs, trainings, second processes, whole algorithms op
+by op, programs no default test shares) are marked ``slow``: the default run leaves them out,
+``-m slow`` runs them (pyproject.toml).
 """
 
 import os
@@ -55,7 +61,8 @@ def data_dir() -> Path:
 @pytest.fixture(scope="session")
 def shared_predictor():
     """``shared_predictor(name, **options)``: one predictor per name and options for the whole
-    session, so that the batches compiled for it (``make_batch``) are shared between tests."""
+    session, so that the batches compiled for it (``make_device_batch``) are shared between
+    tests."""
     from crowdjax.predict import get_predictor
 
     built = {}
