@@ -326,6 +326,33 @@ def sweep(args) -> None:
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
 
 
+def show(args) -> None:
+    from crowdjax.show import show_trial
+
+    if len(args.condition) != 1 or len(args.predictor) != 1:
+        raise ValueError("--condition and --predictor take one name each")
+    (condition,), (predictor,) = args.condition, args.predictor
+    out = Path(args.out or f"out/show/{condition}_{predictor}_trial{args.trial}.gif")
+    frames = show_trial(
+        out,
+        fps=args.fps,
+        condition=condition,
+        predictor=predictor,
+        trial=args.trial,
+        profile=args.profile,
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+        every=args.every,
+        smoke=args.smoke,
+    )
+    print(
+        f"trial {args.trial} of {condition}, {predictor} (profile {args.profile}, seed "
+        f"{args.seed}): {frames.outcome} at {frames.time[-1]:.1f} s, Safety "
+        f"{frames.safety[-1]:.3f} m"
+    )
+    print(f"wrote {out} ({len(frames.time)} frames)")
+
+
 def import_sgan(args) -> None:
     from crowdjax.predict.sgan.torch_import import import_sgan as convert_and_save
 
@@ -502,6 +529,50 @@ def build_parser() -> argparse.ArgumentParser:
         help="rerun the 3 best settings on fresh trials of this seed and choose there",
     )
     command.set_defaults(run=sweep)
+
+    from crowdjax.sim.scenarios import CONDITIONS
+
+    command = commands.add_parser(
+        "show", help="an animation (GIF or MP4) of one closed-loop trial of crowdjax run"
+    )
+    command.add_argument(
+        "--condition", required=True, type=names(CONDITIONS, "condition"), help="one condition"
+    )
+    command.add_argument(
+        "--predictor",
+        required=True,
+        type=names(_predictor_names, "predictor"),
+        help="one predictor",
+    )
+    command.add_argument(
+        "--trial",
+        type=seed,
+        default=0,
+        help="trial index, as in crowdjax run's trials.csv with the same --seed (default: 0)",
+    )
+    command.add_argument(
+        "--out",
+        type=out_file,
+        default=None,
+        help="FILE.gif, or FILE.mp4 with ffmpeg (default: out/show/CONDITION_PREDICTOR_trialN.gif)",
+    )
+    command.add_argument(
+        "--profile", default="crowdjax", choices=["crowdjax", "released"], help="as for run"
+    )
+    command.add_argument("--seed", type=seed, default=0, help="as for run (default: 0)")
+    command.add_argument(
+        "--checkpoint", default=None, help="S-GAN checkpoint, as for run (default: the profile's)"
+    )
+    command.add_argument(
+        "--fps", type=positive_float, default=10.0, help="frames per second (default: 10)"
+    )
+    command.add_argument(
+        "--every", type=positive_int, default=1, help="a frame every N control steps (default: 1)"
+    )
+    command.add_argument(
+        "--smoke", action="store_true", help="the short trials of run --smoke (CI-sized)"
+    )
+    command.set_defaults(run=show)
 
     from crowdjax.predict.sgan.cli import add_train_parser
 

@@ -475,3 +475,156 @@ def training_curves(records, path, title: str = "S-GAN") -> None:
     figure.savefig(temporary, dpi=90)
     plt.close(figure)
     temporary.replace(path)
+
+
+# --- the animation of one closed-loop trial (crowdjax.show) -------------------------------------
+
+ANIMATION_SUFFIXES = (".gif", ".mp4")
+
+
+def check_animation_path(path) -> None:
+    """Refuse, before any work, an animation path that cannot be written: a suffix other than
+    ``.gif``/``.mp4``, ``.mp4`` without ffmpeg, or a folder that is not writable."""
+    import tempfile
+    from pathlib import Path
+
+    from matplotlib import animation
+
+    path = Path(path)
+    if path.suffix.lower() not in ANIMATION_SUFFIXES:
+        raise ValueError(f"--out {path}: the animation is a .gif or an .mp4, not {path.suffix!r}")
+    if path.suffix.lower() == ".mp4" and not animation.FFMpegWriter.isAvailable():
+        raise ValueError(f"--out {path}: writing .mp4 needs ffmpeg, not found; write a .gif")
+    if path.is_dir():
+        raise ValueError(f"--out {path} is a folder, not a file")
+    folder = next(part for part in path.absolute().parents if part.exists())
+    try:  # a file made and removed at once: the only test that holds for every user and mount
+        if not folder.is_dir():
+            raise NotADirectoryError(f"{folder} is not a folder")
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        raise ValueError(f"--out {path}: cannot write into {folder} ({error})") from None
+
+
+def _animation_artists(axis, frames):
+    """The artists of one frame, created once and updated per frame (``_animation_update``)."""
+    from matplotlib.collections import LineCollection
+    from matplotlib.patches import Circle
+
+    num_humans = frames.human_position.shape[1]
+    colours = [_HUMAN_COLOURS[i % len(_HUMAN_COLOURS)] for i in range(num_humans)]
+    artists = dict(
+        candidates=LineCollection([], colors="0.6", linewidths=0.8, zorder=2),
+        samples=[
+            LineCollection([], colors=colour, linewidths=0.6, alpha=0.35, zorder=2)
+            for colour in colours
+        ],
+    )
+    axis.add_collection(artists["candidates"])
+    for collection in artists["samples"]:
+        axis.add_collection(collection)
+    (artists["chosen"],) = axis.plot([], [], color="k", lw=2.2, zorder=5, label="chosen rollout")
+    (artists["path"],) = axis.plot([], [], color="k", lw=1.0, ls=":", zorder=3)
+    artists["tracks"] = [axis.plot([], [], color=c, lw=1.6, zorder=3)[0] for c in colours]
+    artists["humans"] = [
+        axis.add_patch(Circle((0, 0), r, color=c, alpha=0.8, zorder=4))
+        for c, r in zip(colours, frames.human_radius)
+    ]
+    artists["robot"] = axis.add_patch(
+        Circle((0, 0), frames.robot_radius, facecolor="0.2", edgecolor="k", zorder=6)
+    )
+    style = dict(transform=axis.transAxes, fontsize=8, va="top", family="monospace")
+    artists["clock"] = axis.text(0.02, 0.98, "", **style)
+    artists["status"] = axis.text(0.98, 0.98, "", ha="right", fontweight="bold", **style)
+    return artists
+
+
+def _animation_update(artists, frames, f: int) -> None:
+    """Set every artist to frame ``f`` of :class:`crowdjax.show.TrialFrames`."""
+    robot = frames.robot_position[f]
+    artists["robot"].center = tuple(robot)
+    artists["path"].set_data(frames.robot_path[f, :, 0], frames.robot_path[f, :, 1])
+    visible = frames.human_visible[f]
+    for i, (circle, track) in enumerate(zip(artists["humans"], artists["tracks"])):
+        circle.center = tuple(frames.human_position[f, i])
+        circle.set_visible(bool(visible[i]))
+        track.set_data(frames.human_track[f, :, i, 0], frames.human_track[f, :, i, 1])
+        track.set_visible(bool(visible[i]))
+        shown = bool(visible[i] and frames.has_prediction[f])
+        artists["samples"][i].set_segments(list(frames.samples[f, :, :, i]) if shown else [])
+    choice = int(frames.choice[f])
+    if choice >= 0:
+        lines = [np.concatenate([robot[None], rollout]) for rollout in frames.rollouts[f]]
+        artists["candidates"].set_segments(lines)
+        artists["chosen"].set_data(lines[choice][:, 0], lines[choice][:, 1])
+    else:
+        artists["candidates"].set_segments([])
+        artists["chosen"].set_data([], [])
+    safety = frames.safety[f]
+    shown = f"{safety:+.2f} m" if np.isfinite(safety) else "  -"
+    artists["clock"].set_text(f"t = {frames.time[f]:4.1f} s\nSafety so far {shown}")
+    status = []
+    if frames.success[f]:
+        status.append(("success", "tab:green"))
+    if frames.collided[f]:
+        status.append(("collision", "tab:red"))
+    if f == len(frames.time) - 1:
+        ending = "tab:green" if frames.outcome == "success" else "tab:red"
+        status = [(frames.outcome.replace(" after", "\nafter"), ending)]
+    artists["status"].set_text("\n".join(text for text, _ in status))
+    artists["status"].set_color(status[-1][1] if status else "k")
+
+
+def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int = 80) -> None:
+    """An animation of one closed-loop trial (:class:`crowdjax.show.TrialFrames`, one frame
+    each): the robot (dark disc; its path dotted) with its goal, each present human (a coloured
+    disc) with its recent track and the samples of the latest prediction (thin lines), the
+    controller's candidate rollouts (grey) and the chosen one (black), the time, Safety so far
+    and success / collision once they happen. ``path``: ``.gif`` (Pillow) or ``.mp4``
+    (ffmpeg), written atomically (a temporary file beside it, then renamed)."""
+    import os
+    import tempfile
+    from pathlib import Path
+
+    from matplotlib import animation
+
+    path = Path(path)
+    check_animation_path(path)
+    figure, axis = plt.subplots(figsize=size)
+    width, height = frames.workspace
+    axis.set_xlim(-0.8, width + 0.8)
+    axis.set_ylim(-0.8, height + 0.8)
+    axis.set_aspect("equal")
+    axis.grid(alpha=0.3)
+    axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
+    axis.plot(*frames.goal, marker="*", color="gold", mec="k", ms=14, zorder=3, label="goal")
+    axis.set_title(frames.title, fontsize=9)
+    artists = _animation_artists(axis, frames)
+    figure.tight_layout()
+
+    def draw(f):
+        _animation_update(artists, frames, f)
+        return []
+
+    movie = animation.FuncAnimation(figure, draw, frames=len(frames.time), blit=False)
+    if path.suffix.lower() == ".mp4":
+        writer = animation.FFMpegWriter(fps=fps)
+    else:
+        writer = animation.PillowWriter(fps=fps)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, partial = tempfile.mkstemp(
+        prefix=f".{path.stem}.partial-", suffix=path.suffix, dir=path.parent
+    )
+    os.close(handle)
+    try:
+        movie.save(partial, writer=writer, dpi=dpi)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(partial, 0o666 & ~umask)  # mkstemp's file is private
+        os.replace(partial, path)
+    except BaseException:
+        Path(partial).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(figure)

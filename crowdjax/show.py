@@ -1,0 +1,250 @@
+"""One closed-loop trial as frames to draw (``crowdjax show``): host arrays, one per frame.
+
+Trial ``trial`` of seed ``seed`` is the trial of that index in ``crowdjax run``'s
+``trials.csv`` (same profile, predictor weights, seed and ``--smoke``): its key is
+``fold_in(key(seed), trial)`` (:mod:`crowdjax.evaluate`) and it runs through the same closed loop
+(:func:`crowdjax.evaluate.trial_record`; a trial run alone gives the lockstep batch's result).
+
+Frame ``f`` shows the world after ``s_f = f · every`` control steps (the last frame after the
+trial's last active step ``S``), at time ``s_f · dt``:
+
+* the robot and every human present (``Scene.human_valid``, and ``StepOutput.human_present``
+  where the world records presence; at ``s = 0`` the presence after the first step);
+* each human's past track over the last ``TRACK_SECONDS`` and the samples of the latest recorded
+  prediction (``TickRecord``: made at a step ``<= s_f``, on the history grid);
+* the controller's candidate rollouts planned at step ``s_f`` and the chosen one
+  (``ControlRecord.choice``), rebuilt with ``config.controller.rollouts`` from the state the
+  controller saw, as the scene figure does (:func:`crowdjax.evaluate._snapshot`); none at the
+  last frame (the trial is over);
+* Safety so far: ``min_{t < s_f} min_distance_t - r_robot - r_human`` (metres; the trial's
+  Safety metric at the last frame, ``inf`` before the first step), and whether a collision
+  (Safety so far ``< 0``) or the success has happened by then.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from crowdjax.evaluate import condition_ids, trial_record
+from crowdjax.predict import Predictor
+from crowdjax.profiles import Profile, get_profile
+from crowdjax.rollout import TrialConfig
+from crowdjax.study import build_predictor, study_params
+from crowdjax.types import ControllerInput
+
+TRACK_SECONDS = 3.2  # past track drawn behind each human (s)
+
+
+class TrialFrames(NamedTuple):
+    """Everything a frame of the animation draws (NumPy; ``F`` frames, ``N`` humans, ``K``
+    candidates of ``H`` steps, ``M`` samples of ``J`` steps, ``L`` track positions; metres)."""
+
+    time: np.ndarray  # (F,) s
+    step: np.ndarray  # (F,) int: control steps taken
+    robot_position: np.ndarray  # (F, 2)
+    robot_path: np.ndarray  # (F, T + 1, 2) the robot's positions up to the frame (NaN after)
+    human_position: np.ndarray  # (F, N, 2)
+    human_visible: np.ndarray  # (F, N) bool: a real human, present at the frame
+    human_track: np.ndarray  # (F, L, N, 2) the last TRACK_SECONDS of positions (NaN: none)
+    samples: np.ndarray  # (F, M, J + 1, N, 2) latest prediction, from the position it started
+    has_prediction: np.ndarray  # (F,) bool: a prediction was recorded by the frame
+    rollouts: np.ndarray  # (F, K, H, 2) the candidates planned at the frame's step
+    choice: np.ndarray  # (F,) int: the chosen candidate (-1 where none is planned)
+    safety: np.ndarray  # (F,) Safety so far (inf before the first step)
+    collided: np.ndarray  # (F,) bool: a collision has happened by the frame
+    success: np.ndarray  # (F,) bool: the robot has reached its goal by the frame
+    goal: np.ndarray  # (2,)
+    robot_radius: float
+    human_radius: np.ndarray  # (N,)
+    workspace: tuple[float, float]  # (width, height)
+    outcome: str  # how it ended: "success", "timeout", "collision" (that ended it), or
+    # "success after a collision" / "timeout after a collision"
+    title: str  # condition, predictor, trial
+
+
+class TrialData(NamedTuple):
+    """What :func:`trial_data` computes on the device (one trial)."""
+
+    scene: Any  # Scene
+    record: Any  # TrialRecord
+    rollouts: jax.Array  # (T, K, H, 2) the candidates planned at every control step
+
+
+def step_inputs(record, scene, study) -> ControllerInput:
+    """The :class:`ControllerInput` of every control step ``(T, ...)``: the robot's position and
+    last applied velocity before the step (rollouts need no predictions: zeros)."""
+    world = record.control.world
+    robot = jnp.concatenate([scene.robot_position[None], world.robot_position[:-1]])
+    velocity = jnp.concatenate([jnp.zeros((1, 2)), world.robot_velocity[:-1]])
+    humans = jnp.concatenate([scene.human_position[None], world.human_positions[:-1]])
+    steps = robot.shape[0]
+    return ControllerInput(
+        robot_position=robot,
+        robot_velocity=velocity,
+        goal=jnp.broadcast_to(scene.robot_goal, (steps, 2)),
+        human_position=humans,
+        human_velocity=jnp.zeros_like(humans),
+        human_valid=jnp.broadcast_to(scene.human_valid, humans.shape[:2]),
+        human_samples=jnp.zeros((steps, 1, 1, *humans.shape[1:])),
+        ego_samples=jnp.zeros((steps, 1, 1, 2)),
+        robot_radius=jnp.full((steps,), study.sim.robot_radius, jnp.float32),
+        human_radius=jnp.full((steps,), study.sim.human_radius, jnp.float32),
+    )
+
+
+@functools.lru_cache(maxsize=8)
+def _jitted_trial(predictor: Predictor, config: TrialConfig):
+    def run(params, key, condition, weights, study) -> TrialData:
+        scene, record = trial_record(predictor, config, params, key, condition, weights, study)
+        inputs = step_inputs(record, scene, study)
+        return TrialData(scene, record, jax.vmap(config.controller.rollouts)(inputs))
+
+    return jax.jit(run)
+
+
+def trial_data(
+    predictor: Predictor,
+    config: TrialConfig,
+    params: Any,
+    key: jax.Array,
+    condition: jax.Array,
+    weights: Any,
+    study,
+) -> TrialData:
+    """Scene, record and every step's candidate rollouts of one trial, in one jitted call
+    (compiled once per predictor shape and config)."""
+    with jax.named_scope("show_trial"):
+        return _jitted_trial(predictor._replace(init=None), config)(
+            params, key, condition, weights, study
+        )
+
+
+def _presence(world, valid: np.ndarray) -> np.ndarray:
+    """``(T + 1, N)``: real humans present after ``0..T`` steps (``StepOutput.human_present``
+    where the world records it; at step 0 the presence after the first step)."""
+    present = getattr(world, "human_present", None)
+    steps = world.min_distance.shape[0]
+    if present is None:
+        return np.broadcast_to(valid, (steps + 1, valid.shape[0])).copy()
+    present = np.asarray(present, bool)
+    return np.concatenate([present[:1], present]) & valid[None]
+
+
+def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **labels) -> TrialFrames:
+    """The :class:`TrialFrames` of a trial's host :class:`TrialData` (module docstring):
+    a frame every ``every`` control steps and one at the trial's end. ``labels``: ``condition``,
+    ``predictor``, ``trial`` for the title."""
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    scene, record, rollouts = data
+    world = record.control.world
+    dt = config.world.dt
+    active = np.asarray(world.active, bool)
+    end = int(active.sum())
+    steps = np.unique(np.append(np.arange(0, end + 1, every), end))
+    valid = np.asarray(scene.human_valid, bool)
+    robot = np.concatenate([scene.robot_position[None], world.robot_position])  # (T + 1, 2)
+    humans = np.concatenate([scene.human_position[None], world.human_positions])  # (T + 1, N, 2)
+    present = _presence(world, valid)
+
+    length = round(TRACK_SECONDS / dt) + 1
+    window = steps[:, None] - np.arange(length)[::-1][None]  # (F, L) steps, oldest first
+    inside = window >= 0
+    track = humans[np.maximum(window, 0)]  # (F, L, N, 2)
+    shown = inside[:, :, None] & present[np.maximum(window, 0)]
+    track = np.where(shown[..., None], track, np.nan)
+
+    path = np.where(
+        (np.arange(robot.shape[0])[None] <= steps[:, None])[..., None], robot[None], np.nan
+    )
+
+    ticks = record.ticks
+    made = (ticks.step[None] <= steps[:, None]) & (ticks.step[None] < max(end, 1))  # (F, R)
+    latest = np.where(made, np.arange(ticks.step.shape[0])[None], -1).max(axis=1)
+    index = np.maximum(latest, 0)
+    start = ticks.positions[index][:, None, None, 1:]  # (F, 1, 1, N, 2)
+    predicted = ticks.samples[index][:, :, :, 1:]  # (F, M, J, N, 2)
+    start = np.broadcast_to(start, (*predicted.shape[:2], 1, *predicted.shape[3:]))
+    samples = np.concatenate([start, predicted], axis=2)
+
+    planned = steps < end
+    plan_step = np.minimum(steps, rollouts.shape[0] - 1)
+    safety_steps = np.where(active, world.min_distance, np.inf)
+    running = np.minimum.accumulate(np.concatenate([[np.inf], safety_steps]))
+    radius = float(study.sim.robot_radius)
+    human_radius = np.broadcast_to(np.asarray(study.sim.human_radius, float), valid.shape)
+    safety = running[steps] - radius - float(np.min(human_radius))
+    success, collided = bool(record.success), bool(record.collided)
+    ending = "success" if success else "timeout" if bool(record.timeout) else "collision"
+    outcome = f"{ending} after a collision" if collided and ending != "collision" else ending
+    condition, predictor, trial = (labels.get(k, "") for k in ("condition", "predictor", "trial"))
+    return TrialFrames(
+        time=steps * dt,
+        step=steps,
+        robot_position=robot[steps],
+        robot_path=path,
+        human_position=humans[steps],
+        human_visible=present[steps],
+        human_track=track,
+        samples=samples,
+        has_prediction=latest >= 0,
+        rollouts=rollouts[plan_step],
+        choice=np.where(planned, record.control.choice[plan_step], -1),
+        safety=safety,
+        collided=safety < 0,
+        success=success & (steps >= end),
+        goal=np.asarray(scene.robot_goal),
+        robot_radius=radius,
+        human_radius=np.asarray(human_radius),
+        workspace=(float(study.scenario.width), float(study.scenario.height)),
+        outcome=outcome,
+        title=f"{condition}, {predictor}, trial {trial}",
+    )
+
+
+def trial_frames(
+    condition: str,
+    predictor: str,
+    trial: int,
+    profile: Profile | str = "crowdjax",
+    seed: int = 0,
+    checkpoint: str | None = None,
+    every: int = 1,
+    smoke: bool = False,
+) -> TrialFrames:
+    """The frames of trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (with
+    the profile's committed weights): the trial runs on the device, then one ``device_get``."""
+    if trial < 0:
+        raise ValueError(f"trial must be >= 0, got {trial}")
+    if every < 1:
+        raise ValueError(f"every must be at least 1, got {every}")
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    wiring = profile.wiring(predictor)
+    condition_id = condition_ids([condition])[0]
+    model = build_predictor(predictor, profile, checkpoint)
+    config = profile.trial_config(predictor, smoke)
+    study = study_params(profile)
+    params = model.init(jax.random.key(seed))
+    key = jax.random.fold_in(jax.random.key(seed), trial)
+    data = trial_data(model, config, params, key, condition_id, wiring.weights, study)
+    host = jax.device_get(data)
+    return frames_of(
+        host, config, study, every, condition=condition, predictor=predictor, trial=trial
+    )
+
+
+def show_trial(out: Path, fps: float = 10.0, **request) -> TrialFrames:
+    """Write the animation of :func:`trial_frames` (``request``) to ``out`` (``.gif``, or
+    ``.mp4`` with ffmpeg); returns the frames."""
+    from crowdjax import plots
+
+    plots.check_animation_path(out)
+    frames = trial_frames(**request)
+    plots.trial_animation(frames, out, fps=fps)
+    return frames
