@@ -551,7 +551,7 @@ def _animation_update(artists, frames, f: int) -> None:
         circle.set_visible(bool(visible[i]))
         track.set_data(frames.human_track[f, :, i, 0], frames.human_track[f, :, i, 1])
         track.set_visible(bool(visible[i]))
-        shown = bool(visible[i] and frames.has_prediction[f])
+        shown = bool(visible[i] and frames.has_prediction[f, i])
         artists["samples"][i].set_segments(list(frames.samples[f, :, :, i]) if shown else [])
     choice = int(frames.choice[f])
     if choice >= 0:

@@ -9,9 +9,10 @@ Frame ``f`` shows the world after ``s_f = f · every`` control steps (the last f
 trial's last active step ``S``), at time ``s_f · dt``:
 
 * the robot and every human present (``Scene.human_valid``, and ``StepOutput.human_present``
-  where the world records presence; at ``s = 0`` the presence after the first step);
-* each human's past track over the last ``TRACK_SECONDS`` and the samples of the latest recorded
-  prediction (``TickRecord``: made at a step ``<= s_f``, on the history grid);
+  where the world records presence: humans who appear and leave);
+* each human's past track over the last ``TRACK_SECONDS`` (the steps it was present) and the
+  samples of the latest recorded prediction (``TickRecord``: made at a step ``<= s_f``, on the
+  history grid; for a human present then and now);
 * the controller's candidate rollouts planned at step ``s_f`` and the chosen one
   (``ControlRecord.choice``), rebuilt with ``config.controller.rollouts`` from the state the
   controller saw, as the scene figure does (:func:`crowdjax.evaluate._snapshot`); none at the
@@ -53,7 +54,7 @@ class TrialFrames(NamedTuple):
     human_visible: np.ndarray  # (F, N) bool: a real human, present at the frame
     human_track: np.ndarray  # (F, L, N, 2) the last TRACK_SECONDS of positions (NaN: none)
     samples: np.ndarray  # (F, M, J + 1, N, 2) latest prediction, from the position it started
-    has_prediction: np.ndarray  # (F,) bool: a prediction was recorded by the frame
+    has_prediction: np.ndarray  # (F, N) bool: the human has a recorded prediction to draw
     rollouts: np.ndarray  # (F, K, H, 2) the candidates planned at the frame's step
     choice: np.ndarray  # (F,) int: the chosen candidate (-1 where none is planned)
     safety: np.ndarray  # (F,) Safety so far (inf before the first step)
@@ -74,6 +75,7 @@ class TrialData(NamedTuple):
     scene: Any  # Scene
     record: Any  # TrialRecord
     rollouts: jax.Array  # (T, K, H, 2) the candidates planned at every control step
+    present: jax.Array  # (N,) bool: the humans in the scene at step 0
 
 
 def step_inputs(record, scene, study) -> ControllerInput:
@@ -103,7 +105,8 @@ def _jitted_trial(predictor: Predictor, config: TrialConfig):
     def run(params, key, condition, weights, study) -> TrialData:
         scene, record = trial_record(predictor, config, params, key, condition, weights, study)
         inputs = step_inputs(record, scene, study)
-        return TrialData(scene, record, jax.vmap(config.controller.rollouts)(inputs))
+        rollouts = jax.vmap(config.controller.rollouts)(inputs)
+        return TrialData(scene, record, rollouts, initial_presence(scene, config))
 
     return jax.jit(run)
 
@@ -125,15 +128,25 @@ def trial_data(
         )
 
 
-def _presence(world, valid: np.ndarray) -> np.ndarray:
+def initial_presence(scene, config: TrialConfig) -> jax.Array:
+    """``(N,)`` bool: the scene's humans present at step 0 (all valid ones where the world has
+    no presence: ``crowdjax.sim.world.humans_present``)."""
+    from crowdjax.sim import world
+
+    present = getattr(world, "humans_present", None)
+    if present is None:
+        return scene.human_valid
+    return present(scene, jnp.asarray(0, jnp.int32), config.world)
+
+
+def _presence(world, initial: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """``(T + 1, N)``: real humans present after ``0..T`` steps (``StepOutput.human_present``
-    where the world records it; at step 0 the presence after the first step)."""
+    where the world records it, else every valid human)."""
     present = getattr(world, "human_present", None)
     steps = world.min_distance.shape[0]
     if present is None:
         return np.broadcast_to(valid, (steps + 1, valid.shape[0])).copy()
-    present = np.asarray(present, bool)
-    return np.concatenate([present[:1], present]) & valid[None]
+    return np.concatenate([initial[None], present]).astype(bool) & valid[None]
 
 
 def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **labels) -> TrialFrames:
@@ -142,7 +155,7 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     ``predictor``, ``trial`` for the title."""
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
-    scene, record, rollouts = data
+    scene, record, rollouts, initial = data
     world = record.control.world
     dt = config.world.dt
     active = np.asarray(world.active, bool)
@@ -151,7 +164,7 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     valid = np.asarray(scene.human_valid, bool)
     robot = np.concatenate([scene.robot_position[None], world.robot_position])  # (T + 1, 2)
     humans = np.concatenate([scene.human_position[None], world.human_positions])  # (T + 1, N, 2)
-    present = _presence(world, valid)
+    present = _presence(world, np.asarray(initial, bool), valid)
 
     length = round(TRACK_SECONDS / dt) + 1
     window = steps[:, None] - np.arange(length)[::-1][None]  # (F, L) steps, oldest first
@@ -172,6 +185,7 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     predicted = ticks.samples[index][:, :, :, 1:]  # (F, M, J, N, 2)
     start = np.broadcast_to(start, (*predicted.shape[:2], 1, *predicted.shape[3:]))
     samples = np.concatenate([start, predicted], axis=2)
+    predicted_for = present[ticks.step[index]] & present[steps]  # (F, N): present then and now
 
     planned = steps < end
     plan_step = np.minimum(steps, rollouts.shape[0] - 1)
@@ -193,7 +207,7 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
         human_visible=present[steps],
         human_track=track,
         samples=samples,
-        has_prediction=latest >= 0,
+        has_prediction=(latest >= 0)[:, None] & predicted_for,
         rollouts=rollouts[plan_step],
         choice=np.where(planned, record.control.choice[plan_step], -1),
         safety=safety,
@@ -208,6 +222,32 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     )
 
 
+def trial_host_data(
+    condition: str,
+    predictor: str,
+    trial: int,
+    profile: Profile | str = "crowdjax",
+    seed: int = 0,
+    checkpoint: str | None = None,
+    smoke: bool = False,
+) -> tuple[TrialData, TrialConfig, Any]:
+    """Trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (the profile's
+    committed weights, key ``fold_in(key(seed), trial)``) as host arrays (one ``device_get``),
+    with its trial config and study parameters."""
+    if trial < 0:
+        raise ValueError(f"trial must be >= 0, got {trial}")
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    wiring = profile.wiring(predictor)
+    condition_id = condition_ids([condition])[0]
+    model = build_predictor(predictor, profile, checkpoint)
+    config = profile.trial_config(predictor, smoke)
+    study = study_params(profile)
+    params = model.init(jax.random.key(seed))
+    key = jax.random.fold_in(jax.random.key(seed), trial)
+    data = trial_data(model, config, params, key, condition_id, wiring.weights, study)
+    return jax.device_get(data), config, study
+
+
 def trial_frames(
     condition: str,
     predictor: str,
@@ -220,22 +260,13 @@ def trial_frames(
 ) -> TrialFrames:
     """The frames of trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (with
     the profile's committed weights): the trial runs on the device, then one ``device_get``."""
-    if trial < 0:
-        raise ValueError(f"trial must be >= 0, got {trial}")
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    wiring = profile.wiring(predictor)
-    condition_id = condition_ids([condition])[0]
-    model = build_predictor(predictor, profile, checkpoint)
-    config = profile.trial_config(predictor, smoke)
-    study = study_params(profile)
-    params = model.init(jax.random.key(seed))
-    key = jax.random.fold_in(jax.random.key(seed), trial)
-    data = trial_data(model, config, params, key, condition_id, wiring.weights, study)
-    host = jax.device_get(data)
+    data, config, study = trial_host_data(
+        condition, predictor, trial, profile, seed, checkpoint, smoke
+    )
     return frames_of(
-        host, config, study, every, condition=condition, predictor=predictor, trial=trial
+        data, config, study, every, condition=condition, predictor=predictor, trial=trial
     )
 
 

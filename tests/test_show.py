@@ -1,0 +1,233 @@
+"""crowdjax.show: the frames of one closed-loop trial agree with its record, the animation has
+one image per frame, and ``crowdjax show`` refuses bad input in one line."""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from PIL import Image
+
+from crowdjax import plots
+from crowdjax.cli import main
+from crowdjax.show import TRACK_SECONDS, frames_of, step_inputs, trial_host_data
+
+EVERY = 3
+TRIAL = 1
+
+
+@pytest.fixture(scope="module")
+def shown():
+    """Trial 1 of the cooperative condition with CV, the profile's --smoke length (8.8 s)."""
+    data, config, study = trial_host_data("cooperative", "cv", TRIAL, smoke=True)
+    frames = frames_of(data, config, study, EVERY, condition="cooperative", predictor="cv")
+    return data, config, study, frames
+
+
+def _end(data) -> int:
+    return int(np.asarray(data.record.control.world.active).sum())
+
+
+def test_frames_follow_the_record(shown):
+    data, config, _, frames = shown
+    world = data.record.control.world
+    end = _end(data)
+    assert frames.step[0] == 0 and frames.step[-1] == end
+    np.testing.assert_array_equal(np.diff(frames.step)[:-1], EVERY)
+    np.testing.assert_allclose(frames.time, frames.step * config.world.dt)
+    for f, step in enumerate(frames.step):
+        robot = data.scene.robot_position if step == 0 else world.robot_position[step - 1]
+        humans = data.scene.human_position if step == 0 else world.human_positions[step - 1]
+        np.testing.assert_array_equal(frames.robot_position[f], robot)
+        np.testing.assert_array_equal(frames.robot_path[f, step], robot)
+        assert np.isnan(frames.robot_path[f, step + 1 :]).all()
+        np.testing.assert_array_equal(frames.human_position[f], humans)
+        # the track ends at the human's position now and reaches back TRACK_SECONDS
+        np.testing.assert_array_equal(frames.human_track[f, -1], humans)
+        drawn = np.isfinite(frames.human_track[f, :, 0, 0]).sum()
+        assert drawn == min(step, round(TRACK_SECONDS / config.world.dt)) + 1
+    valid = np.broadcast_to(data.scene.human_valid, frames.human_visible.shape)
+    np.testing.assert_array_equal(frames.human_visible, valid)
+
+
+def test_safety_so_far_is_the_running_min(shown):
+    data, config, study, frames = shown
+    world = data.record.control.world
+    radii = study.sim.robot_radius + study.sim.human_radius
+    assert frames.safety[0] == np.inf  # before the first step
+    for f, step in enumerate(frames.step[1:], start=1):
+        expected = np.min(world.min_distance[:step]) - radii
+        np.testing.assert_allclose(frames.safety[f], expected, rtol=1e-6)
+        assert frames.collided[f] == (expected < 0)
+    assert np.all(np.diff(frames.safety) <= 0)
+    # the last frame's value is the trial's Safety metric
+    from crowdjax.metrics import trial_metrics
+
+    metrics = jax.jit(
+        functools.partial(
+            trial_metrics,
+            robot_radius=study.sim.robot_radius,
+            human_radius=study.sim.human_radius,
+            dt=config.world.dt,
+            stride=config.history_stride,
+            mpc_horizon=config.mpc_horizon,
+            score_window=config.score_window,
+        )
+    )(data.record, data.scene)
+    np.testing.assert_allclose(frames.safety[-1], metrics.safety, rtol=1e-6)
+    assert frames.collided[-1] == bool(data.record.collided)
+    assert frames.outcome.split()[0] in ("success", "timeout", "collision")
+    assert frames.success[-1] == bool(data.record.success) and not frames.success[:-1].any()
+
+
+def test_chosen_rollout_is_the_recorded_choice(shown):
+    data, config, study, frames = shown
+    control = data.record.control
+    planned = frames.step < _end(data)
+    assert not planned[-1] and frames.choice[-1] == -1
+    np.testing.assert_array_equal(frames.choice[planned], control.choice[frames.step[planned]])
+    # the candidates of a frame are the controller's, from the state it planned in
+    inputs = step_inputs(data.record, data.scene, study)
+    for f in np.flatnonzero(planned)[:: max(1, planned.sum() // 4)]:
+        one = jax.tree.map(lambda x, step=frames.step[f]: x[step], inputs)
+        np.testing.assert_array_equal(one.robot_position, frames.robot_position[f])
+        expected = np.asarray(config.controller.rollouts(one))
+        np.testing.assert_allclose(frames.rollouts[f], expected, atol=1e-6)
+        chosen = frames.rollouts[f, frames.choice[f]]
+        # the chosen candidate's first step is where the robot's command took it
+        step = frames.step[f]
+        np.testing.assert_allclose(
+            chosen[0] - frames.robot_position[f],
+            control.velocity[step] * config.controller.rollout_times[0],
+            atol=1e-5,
+        )
+
+
+def test_step_inputs_are_the_state_the_controller_saw(shown):
+    """The released MPC's candidates turn with the robot's velocity: the inputs hold the last
+    applied velocity before each step (zero at the start); vmapped equals a loop."""
+    from crowdjax.mpc.controller import released_mpc
+    from crowdjax.mpc.released import ReleasedMpcConfig
+
+    data, _, study, _ = shown
+    world = data.record.control.world
+    inputs = step_inputs(data.record, data.scene, study)
+    np.testing.assert_array_equal(inputs.robot_velocity[0], [0.0, 0.0])
+    np.testing.assert_array_equal(inputs.robot_velocity[1:], world.robot_velocity[:-1])
+    np.testing.assert_array_equal(inputs.robot_position[1:], world.robot_position[:-1])
+    controller = released_mpc(ReleasedMpcConfig())
+    batched = jax.jit(jax.vmap(controller.rollouts))(inputs)
+    single = jax.jit(controller.rollouts)
+    for step in (0, 5, 40):
+        one = jax.tree.map(lambda x, step=step: jnp.asarray(x[step]), inputs)
+        np.testing.assert_allclose(batched[step], single(one), atol=1e-6)
+    still = jax.tree.map(lambda x: jnp.asarray(x[40]), inputs)
+    still = still._replace(robot_velocity=jnp.zeros(2))
+    assert not np.allclose(batched[40], single(still), atol=1e-3)  # the velocity is used
+
+
+def test_samples_are_the_latest_recorded_prediction(shown):
+    data, _, _, frames = shown
+    ticks = data.record.ticks
+    for f, step in enumerate(frames.step):
+        index = int(np.flatnonzero((ticks.step <= step) & (ticks.step < _end(data)))[-1])
+        np.testing.assert_array_equal(frames.samples[f, :, 1:], ticks.samples[index][:, :, 1:])
+        np.testing.assert_array_equal(frames.samples[f, :, 0], ticks.positions[index][None, 1:])
+    assert frames.has_prediction.all()
+
+
+def test_absent_humans_are_not_drawn(shown):
+    """With the world's presence record (``StepOutput.human_present``), a human is drawn and
+    tracked only while present."""
+    data, config, study, _ = shown
+    world = data.record.control.world
+    present = np.ones(np.asarray(world.human_positions).shape[:2], bool)
+    present[10:30, 0] = False  # human 0 away after steps 11..30
+    fields = [name for name in world._fields if name != "human_present"]
+    World = NamedTuple("World", [(name, object) for name in (*fields, "human_present")])
+    with_presence = World(*(getattr(world, name) for name in fields), present)
+    record = data.record._replace(control=data.record.control._replace(world=with_presence))
+    frames = frames_of(data._replace(record=record), config, study, 1)
+    away = (frames.step >= 11) & (frames.step <= 30)
+    np.testing.assert_array_equal(frames.human_visible[:, 0], ~away)
+    assert frames.human_visible[:, 1:].all()
+    assert not frames.has_prediction[away, 0].any()
+    track = np.isfinite(frames.human_track[frames.step == 31][0, :, 0, 0])
+    assert track[-1] and not track[-21:-1].any()  # the steps 11..30 left out
+
+
+def test_animation_has_one_image_per_frame(shown, tmp_path):
+    frames = shown[3]
+    out = tmp_path / "trial.gif"
+    plots.trial_animation(frames, out, fps=20, size=(2.4, 2.8), dpi=40)
+    with Image.open(out) as image:
+        assert image.n_frames == len(frames.time)
+    assert not [p for p in tmp_path.iterdir() if p.name != "trial.gif"]  # no partial file left
+
+
+@pytest.mark.parametrize(
+    "arguments, message",
+    [
+        (["--condition", "nowhere", "--predictor", "cv"], "unknown condition 'nowhere'"),
+        (["--condition", "cooperative", "--predictor", "lstm"], "unknown predictor 'lstm'"),
+        (["--condition", "cooperative", "--predictor", "cv", "--trial", "-1"], "--trial"),
+        (["--condition", "cooperative,aggressive", "--predictor", "cv"], "one name each"),
+        (["--condition", "cooperative", "--predictor", "cv", "--every", "0"], "--every"),
+        (["--condition", "cooperative", "--predictor", "cv", "--out", "x.png"], "a .gif or"),
+        (["--condition", "cooperative", "--predictor", "cv", "--out", "/proc/no/x.gif"], "cannot"),
+        (["--condition", "cooperative", "--predictor", "cv", "--profile", "mine"], "--profile"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(arguments, message, capsys):
+    assert main(["show", *arguments]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and error.startswith("crowdjax show: error:")
+    assert message in error
+
+
+def test_mp4_without_ffmpeg_suggests_a_gif(monkeypatch, capsys, tmp_path):
+    from matplotlib import animation
+
+    monkeypatch.setattr(animation.FFMpegWriter, "isAvailable", classmethod(lambda cls: False))
+    arguments = ["--condition", "cooperative", "--predictor", "cv", "--out", f"{tmp_path}/a.mp4"]
+    assert main(["show", *arguments]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "ffmpeg" in error and ".gif" in error
+
+
+@pytest.mark.slow
+def test_show_is_trial_n_of_run(shown, tmp_path, capsys):
+    """The command's trial N is trial N of ``crowdjax run`` (the batch): same Safety, outcome;
+    the command prints the path and the outcome."""
+    from crowdjax.evaluate import evaluate, stack_weights
+    from crowdjax.profiles import get_profile
+    from crowdjax.study import build_predictor, study_params
+
+    data, config, study, frames = shown
+    profile = get_profile("crowdjax")
+    predictor = build_predictor("cv", profile, None)
+    metrics = evaluate(
+        predictor,
+        predictor.init(jax.random.key(0)),
+        TRIAL + 1,
+        ["cooperative"],
+        stack_weights([profile.wiring("cv").weights]),
+        config,
+        study_params(profile),
+        seed=0,
+    )
+    np.testing.assert_allclose(metrics.safety[0, 0, TRIAL], frames.safety[-1], rtol=1e-6)
+    assert bool(metrics.success[0, 0, TRIAL]) == frames.success[-1]
+    out = tmp_path / "show.gif"
+    arguments = ["--condition", "cooperative", "--predictor", "cv", "--trial", str(TRIAL)]
+    assert main(["show", *arguments, "--smoke", "--every", "8", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert str(out) in printed and frames.outcome in printed
+    with Image.open(out) as image:
+        assert image.n_frames == len(
+            np.unique(np.append(np.arange(0, _end(data) + 1, 8), _end(data)))
+        )
