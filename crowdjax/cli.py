@@ -377,14 +377,15 @@ def evaluate_sgan(args) -> None:
 
 
 def _add_study_arguments(command, trials: int, out: str) -> None:
-    from crowdjax.sim.scenarios import CONDITIONS
+    from crowdjax.sim.scenarios import CONDITIONS, SIMULATED
     from crowdjax.study import DEFAULT_PREDICTORS
 
     command.add_argument(
         "--conditions",
         type=names(CONDITIONS, "condition"),
-        default=list(CONDITIONS),
-        help="comma-separated conditions (default: all three)",
+        default=list(SIMULATED),
+        help=f"comma-separated conditions (default: the simulated {','.join(SIMULATED)}; "
+        "replay-<scene> replays an ETH/UCY test recording)",
     )
     command.add_argument(
         "--predictors",

@@ -140,7 +140,7 @@ class Snapshot(NamedTuple):
     rollouts: jax.Array  # (C, H, 2) metres: the controller's candidates at that step
     choice: jax.Array  # () int32: the chosen candidate
     step: jax.Array  # () int32: control step of the prediction
-    agent_valid: jax.Array  # (1 + N,) bool: the robot and the scene's real humans
+    agent_valid: jax.Array  # (1 + N,) bool: the robot and the humans in the scene then
 
 
 def snapshot(record, scene, rollouts: jax.Array, index: int, length: int) -> Snapshot:
@@ -156,7 +156,7 @@ def snapshot(record, scene, rollouts: jax.Array, index: int, length: int) -> Sna
         rollouts=rollouts,
         choice=record.control.choice[step],
         step=step,
-        agent_valid=jnp.concatenate([jnp.ones((1,), bool), scene.human_valid]),
+        agent_valid=(ticks.observed[index] > 0).at[0].set(True),
     )
 
 
@@ -167,24 +167,35 @@ def _safe_divide(total, count):
 MIN_OBSERVED = 2  # observed history positions a scored prediction needs (one displacement)
 
 
-def online_prediction_errors(truth_positions, ticks, stride: int, end_step, agent_valid):
+def online_prediction_errors(
+    truth_positions, truth_present, ticks, stride: int, end_step, agent_valid
+):
     """Errors of every recorded prediction of a trial against the trial's own future.
 
     Args:
       truth_positions: ``(T + 1, A, 2)`` positions of every agent after ``0..T`` control steps.
+      truth_present: ``(T + 1, A)`` bool, the agent is in the scene then.
       ticks: the :class:`~crowdjax.rollout.TickRecord` (``P`` recorded predictions).
       stride: control steps per step of the prediction grid.
       end_step: number of active control steps of the trial.
       agent_valid: ``(A,)`` agents to score.
 
+    A prediction of agent ``a`` counts if its history held at least ``MIN_OBSERVED`` observed
+    positions ending at the prediction; its step ``j`` is available if that step is inside the
+    trial and the agent was present at every grid step from the prediction to it (a replayed
+    person who left, or whose slot another person took, is not scored after leaving).
+
     Returns ``errors (P, K, J, A)`` and ``available (P, J, A)``.
     """
     horizon = ticks.samples.shape[2]
-    target = ticks.step[:, None] + stride * jnp.arange(1, horizon + 1)[None, :]  # (P, J)
-    truth = truth_positions[jnp.minimum(target, truth_positions.shape[0] - 1)]  # (P, J, A, 2)
-    made = (ticks.step < end_step) & (ticks.observed >= MIN_OBSERVED)
-    available = (target <= end_step) & made[:, None]
-    available = available[:, :, None] & agent_valid[None, None, :]
+    last = truth_positions.shape[0] - 1
+    grid = ticks.step[:, None] + stride * jnp.arange(horizon + 1)[None, :]  # (P, J + 1)
+    target = grid[:, 1:]
+    truth = truth_positions[jnp.minimum(target, last)]  # (P, J, A, 2)
+    stayed = jnp.cumprod(truth_present[jnp.minimum(grid, last)].astype(jnp.int32), axis=1)
+    made = (ticks.step < end_step)[:, None] & (ticks.observed >= MIN_OBSERVED)  # (P, A)
+    available = (target <= end_step)[:, :, None] & made[:, None, :] & (stayed[:, 1:] > 0)
+    available = available & agent_valid[None, None, :]
     errors = safe_norm(ticks.samples - truth[:, None])
     return jnp.where(available[:, None], errors, 0.0), available
 
@@ -262,7 +273,11 @@ def trial_metrics(
             jnp.concatenate([world.robot_position[:, None], world.human_positions], axis=1),
         ]
     )
-    errors, available = online_prediction_errors(truth, ticks, stride, end_step, humans | ego)
+    present = jnp.concatenate([ticks.observed[:1, 1:] > 0, world.human_present])  # (T + 1, N)
+    present = jnp.concatenate([jnp.ones((present.shape[0], 1), bool), present], axis=1)
+    errors, available = online_prediction_errors(
+        truth, present, ticks, stride, end_step, humans | ego
+    )
     window_steps = round(score_window / dt)
     summary = dict(
         steps=ticks.step, grid_steps=stride, mpc_horizon=mpc_horizon, window_steps=window_steps

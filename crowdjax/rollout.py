@@ -14,8 +14,9 @@ grids:
   controller's rollout times (:func:`crowdjax.predict.resample.resample_samples`).
 
 No history is invented: before ``history_length`` positions exist, the history grows from the
-first observation (t = 0) and the missing steps are masked (``valid (T, N)``), as the authors'
-released code does. A prediction made from fewer than two observed positions has no velocity to
+first observation (t = 0) and the missing steps are masked per agent (``valid (T, 1 + N)``), as
+the authors' released code does; a scene's recorded past (replayed people, ``past_frames``)
+fills the history before t = 0, and a person who appears later is observed from then on. A prediction made from fewer than two observed positions has no velocity to
 go on; the metrics leave it out (:mod:`crowdjax.metrics`).
 
 A batch of trials runs in lockstep (:func:`run_trials`): one ``lax.while_loop`` over ticks
@@ -40,7 +41,8 @@ import jax.numpy as jnp
 from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
-from crowdjax.sim.world import SimParams, WorldConfig, initial_state, world_step
+from crowdjax.sim.behaviours import replay_frame
+from crowdjax.sim.world import SimParams, WorldConfig, humans_present, initial_state, world_step
 from crowdjax.types import (
     ControllerInput,
     ControlRecord,
@@ -208,6 +210,12 @@ def run_trial(
     return jax.tree.map(lambda x: x[0], record)
 
 
+def observed_run(observed: jax.Array) -> jax.Array:
+    """``(T, A) -> (A,)`` int32: each agent's observed history steps in the run ending now."""
+    run = jnp.cumprod(observed[::-1].astype(jnp.int32), axis=0)
+    return run.sum(axis=0).astype(jnp.int32)
+
+
 def _where(mask: jax.Array, new: Any, old: Any) -> Any:
     """``new`` where ``mask (P,)``, else ``old`` (pytrees with a leading ``P`` axis)."""
 
@@ -226,12 +234,23 @@ def _write_steps(buffer, steps, begin, running):
 
 
 def _initial_loop(scene: Scene, *, config: TrialConfig) -> LoopState:
+    """The loop's start: the history buffer holds the scene's recorded past (control steps
+    ``1 - buffer_length .. 0``, observed where the human was present) and the start."""
     world = initial_state(scene)
-    start = agent_positions(world)
+    steps = jnp.arange(1 - config.buffer_length, 1)
+    past = jax.vmap(
+        lambda step: replay_frame(
+            scene.behaviour, step, config.world.replay_stride, config.world.past_frames
+        )
+    )(steps)  # (buffer_length, N, 2)
+    seen = jax.vmap(lambda step: humans_present(scene, step, config.world))(steps)
+    humans = jnp.where(seen[:, :, None] & (steps < 0)[:, None, None], past, world.human_position)
+    robot = jnp.broadcast_to(world.robot_position, (config.buffer_length, 2))
+    robot_seen = steps == 0
     return LoopState(
         world,
-        jnp.broadcast_to(start, (config.buffer_length, *start.shape)),
-        jnp.arange(config.buffer_length) == config.buffer_length - 1,
+        jnp.concatenate([robot[:, None], humans], axis=1),
+        jnp.concatenate([robot_seen[:, None], seen], axis=1),
     )
 
 
@@ -271,16 +290,12 @@ def _tick(
     """One tick of one trial: predict once, then ``steps_per_prediction`` control steps."""
     controller = config.controller
     dt = config.world.dt
-    valid = jnp.concatenate([jnp.ones((1,), bool), scene.human_valid])
     rollout_times = jnp.asarray(controller.rollout_times, jnp.float32)
     now = agent_positions(loop.world)
     history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
-    observed = loop.observed[:: config.history_stride]
+    observed = loop.observed[:: config.history_stride]  # (history_length, 1 + N)
     samples = predictor.predict(
-        predictor_params,
-        jax.random.fold_in(key, tick_index),
-        history,
-        observed[:, None] & valid[None, :],
+        predictor_params, jax.random.fold_in(key, tick_index), history, observed
     )
 
     def control_step(loop: LoopState, offset):
@@ -294,7 +309,7 @@ def _tick(
             goal=scene.robot_goal,
             human_position=state.human_position,
             human_velocity=state.human_velocity,
-            human_valid=scene.human_valid,
+            human_valid=humans_present(scene, state.step, config.world),
             human_samples=futures[:, :, 1:],
             ego_samples=futures[:, :, 0],
             robot_radius=jnp.asarray(sim_params.robot_radius, jnp.float32),
@@ -306,11 +321,16 @@ def _tick(
         loop = LoopState(
             state,
             jnp.concatenate([loop.buffer[1:], agent_positions(state)[None]]),
-            jnp.concatenate([loop.observed[1:], jnp.ones((1,), bool)]),
+            jnp.concatenate(
+                [
+                    loop.observed[1:],
+                    jnp.concatenate([jnp.ones((1,), bool), output.human_present])[None],
+                ]
+            ),
         )
         return loop, ControlRecord(output, decision.choice.astype(jnp.int32), command)
 
     loop, control = jax.lax.scan(control_step, loop, jnp.arange(config.steps_per_prediction))
     step = tick_index * config.steps_per_prediction
-    record = TickRecord(now, samples, step, observed.sum().astype(jnp.int32))
+    record = TickRecord(now, samples, step, observed_run(observed))
     return loop, record, control

@@ -32,7 +32,7 @@ from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
-from crowdjax.sim.scenarios import CONDITIONS
+from crowdjax.sim.scenarios import SIMULATED
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
@@ -279,7 +279,7 @@ def results_folder(out: Path, overwrite: bool):
 
 def run_study(
     out: Path,
-    conditions: Sequence[str] = CONDITIONS,
+    conditions: Sequence[str] = SIMULATED,
     predictors: Sequence[str] = DEFAULT_PREDICTORS,
     num_trials: int = 100,
     seed: int = 0,

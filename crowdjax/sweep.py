@@ -20,7 +20,7 @@ from crowdjax.predict import Predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.report import weight_fields, weights_label
-from crowdjax.sim.scenarios import CONDITIONS
+from crowdjax.sim.scenarios import SIMULATED
 from crowdjax.study import (
     DEFAULT_PREDICTORS,
     Batch,
@@ -126,7 +126,7 @@ class Choice(NamedTuple):
 
 def run_sweep(
     out: Path,
-    conditions: Sequence[str] = CONDITIONS,
+    conditions: Sequence[str] = SIMULATED,
     predictors: Sequence[str] = DEFAULT_PREDICTORS,
     num_trials: int = 20,
     grid: dict | None = None,

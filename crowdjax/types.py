@@ -29,7 +29,10 @@ class BehaviourParams:
     goal: jax.Array  # (N, 2) metres: goal of goal seekers and straight walkers
     turn_point: jax.Array  # (N, 2) metres: where a distracted walker turns back
     preferred_speed: jax.Array  # (N,) m/s
-    trajectory: jax.Array  # (N, R, 2) metres: replayed positions, one per control step
+    trajectory: jax.Array  # (N, F, 2) metres: replayed positions and past, one per frame
+    # (N, F) bool: the human is in the scene at each frame; None: always from step 0
+    # (:mod:`crowdjax.sim.behaviours`)
+    present: jax.Array | None = None
 
 
 @struct.dataclass
@@ -83,6 +86,7 @@ class StepOutput(NamedTuple):
     done: jax.Array  # () bool: the trial is over after this step
     finite: jax.Array  # () bool: the whole state is finite (failure flag, never a silent NaN)
     orca_infeasible: jax.Array  # (N,) bool: ORCA used its 3-D fallback for this human
+    human_present: jax.Array  # (N,) bool: valid humans in the scene after the step
 
 
 class ControllerInput(NamedTuple):
@@ -120,7 +124,7 @@ class TickRecord(NamedTuple):
     positions: jax.Array  # (1 + N, 2) metres at prediction time
     samples: jax.Array  # (K, pred_len, 1 + N, 2) metres, predicted on the history grid
     step: jax.Array  # () int32 control step of the prediction
-    observed: jax.Array  # () int32 observed positions in the history (1..history_length)
+    observed: jax.Array  # (1 + N,) int32 per agent: its observed history positions ending now
 
 
 class TrialRecord(NamedTuple):
@@ -136,4 +140,4 @@ class LoopState(NamedTuple):
 
     world: WorldState
     buffer: jax.Array  # (buffer_length, 1 + N, 2) positions of the last control steps
-    observed: jax.Array  # (buffer_length,) bool: the buffer step was observed (t >= 0)
+    observed: jax.Array  # (buffer_length, 1 + N) bool: the agent was seen at the buffer step

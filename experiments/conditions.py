@@ -31,7 +31,7 @@ def _trials(predictor, config, key, weights, study):
     def one(condition):
         return trial_record(predictor, config, {}, key, condition, weights, study)
 
-    conditions = jnp.arange(len(scenarios.CONDITIONS))
+    conditions = jnp.arange(len(scenarios.SIMULATED))
     return jax.tree.map(lambda x: x[:, None], jax.vmap(one)(conditions))
 
 
@@ -56,7 +56,7 @@ def main(argv=None) -> None:
     running = StudyParams(sim=sim_params.replace(goal_tolerance=0.0))
     _, running_records = _trials(predictor, config, key, weights, running)
     outputs = running_records.control.world._replace(done=records.control.world.done)
-    trials = tables.condition_trials(scenes, records, outputs, sim_params, scenarios.CONDITIONS)
+    trials = tables.condition_trials(scenes, records, outputs, sim_params, scenarios.SIMULATED)
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "conditions.png")
     plots.simulated_conditions(trials, path, dt=world_config.dt)

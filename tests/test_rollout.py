@@ -166,11 +166,12 @@ def test_closed_loop_invariants_over_conditions(cv_trials):
     np.testing.assert_array_equal(np.asarray(metrics.collision), np.asarray(metrics.safety) < 0)
 
 
-def _hand_built_trial():
+def _hand_built_trial(leaves_after: int | None = None):
     """Robot walks +x at 1 m/s for 8 steps of 0.1 s from the origin; one human stands at
     (0.4, 1.0); the predictor (1 sample, 2 steps of 0.4 s) says the human stays put, except
     0.5 m off in +y in the first prediction (made from one observed position) and 0.3 m off in
-    the second; the robot is predicted to stand still."""
+    the second; the robot is predicted to stand still. ``leaves_after``: the human is in the
+    scene for that many control steps only (a replayed person walking out)."""
     steps, ticks, horizon = 12, 3, 2
     dt = 0.1
     active = jnp.arange(steps) < 8
@@ -187,6 +188,7 @@ def _hand_built_trial():
         ~active,
         jnp.ones(steps, bool),
         jnp.zeros((steps, 1), bool),
+        (jnp.arange(1, steps + 1) <= (leaves_after or steps))[:, None],
     )
     tick_robot = jnp.stack([dt * jnp.minimum(4 * jnp.arange(ticks), 8), jnp.zeros(ticks)], -1)
     positions = jnp.stack([tick_robot, jnp.broadcast_to(jnp.array([0.4, 1.0]), (ticks, 2))], 1)
@@ -194,7 +196,7 @@ def _hand_built_trial():
     samples = samples.at[0, :, :, 1, 1].add(0.5).at[1, :, :, 1, 1].add(0.3)
     record = TrialRecord(
         ControlRecord(world, jnp.zeros(steps, jnp.int32), velocity),
-        TickRecord(positions, samples, 4 * jnp.arange(ticks), jnp.array([1, 2, 3])),
+        TickRecord(positions, samples, 4 * jnp.arange(ticks), jnp.array([[1, 1], [2, 2], [3, 3]])),
         jnp.asarray(True),
         jnp.asarray(False),
         jnp.asarray(False),
@@ -238,6 +240,19 @@ def test_metrics_on_a_hand_built_trial():
     np.testing.assert_array_equal(narrow.steps_count, [1, 0])  # per-step sums keep everything
     # A trial that ended (step 8) before the window (0.9 s) has no per-trial error.
     assert np.isnan(short.ade_mpc) and np.isnan(short.ego_ade)
+
+
+def test_a_person_who_left_is_not_scored_after_leaving():
+    """The hand-built trial with the human gone after step 6: prediction 1 (step 4) has its
+    truth at step 8, when the human is no longer there; it is not scored, the robot still is,
+    and the human no longer counts for Safety once gone (min_distance is the world's)."""
+    record, scene = _hand_built_trial(leaves_after=6)
+    score = jax.jit(lambda record: trial_metrics(record, scene, 0.3, 0.3, 0.1, 4, 1, 0.8))
+    metrics = jax.device_get(score(record))
+    np.testing.assert_array_equal(metrics.steps_count, [0, 0])
+    assert np.isnan(metrics.ade_mpc)
+    np.testing.assert_allclose(metrics.ego_steps_min[0], 0.4, rtol=1e-5)
+    assert not bool(metrics.prediction_valid.any())
 
 
 @pytest.mark.parametrize("num_trials", [0, -3])

@@ -344,7 +344,7 @@ def test_mixed_behaviours_replay_padding_and_the_drivers_history():
         np.testing.assert_array_equal(history[seen, 0], robot[steps[seen]])
         np.testing.assert_array_equal(history[~seen], HIDDEN)
         np.testing.assert_array_equal(history[:, 3], HIDDEN)
-        assert ticks.observed[index] == seen.sum()
+        np.testing.assert_array_equal(ticks.observed[index], [seen.sum()] * 3 + [0])
     assert ticks.observed.max() == 9 and ticks.step[-1] == SMALL.num_steps - 4
 
 
@@ -353,9 +353,9 @@ def test_conditions_figure(tmp_path):
 
     scenes, records, outputs = default_run()
     trials = tables.condition_trials(
-        scenes, records, outputs, world.SimParams(), scenarios.CONDITIONS
+        scenes, records, outputs, world.SimParams(), scenarios.SIMULATED
     )
-    assert [t["name"] for t in trials] == list(scenarios.CONDITIONS)
+    assert [t["name"] for t in trials] == list(scenarios.SIMULATED)
     assert all(t["end"] <= WORLD.num_steps and t["success"] for t in trials)
     path = tmp_path / "conditions.png"
     plots.simulated_conditions(trials, path, dt=WORLD.dt)

@@ -9,13 +9,25 @@ behaviour; one batch mixes behaviours, no behaviour is a separate compile.
   everyone; others still see it and avoid it.
 * ``DISTRACTED_WALKER``: non-reactive: walks towards ``turn_point``, turns back there, returns to
   ``start`` and stops (``phase`` 0 outbound, 1 returning).
-* ``REPLAY``: follows ``trajectory`` (positions every control step from step 0; held at the last
-  frame), e.g. a recorded ETH/UCY track; non-reactive.
+* ``REPLAY``: follows ``trajectory``, e.g. a recorded ETH/UCY track; non-reactive.
+* ``MODEL_WALKER``: keeps the velocity the closed loop sets at every prediction tick (one
+  sample of a crowd model, e.g. S-GAN; :mod:`crowdjax.rollout`); non-reactive to ORCA.
 
-Shapes: ``N`` humans, ``R`` replay frames; metres, seconds, m/s.
+Replayed frames and presence. ``trajectory (N, F, 2)`` holds positions on a frame grid of
+``stride`` control steps, frame ``f`` at control step ``(f - past_frames) · stride`` (frames
+before step 0 are the recorded past the predictors see from the first tick); between frames
+the position is linearly interpolated, after the last frame held. ``present (N, F)`` says
+whether the human is in the scene at each frame (``None``: always, from step 0): between two
+frames a human is present only if it is at both, so it appears at its first recorded frame and
+leaves after its last; before the first frame of the table nobody is present. A human that is
+not present is invisible: no collision, no ORCA neighbour, not seen by the robot.
+
+Shapes: ``N`` humans, ``F`` frames; metres, seconds, m/s.
 """
 
 from __future__ import annotations
+
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -26,7 +38,8 @@ GOAL_SEEKER = 0
 STRAIGHT_WALKER = 1
 DISTRACTED_WALKER = 2
 REPLAY = 3
-BEHAVIOUR_NAMES = ("goal_seeker", "straight_walker", "distracted_walker", "replay")
+MODEL_WALKER = 4
+BEHAVIOUR_NAMES = ("goal_seeker", "straight_walker", "distracted_walker", "replay", "model_walker")
 
 # A distracted walker turns back when it is this close to its turn point (metres).
 ARRIVAL_TOLERANCE = 1e-3
@@ -61,22 +74,52 @@ def update_phase(
     return BehaviourState(phase=jnp.where(turn, 1, state.phase))
 
 
-def replay_frame(params: BehaviourParams, step: jax.Array) -> jax.Array:
-    """Replayed positions at control step ``step`` (clamped to the last frame). ``(N, 2)``."""
+def _frame(params: BehaviourParams, step: jax.Array, stride: int, past_frames: int):
+    """Frame index ``f``, the next one and the fraction between them of control step ``step``
+    (clamped to the table), and whether the step is at or after the table's first frame."""
     frames = params.trajectory.shape[1]
-    return params.trajectory[:, jnp.clip(step, 0, frames - 1)]
+    offset = jnp.asarray(step) + past_frames * stride
+    raw = jnp.floor_divide(offset, stride)
+    index = jnp.clip(raw, 0, frames - 1)
+    following = jnp.minimum(index + 1, frames - 1)
+    fraction = jnp.where(raw >= frames - 1, 0.0, jnp.remainder(offset, stride) / stride)
+    return index, following, fraction, raw >= 0
+
+
+def replay_frame(
+    params: BehaviourParams, step: jax.Array, stride: int = 1, past_frames: int = 0
+) -> jax.Array:
+    """Replayed positions at control step ``step`` (module docstring). ``(N, 2)``."""
+    index, following, fraction, _ = _frame(params, step, stride, past_frames)
+    here, there = params.trajectory[:, index], params.trajectory[:, following]
+    return here + fraction * (there - here)
+
+
+def present(
+    params: BehaviourParams, step: jax.Array, stride: int = 1, past_frames: int = 0
+) -> jax.Array:
+    """``(N,)`` bool: each human is in the scene at control step ``step`` (module docstring)."""
+    index, following, fraction, started = _frame(params, step, stride, past_frames)
+    if params.present is None:
+        return jnp.broadcast_to(started & (jnp.asarray(step) >= 0), params.kind.shape)
+    both = params.present[:, index] & ((fraction == 0) | params.present[:, following])
+    return both & started
 
 
 def desired_velocities(
     params: BehaviourParams,
     state: BehaviourState,
     positions: jax.Array,
+    velocities: jax.Array,
     step: jax.Array,
     dt: float,
     arrival_time: jax.Array | float | None = None,
+    stride: int = 1,
+    past_frames: int = 0,
 ) -> jax.Array:
     """Each human's wish for this step ``(N, 2)`` m/s: the preferred velocity of a goal seeker
-    (fed to ORCA), the velocity of a non-reactive walker (applied as is).
+    (fed to ORCA), the velocity of a non-reactive walker (applied as is): a model walker keeps
+    ``velocities``, a replayed human moves to its next frame (zero unless present now and then).
 
     Walkers land on their targets (``towards`` with ``dt``); a goal seeker slows down to
     ``distance / arrival_time`` near its goal (``arrival_time = dt``, the default, lands on it;
@@ -90,5 +133,10 @@ def desired_velocities(
     if arrival_time is not None:
         seeking = towards(positions, target, params.preferred_speed, arrival_time)
         walking = jnp.where((params.kind == GOAL_SEEKER)[:, None], seeking, walking)
-    replay = (replay_frame(params, step + 1) - positions) / dt
+    walking = jnp.where((params.kind == MODEL_WALKER)[:, None], velocities, walking)
+    frames = functools.partial(replay_frame, params, stride=stride, past_frames=past_frames)
+    moving = present(params, step, stride, past_frames) & present(
+        params, step + 1, stride, past_frames
+    )
+    replay = jnp.where(moving[:, None], (frames(step + 1) - frames(step)) / dt, 0.0)
     return jnp.where((params.kind == REPLAY)[:, None], replay, walking)

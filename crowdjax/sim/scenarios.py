@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from crowdjax.geometry import rotate
 from crowdjax.sim import behaviours
 from crowdjax.sim.world import WorldConfig
 from crowdjax.types import BehaviourParams, Scene
@@ -38,7 +39,29 @@ from crowdjax.types import BehaviourParams, Scene
 COOPERATIVE = 0
 AGGRESSIVE = 1
 DISTRACTED = 2
-CONDITIONS = ("cooperative", "aggressive", "distracted")
+REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+FIRST_REPLAY = 3  # condition id of replay-eth; replay-<scene> is FIRST_REPLAY + its index
+SIMULATED = ("cooperative", "aggressive", "distracted")  # the paper's three conditions
+CONDITIONS = SIMULATED + tuple(f"replay-{scene}" for scene in REPLAY_SCENES)
+
+
+def is_replay(condition: str) -> bool:
+    return condition.startswith("replay-")
+
+
+@struct.dataclass
+class ReplayData:
+    """Recorded windows of the replay conditions (a pytree of arrays; see :func:`replay`).
+
+    ``W`` windows of every replayed scene together, ``N`` slots, ``F`` frames (the trial's
+    ``WorldConfig``: frame ``f`` at control step ``(f - past_frames) · replay_stride``)."""
+
+    positions: jax.Array  # (W, N, F, 2) metres
+    present: jax.Array  # (W, N, F) bool: the slot holds a recorded person at the frame
+    center: jax.Array  # (W, 2) metres: the robot's route centre
+    flow: jax.Array  # (W, 2) unit vector: the dominant walking direction there
+    first: jax.Array  # (len(REPLAY_SCENES),) int32: each scene's first window
+    count: jax.Array  # (len(REPLAY_SCENES),) int32: its number of windows (0: not loaded)
 
 
 @struct.dataclass
@@ -55,6 +78,12 @@ class ScenarioParams:
     distracted_high: jax.Array | float = 2.75  # () metres, highest
     turn_low: jax.Array | float = 0.35  # () fraction of the width where it may turn, lowest
     turn_high: jax.Array | float = 0.75  # () highest
+    # Replay conditions (:func:`replay`): the recorded windows and the robot's route.
+    replay: ReplayData | None = None
+    route_length: jax.Array | float = 6.0  # () metres from the robot's start to its goal
+    route_jitter: jax.Array | float = 1.0  # () metres, half-width of the route centre's noise
+    route_spread_degrees: jax.Array | float = 90.0  # () the route is against the flow +- this
+    start_clearance: jax.Array | float = 1.0  # () metres from the start to anyone present then
 
 
 def _scene(
@@ -77,6 +106,7 @@ def _scene(
         return jnp.pad(x, widths, constant_values=fill)
 
     start = pad(start).astype(jnp.float32)
+    frames = jnp.arange(config.replay_length) >= config.past_frames  # no past: from step 0
     behaviour = BehaviourParams(
         kind=pad(kind, behaviours.GOAL_SEEKER).astype(jnp.int32),
         start=start,
@@ -84,6 +114,7 @@ def _scene(
         turn_point=pad(turn_point).astype(jnp.float32),
         preferred_speed=pad(speed).astype(jnp.float32),
         trajectory=jnp.broadcast_to(start[:, None], (n, config.replay_length, 2)),
+        present=jnp.broadcast_to(frames, (n, config.replay_length)),
     )
     return Scene(
         condition=jnp.asarray(condition, jnp.int32),
@@ -157,20 +188,89 @@ def distracted(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> S
     )
 
 
+def replay(
+    key: jax.Array, scene_index: jax.Array, params: ScenarioParams, config: WorldConfig
+) -> Scene:
+    """A recorded window of replayed scene ``scene_index`` (``REPLAY_SCENES``), and a route.
+
+    The window is uniform over the scene's windows. The people move as recorded
+    (``behaviours.REPLAY``, present as in the data); the robot's route is ``route_length`` long,
+    centred at the window's busiest place (``ReplayData.center``) jittered by
+    ``U[-route_jitter, route_jitter]^2``, heading against the dominant flow rotated by
+    ``U[-route_spread, route_spread]`` (90 degrees: against or across the flow, never with it).
+    Of 16 such routes drawn from the key the first whose start is at least
+    ``start_clearance`` from everyone present at t = 0 is taken (if none is, the clearest).
+    """
+    data = params.replay
+    window_key, route_key = jax.random.split(key)
+    scene_index = jnp.clip(scene_index, 0, data.first.shape[0] - 1)
+    window = data.first[scene_index] + jax.random.randint(
+        window_key, (), 0, jnp.maximum(data.count[scene_index], 1)
+    )
+    positions, present = data.positions[window], data.present[window]  # (N, F, 2), (N, F)
+    now = positions[:, config.past_frames]
+    here = present[:, config.past_frames]
+
+    def route(route_key):
+        angle_key, centre_key = jax.random.split(route_key)
+        spread = jnp.deg2rad(params.route_spread_degrees)
+        angle = jax.random.uniform(angle_key, (), minval=-spread, maxval=spread)
+        direction = rotate(-data.flow[window], angle)
+        centre = data.center[window] + _jitter(centre_key, (2,), params.route_jitter)
+        start = centre - 0.5 * params.route_length * direction
+        distance = jnp.sqrt(jnp.sum((now - start) ** 2, axis=-1))
+        clearance = jnp.min(jnp.where(here, distance, jnp.inf))
+        return start, centre + 0.5 * params.route_length * direction, clearance
+
+    starts, goals, clearances = jax.vmap(route)(jax.random.split(route_key, 16))
+    clear = clearances >= params.start_clearance
+    pick = jnp.where(jnp.any(clear), jnp.argmax(clear), jnp.argmax(clearances))
+    before = positions[:, config.past_frames - 1] if config.past_frames else now
+    moving = here & (present[:, config.past_frames - 1] if config.past_frames else False)
+    seconds = config.replay_stride * config.dt
+    n = config.max_humans
+    behaviour = BehaviourParams(
+        kind=jnp.full((n,), behaviours.REPLAY, jnp.int32),
+        start=now,
+        goal=now,
+        turn_point=now,
+        preferred_speed=jnp.zeros((n,), jnp.float32),
+        trajectory=positions.astype(jnp.float32),
+        present=present,
+    )
+    return Scene(
+        condition=(FIRST_REPLAY + scene_index).astype(jnp.int32),
+        human_valid=jnp.any(present, axis=1),
+        human_position=now.astype(jnp.float32),
+        human_velocity=jnp.where(moving[:, None], (now - before) / seconds, 0.0).astype(
+            jnp.float32
+        ),
+        behaviour=behaviour,
+        robot_position=starts[pick].astype(jnp.float32),
+        robot_goal=goals[pick].astype(jnp.float32),
+    )
+
+
 def make_scene(
     key: jax.Array, condition: jax.Array, params: ScenarioParams, config: WorldConfig
 ) -> Scene:
     """The scene of condition ``condition`` (int id, may be traced) for the trial ``key``.
 
-    All three generators run and the condition selects one (cheap; no branch under ``vmap``).
+    Every generator runs and the condition selects one (cheap; no branch under ``vmap``); the
+    replay generator only where ``params.replay`` holds recorded windows.
     """
     cooperative_key, aggressive_key, distracted_key = jax.random.split(key, 3)
+    replay_key = jax.random.fold_in(key, FIRST_REPLAY)
     scenes = [
         cooperative(cooperative_key, params, config),
         aggressive(aggressive_key, params, config),
         distracted(distracted_key, params, config),
     ]
-    return jax.tree.map(lambda *leaves: jnp.stack(leaves)[condition], *scenes)
+    index = jnp.minimum(condition, len(scenes) - 1)
+    if params.replay is not None:
+        scenes.append(replay(replay_key, condition - FIRST_REPLAY, params, config))
+        index = jnp.where(condition >= FIRST_REPLAY, len(scenes) - 1, index)
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves)[index], *scenes)
 
 
 def trial_keys(key: jax.Array, num_trials: int) -> jax.Array:

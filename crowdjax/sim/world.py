@@ -10,7 +10,9 @@ One step (``world_step``) of a trial, given the robot's velocity command ``u``:
 4. ``p <- p + v dt`` for humans and robot (replayed humans land on their recorded frame);
 5. success when ``|p_robot - goal| < goal_tolerance``; timeout after ``num_steps`` steps; a
    collision when a valid human is closer than ``robot_radius + human radius``, recorded and the
-   trial goes on (``config.end_on_collision``: it ends there, a failure). A finished trial is
+   trial goes on (``config.end_on_collision``: it ends there, a failure). Only the humans present
+   at a step (``humans_present``: replayed people appear and leave, :mod:`behaviours`) take part
+   in ORCA, collisions and distances. A finished trial is
    frozen: further steps return the state unchanged (unless ``config.freeze_when_done`` is
    false; the flags stay set).
 
@@ -39,7 +41,9 @@ class WorldConfig:
     max_humans: int = 3  # N: humans per scene, padded
     num_steps: int = 300  # scan length = timeout (30 s at dt)
     dt: float = 0.1  # s, control step
-    replay_length: int = 1  # R: frames of a replayed trajectory
+    replay_length: int = 1  # F: frames of a replayed trajectory (``BehaviourParams.trajectory``)
+    replay_stride: int = 1  # control steps per replayed frame
+    past_frames: int = 0  # frames of the trajectory before step 0 (a recorded past)
     freeze_when_done: bool = True  # a finished trial stops (False: the world runs on, for plots)
     end_on_collision: bool = False  # a collision ends the trial (a failure) instead of going on
     # The robot's velocity as the ORCA humans see it: "command" (this step's command: humans
@@ -98,11 +102,19 @@ def clip_speed(velocity: jax.Array, max_speed: jax.Array) -> jax.Array:
     return jnp.where(speed > max_speed, velocity * (max_speed / speed), velocity)
 
 
-def robot_human_distances(scene: Scene, state: WorldState) -> jax.Array:
-    """Distance from the robot to each human, ``inf`` for padded humans. ``(N,)`` metres."""
+def humans_present(scene: Scene, step: jax.Array, config: WorldConfig) -> jax.Array:
+    """``(N,)`` bool: the scene's valid humans that are in it at control step ``step``."""
+    return scene.human_valid & behaviours.present(
+        scene.behaviour, step, config.replay_stride, config.past_frames
+    )
+
+
+def robot_human_distances(scene: Scene, state: WorldState, config: WorldConfig) -> jax.Array:
+    """Distance from the robot to each human, ``inf`` for padded and absent humans. ``(N,)``
+    metres."""
     offset = state.human_position - state.robot_position
     distance = jnp.sqrt(jnp.sum(offset * offset, axis=-1))
-    return jnp.where(scene.human_valid, distance, jnp.inf)
+    return jnp.where(humans_present(scene, state.step, config), distance, jnp.inf)
 
 
 def _orca_params_with_robot(params: SimParams, num_humans: int) -> OrcaParams:
@@ -143,13 +155,22 @@ def world_step(
 
         phase = behaviours.update_phase(scene.behaviour, state.behaviour, state.human_position)
         desired = behaviours.desired_velocities(
-            scene.behaviour, phase, state.human_position, state.step, dt, params.arrival_time
+            scene.behaviour,
+            phase,
+            state.human_position,
+            state.human_velocity,
+            state.step,
+            dt,
+            params.arrival_time,
+            config.replay_stride,
+            config.past_frames,
         )
+        here = humans_present(scene, state.step, config)
         positions = jnp.concatenate([state.human_position, state.robot_position[None]])
         seen = command if config.robot_seen_velocity == "command" else state.robot_velocity
         velocities = jnp.concatenate([state.human_velocity, seen[None]])
         preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
-        valid = jnp.concatenate([scene.human_valid, jnp.ones((1,), bool)])
+        valid = jnp.concatenate([here, jnp.ones((1,), bool)])
         orca, info = orca_velocities(
             positions,
             velocities,
@@ -163,7 +184,9 @@ def world_step(
         human_velocity = jnp.where(reactive[:, None], orca, desired)
         human_velocity = jnp.where(scene.human_valid[:, None], human_velocity, state.human_velocity)
         moved = state.human_position + human_velocity * dt
-        replayed = behaviours.replay_frame(scene.behaviour, state.step + 1)
+        replayed = behaviours.replay_frame(
+            scene.behaviour, state.step + 1, config.replay_stride, config.past_frames
+        )
         moved = jnp.where((scene.behaviour.kind == behaviours.REPLAY)[:, None], replayed, moved)
         human_position = jnp.where(scene.human_valid[:, None], moved, state.human_position)
         robot_position = state.robot_position + command * dt
@@ -184,7 +207,7 @@ def world_step(
             collided=state.collided,
             stopped=state.stopped,
         )
-        distances = robot_human_distances(scene, new)
+        distances = robot_human_distances(scene, new, config)
         human_radius = jnp.broadcast_to(jnp.asarray(params.human_radius), (num_humans,))
         touching = jnp.any(distances < params.robot_radius + human_radius)
         collided = state.collided | touching
@@ -200,10 +223,11 @@ def world_step(
             robot_position=new.robot_position,
             robot_velocity=new.robot_velocity,
             human_positions=new.human_position,
-            min_distance=jnp.min(robot_human_distances(scene, new)),
+            min_distance=jnp.min(robot_human_distances(scene, new, config)),
             active=~was_done,
             done=new.done,
             finite=finite,
             orca_infeasible=info.infeasible & reactive & ~was_done,
+            human_present=humans_present(scene, new.step, config),
         )
     return new, output
