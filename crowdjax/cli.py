@@ -565,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint", default=None, help="S-GAN checkpoint, as for run (default: the profile's)"
     )
     command.add_argument(
-        "--fps", type=positive_float, default=10.0, help="frames per second (default: 10)"
+        "--fps", type=positive_float, default=None, help="frames per second (default: real time)"
     )
     command.add_argument(
         "--every", type=positive_int, default=1, help="a frame every N control steps (default: 1)"

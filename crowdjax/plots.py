@@ -593,8 +593,14 @@ def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int =
     check_animation_path(path)
     figure, axis = plt.subplots(figsize=size)
     width, height = frames.workspace
-    axis.set_xlim(-0.8, width + 0.8)
-    axis.set_ylim(-0.8, height + 0.8)
+    points = np.concatenate(
+        [frames.robot_position, frames.human_position[frames.human_visible], [[0, 0]]]
+    )
+    margin = 0.3 + max(frames.robot_radius, float(np.max(frames.human_radius, initial=0)))
+    low = np.minimum(points.min(axis=0) - margin, -0.8)
+    high = np.maximum(points.max(axis=0) + margin, [width + 0.8, height + 0.8])
+    axis.set_xlim(low[0], high[0])
+    axis.set_ylim(low[1], high[1])
     axis.set_aspect("equal")
     axis.grid(alpha=0.3)
     axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))

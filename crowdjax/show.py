@@ -270,12 +270,15 @@ def trial_frames(
     )
 
 
-def show_trial(out: Path, fps: float = 10.0, **request) -> TrialFrames:
+def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
     """Write the animation of :func:`trial_frames` (``request``) to ``out`` (``.gif``, or
-    ``.mp4`` with ffmpeg); returns the frames."""
+    ``.mp4`` with ffmpeg) at ``fps`` frames per second (default: real time); returns the
+    frames."""
     from crowdjax import plots
 
     plots.check_animation_path(out)
     frames = trial_frames(**request)
+    if fps is None:
+        fps = 1.0 / float(np.diff(frames.time[:2])[0]) if len(frames.time) > 1 else 10.0
     plots.trial_animation(frames, out, fps=fps)
     return frames
