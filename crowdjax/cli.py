@@ -288,6 +288,7 @@ def run(args) -> None:
         weights_file=args.weights_file,
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
+        data_dir=args.data,
     )
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
@@ -321,6 +322,7 @@ def sweep(args) -> None:
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
+        data_dir=args.data,
     )
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
@@ -403,7 +405,14 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     command.add_argument(
         "--checkpoint",
         default=None,
-        help="S-GAN checkpoint directory (default: the committed checkpoints/sgan_eth)",
+        help="S-GAN checkpoint directory for every condition (default: the committed "
+        "checkpoints/sgan_eth; on replay-<scene>, the leave-one-out checkpoints/sgan_<scene>)",
+    )
+    command.add_argument(
+        "--data",
+        type=data_folder,
+        default=None,
+        help="ETH/UCY root for the replay conditions (default: $CROWDJAX_DATA)",
     )
     command.add_argument("--seed", type=seed, default=0)
     command.add_argument(

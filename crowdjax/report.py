@@ -47,6 +47,7 @@ class StudySetup(NamedTuple):
     seed: int
     timeout: float  # s, the trials' time limit
     weights_file: Path | None  # where the weights came from, if not the profile
+    notes: tuple[str, ...] = ()  # what the reader must know of the conditions (replay, models)
 
 
 def write_study(out: Path, results: StudyResults, setup: StudySetup) -> str:
@@ -82,7 +83,7 @@ How this profile differs from the others (generated from the profile definitions
 `crowdjax.profiles`):
 
 {differences}
-
+{notes}
 ## Reading of the hypotheses
 
 {hypotheses}
@@ -160,6 +161,7 @@ def report_text(
         source=source,
         weight_lines="\n".join(f"- `{name}`: {weights_label(w)}" for name, w in weights),
         differences=differences_markdown(),
+        notes="".join(f"\n{note}\n" for note in setup.notes),
         hypotheses="\n".join(_hypotheses(results.summary, rank, results.correlations)),
         prediction_md=prediction_md,
         navigation_md=navigation_md,

@@ -26,13 +26,14 @@ import jax
 import numpy as np
 import pandas as pd
 
-from crowdjax import tables
+from crowdjax import replay, tables
+from crowdjax.data.replay import describe as tables_describe
 from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
-from crowdjax.sim.scenarios import SIMULATED
+from crowdjax.sim.scenarios import SIMULATED, ReplayData, is_replay
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
@@ -111,8 +112,9 @@ def load_weights_file(path: Path, profile: Profile) -> dict:
     return settings
 
 
-def study_params(profile: Profile) -> StudyParams:
-    return StudyParams(scenario=profile.scenario, sim=profile.sim, cost=profile.cost)
+def study_params(profile: Profile, replay_data: ReplayData | None = None) -> StudyParams:
+    scenario = profile.scenario.replace(replay=replay_data)
+    return StudyParams(scenario=scenario, sim=profile.sim, cost=profile.cost)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,6 +129,16 @@ class Batch:
     progress: Callable[[str, int, int], None] | None = None  # (label, done, total) trials
     memory_budget_bytes: int = 2 * 2**30
     chunk_trials: int = 512  # trials per chunk, the unit of work of one device
+    replay: ReplayData | None = None  # the recorded windows of the replay conditions
+    # S-GAN checkpoints other than the predictor's own, per condition (leave-one-out replays)
+    checkpoints: tuple[tuple[str, str], ...] = ()
+
+    def trial_config(self, name: str):
+        """Predictor ``name``'s trial shape, its world widened to the replay windows."""
+        return replay.trial_config(self.profile.trial_config(name, self.smoke), self.replay)
+
+    def study_params(self) -> StudyParams:
+        return study_params(self.profile, self.replay)
 
 
 def evaluate_settings(
@@ -141,10 +153,41 @@ def evaluate_settings(
     """Predictor ``name``'s trials for every weight setting of ``settings`` as host arrays,
     axes ``(C, W, B)``, reporting ``batch.progress(label or name, done, total)``.
 
+    S-GAN conditions with their own checkpoint (``batch.checkpoints``, leave-one-out replays)
+    run in a call of their own with that checkpoint's parameters (the same compiled program
+    for models of one shape); the results come back in ``batch.conditions``' order."""
+    own = dict(batch.checkpoints) if name.startswith("sgan") else {}
+    groups: dict[str | None, list[str]] = {}
+    for condition in batch.conditions:
+        groups.setdefault(own.get(condition), []).append(condition)
+    parts = {}
+    for checkpoint, conditions in groups.items():
+        group_predictor, group_params, group_label = predictor, params, label or name
+        if checkpoint is not None:
+            group_predictor = build_predictor(name, batch.profile, checkpoint)
+            group_params = group_predictor.init(jax.random.key(seed))
+            group_label = f"{group_label} ({Path(checkpoint).name})"
+        group = dataclasses.replace(batch, conditions=tuple(conditions))
+        host = _evaluate_group(
+            group, name, group_predictor, group_params, settings, seed, group_label
+        )
+        for index, condition in enumerate(conditions):
+            parts[condition] = {key: value[index : index + 1] for key, value in host.items()}
+    keys = parts[batch.conditions[0]]
+    return {key: np.concatenate([parts[c][key] for c in batch.conditions]) for key in keys}
+
+
+def _evaluate_group(
+    batch: Batch, name: str, predictor: Predictor, params, settings: list, seed: int, label: str
+) -> dict:
+    """:func:`evaluate_settings` of one set of parameters.
+
     Finished chunks are kept in ``batch.chunks`` under a digest of everything the result
-    depends on (profile, predictor, settings, sizes, seed and the predictor's parameters;
-    :class:`ChunkFolder`): a rerun of the same request after an interruption reuses them."""
+    depends on (profile, predictor, settings, sizes, seed, the predictor's parameters and the
+    replayed windows; :class:`ChunkFolder`): a rerun of the same request after an interruption
+    reuses them."""
     request = repr((describe(batch.profile), name, batch.smoke, list(map(weights_label, settings))))
+    arrays = jax.tree.leaves(params) + jax.tree.leaves(batch.replay)
     digest = hashlib.sha256(
         repr(
             (
@@ -156,7 +199,7 @@ def evaluate_settings(
                 batch.chunk_trials,
             )
         ).encode()
-        + b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(params))
+        + b"".join(np.asarray(x).tobytes() for x in arrays)
     ).hexdigest()[:16]
     metrics = evaluate(
         predictor,
@@ -164,12 +207,12 @@ def evaluate_settings(
         batch.num_trials,
         batch.conditions,
         stack_weights(settings),
-        batch.profile.trial_config(name, batch.smoke),
-        study_params(batch.profile),
+        batch.trial_config(name),
+        batch.study_params(),
         seed,
         memory_budget_bytes=batch.memory_budget_bytes,
         chunk_trials=batch.chunk_trials,
-        progress=_chunk_progress(batch.progress, label or name, batch.num_trials),
+        progress=_chunk_progress(batch.progress, label, batch.num_trials),
         store=ChunkFolder(batch.chunks / digest),
     )
     return tables.study_host_arrays(metrics)
@@ -292,8 +335,14 @@ def run_study(
     overwrite: bool = False,
     memory_budget_bytes: int = 2 * 2**30,
     chunk_trials: int = 512,
+    data_dir: str | None = None,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
+
+    ``replay-<scene>`` conditions replay ETH/UCY test windows from ``data_dir``
+    (:mod:`crowdjax.replay`); S-GAN runs each of them with the model trained without that
+    scene (``sgan_<scene>`` beside the default checkpoint) unless ``checkpoint`` names one
+    model for every condition.
 
     Weights: the profile's committed setting per predictor, replaced by ``weights_file``'s,
     replaced by ``weights_override``'s. Files in ``out``: those of
@@ -310,6 +359,8 @@ def run_study(
     from_file = load_weights_file(weights_file, profile) if weights_file else {}
     chosen = {**from_file, **(weights_override or {})}
     chunks = chunks_folder(final)
+    prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
+    replay_data, notes = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
     batch = Batch(
         profile,
         tuple(conditions),
@@ -319,14 +370,16 @@ def run_study(
         progress,
         memory_budget_bytes,
         chunk_trials,
+        replay_data,
+        leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
     )
     hosts, weights = {}, {}
-    for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint):
+    for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)
         hosts[name] = _run_predictor(batch, name, predictor, weights[name], seed)
     timeout = profile.trial_config(name, smoke).world.timeout  # the last predictor's
     results = _study_results(batch, hosts, weights, seed, timeout)
-    setup = StudySetup(profile, weights, num_trials, seed, timeout, weights_file)
+    setup = StudySetup(profile, weights, num_trials, seed, timeout, weights_file, notes)
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
     shutil.rmtree(chunks, ignore_errors=True)
@@ -337,6 +390,56 @@ def run_study(
         correlations=results.correlations,
         report=report,
     )
+
+
+def leave_one_out_checkpoints(
+    profile: Profile, conditions: Sequence[str], predictors: Sequence[str], checkpoint
+) -> tuple[tuple[str, str], ...]:
+    """``(condition, checkpoint)`` for the replayed scenes whose fair S-GAN model is not the
+    study's default: none when a checkpoint is given, the profile uses the authors' model, or
+    no S-GAN runs."""
+    if checkpoint is not None or profile.checkpoint == "released":
+        return ()
+    if not any(name.startswith("sgan") for name in predictors):
+        return ()
+    default = profile_checkpoint(profile, None)
+    pairs = [(c, replay.leave_one_out(c, default)) for c in conditions if is_replay(c)]
+    return tuple((c, path) for c, path in pairs if Path(path).resolve() != Path(default).resolve())
+
+
+def replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir):
+    """The replay data of the study's conditions (None if none replays) and the report's
+    notes on them: the windows and padded crowd size per scene, the people's non-reaction,
+    and which S-GAN model each replayed scene was fair for."""
+    world = profile.trial_config(profile.predictors[0][0], smoke).world
+    data, loaded = replay.load(conditions, world, data_dir)
+    if data is None:
+        return None, ()
+    sizes = ", ".join(
+        f"{t.scene} {t.num_windows} windows ({tables_describe(t)['slots']} slots)" for t in loaded
+    )
+    notes = [
+        f"Replay conditions: recorded ETH/UCY test windows ({sizes}); every condition of this run "
+        f"is padded to {data.positions.shape[1]} humans (masked). The people walk as recorded "
+        "and do not react to the robot (`crowdjax.data.replay`, `crowdjax.sim.scenarios.replay`)."
+    ]
+    if any(name.startswith("sgan") for name in predictors):
+        if checkpoint is not None:
+            notes.append(
+                f"S-GAN used one checkpoint (`{Path(checkpoint).name}`) for every condition: a "
+                "replayed scene is a fair test only if that model never trained on it."
+            )
+        elif profile.checkpoint == "released":
+            notes.append(
+                "S-GAN is the authors' ETH model: of the replay conditions only replay-eth is a "
+                "fair test (the other scenes were in its training data)."
+            )
+        else:
+            notes.append(
+                "S-GAN on replay-<scene> used the leave-one-out model `sgan_<scene>` (trained "
+                "without that scene); the simulated conditions used the default model."
+            )
+    return data, tuple(notes)
 
 
 def _run_predictor(batch: Batch, name: str, predictor: Predictor, weights, seed: int) -> dict:

@@ -27,7 +27,9 @@ from crowdjax.study import (
     check_output_folder,
     chunks_folder,
     evaluate_settings,
+    leave_one_out_checkpoints,
     prepare,
+    replay_setup,
     results_folder,
 )
 
@@ -139,6 +141,7 @@ def run_sweep(
     finalists_count: int = 3,
     overwrite: bool = False,
     chunk_trials: int = 512,
+    data_dir: str | None = None,
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
     predictor. With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run again
@@ -150,6 +153,8 @@ def run_sweep(
     grid = grid or (DEFAULT_GRID if profile.name == "crowdjax" else RELEASED_GRID)
     final = Path(out)
     check_output_folder(final, overwrite)
+    prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
+    replay_data, _ = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
     batch = Batch(
         profile,
         tuple(conditions),
@@ -158,10 +163,12 @@ def run_sweep(
         chunks_folder(final),
         progress,
         chunk_trials=chunk_trials,
+        replay=replay_data,
+        checkpoints=leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
     )
     choices = {
         name: _sweep_predictor(batch, name, predictor, grid, seed, confirm_seed, finalists_count)
-        for name, predictor in prepare(profile, predictors, conditions, num_trials, checkpoint)
+        for name, predictor in prepared
     }
     confirms = [choice.confirm for choice in choices.values() if choice.confirm is not None]
     frames = [choice.summary for choice in choices.values()] + confirms
