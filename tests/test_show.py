@@ -4,6 +4,7 @@ one image per frame, and ``crowdjax show`` refuses bad input in one line."""
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 from typing import NamedTuple
 
 import jax
@@ -197,6 +198,23 @@ def test_mp4_without_ffmpeg_suggests_a_gif(monkeypatch, capsys, tmp_path):
     assert main(["show", *arguments]) == 2
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and "ffmpeg" in error and ".gif" in error
+
+
+def test_show_is_the_stored_runs_trial(shown):
+    """Trial 1 of the show is trial 1 of the stored ``crowdjax run --smoke --trials 3``
+    (tests/data/smoke_run_trials.csv, seed 0): its Safety, outcome and time to goal."""
+    import pandas as pd
+
+    data, config, _, frames = shown
+    stored = pd.read_csv(Path(__file__).parent / "data" / "smoke_run_trials.csv")
+    row = stored[
+        (stored.condition == "cooperative") & (stored.predictor == "cv") & (stored.trial == TRIAL)
+    ].iloc[0]
+    np.testing.assert_allclose(frames.safety[-1], row.safety, rtol=1e-6)
+    assert frames.success[-1] == row.success and bool(data.record.timeout) == row.timeout
+    assert frames.collided[-1] == row.collision
+    if row.success:
+        np.testing.assert_allclose(frames.time[-1], row.time_to_goal, rtol=1e-6)
 
 
 @pytest.mark.slow
