@@ -27,7 +27,13 @@ from crowdjax.metrics import TrialMetrics, snapshot, trial_metrics
 from crowdjax.mpc.controller import ControllerInput
 from crowdjax.predict import Predictor
 from crowdjax.rollout import TrialConfig, run_trial, run_trials
-from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, make_scene
+from crowdjax.sim.scenarios import (
+    CONDITIONS,
+    REPLAY_SCENES,
+    ScenarioParams,
+    is_replay,
+    make_scene,
+)
 from crowdjax.sim.world import SimParams
 
 
@@ -125,7 +131,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
     returning :class:`TrialMetrics` with axes ``(C, W, B)``; ``key = jax.random.key(seed)``.
     The seed, the predictor's parameters (a checkpoint) and the weights are arguments: one
     compilation per predictor and trial shape serves every seed, checkpoint and weight grid.
-    The ``C · W · B`` trials run in lockstep (:func:`run_trials`)."""
+    The ``C · W · B`` trials run in lockstep (:func:`run_trials`). Where
+    ``predictor.per_setting_params``, ``params`` has a ``(W,)`` axis aligned with ``weights``
+    (setting ``w`` runs with ``params[w]``: a sweep of the predictor's parameters)."""
 
     def batch(params, key, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
@@ -141,6 +149,8 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
 
         scenes = jax.tree.map(lambda x: flat(x, 1), scenes)
         weights = jax.tree.map(lambda w: flat(w[None, :], 2), weights)
+        if predictor.per_setting_params:  # (W, ...) like the weights
+            params = jax.tree.map(lambda p: flat(p[None, :], 2), params)
         with jax.named_scope(f"evaluate_{predictor.name}"):
             records = run_trials(
                 flat(predictor_keys, 1),
@@ -226,6 +236,19 @@ def condition_ids(names: Sequence[str]) -> jnp.ndarray:
     return jnp.asarray([CONDITIONS.index(n) for n in names], jnp.int32)
 
 
+def _check_replay(conditions: Sequence[str], data) -> None:
+    """A replay condition needs its scene's recorded windows in the study's scenario."""
+    for name in conditions:
+        if not is_replay(name):
+            continue
+        index = REPLAY_SCENES.index(name.removeprefix("replay-"))
+        if data is None or int(data.count[index]) == 0:
+            raise ValueError(
+                f"{name}: no recorded windows of its scene in the study (replay conditions need "
+                "ETH/UCY data: crowdjax.replay.load, or --data DIR / $CROWDJAX_DATA)"
+            )
+
+
 def stack_weights(settings: Sequence[MpcWeights]) -> MpcWeights:
     """A list of weight settings as one ``MpcWeights`` with a leading ``(W,)`` axis."""
     return jax.tree.map(lambda *v: jnp.asarray(v, jnp.float32), *settings)
@@ -264,6 +287,7 @@ def evaluate(
     study = StudyParams() if study is None else study
     config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
+    _check_replay(conditions, study.scenario.replay)
     settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
     chunk = min(num_trials, per_chunk, chunk_trials)
