@@ -11,7 +11,9 @@ grids:
   predicts on the same grid; the robot is agent 0 (its predicted future is the ego-prediction);
 * the prediction cadence, every ``steps_per_prediction`` control steps (a "tick"): the predictor
   runs, and the following control steps plan on its samples, linearly interpolated to the
-  controller's rollout times (:func:`crowdjax.predict.resample.resample_samples`).
+  controller's rollout times (:func:`crowdjax.predict.resample.resample_samples`). A
+  predictor that ``needs_future`` (an oracle) is also given what is known then of the humans'
+  next ``pred_len`` grid steps (:func:`crowdjax.sim.future.known_future`; the robot unknown).
 
 No history is invented: before ``history_length`` positions exist, the history grows from the
 first observation (t = 0) and the missing steps are masked per agent (``valid (T, 1 + N)``), as
@@ -42,6 +44,7 @@ from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.sim.behaviours import replay_frame
+from crowdjax.sim.future import known_future
 from crowdjax.sim.world import SimParams, WorldConfig, humans_present, initial_state, world_step
 from crowdjax.types import (
     ControllerInput,
@@ -128,16 +131,24 @@ def run_trials(
     """Run a batch of trials in lockstep for at most ``config.world.num_steps`` control steps.
 
     ``keys (P,)``, ``scenes`` and ``weights`` have a leading trial axis ``P``; the records too
-    (:class:`TrialRecord` with ``(P, ...)`` leaves). Trial ``p``'s predictor uses
+    (:class:`TrialRecord` with ``(P, ...)`` leaves); ``predictor_params`` too where
+    ``predictor.per_setting_params``. Trial ``p``'s predictor uses
     ``fold_in(keys[p], τ)`` at tick ``τ``. The tick loop is outside the ``vmap`` over trials:
     its predicate is one scalar (a trial is still running), the ticks write their records at
     one shared slot, and a trial that is over keeps its state and records (every result is the
     one of a trial run alone, :func:`run_trial`).
     """
-    per_trial = functools.partial(
-        _tick, sim_params, cost_params, predictor_params, predictor=predictor, config=config
-    )
-    tick = jax.vmap(per_trial, in_axes=(None, 0, 0, 0, 0))
+    if predictor.per_setting_params:  # params (P, ...): trial p's setting's, like its weights
+        per_trial = functools.partial(
+            _tick, sim_params, cost_params, predictor=predictor, config=config
+        )
+        mapped = jax.vmap(per_trial, in_axes=(0, None, 0, 0, 0, 0))
+        tick = functools.partial(mapped, predictor_params)
+    else:
+        per_trial = functools.partial(
+            _tick, sim_params, cost_params, predictor_params, predictor=predictor, config=config
+        )
+        tick = jax.vmap(per_trial, in_axes=(None, 0, 0, 0, 0))
     loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
     ticks, control = _empty_records(
         jax.eval_shape(tick, jnp.asarray(0), loop, keys, scenes, weights)[1:], config
@@ -195,8 +206,11 @@ def run_trial(
     predictor: Predictor,
     config: TrialConfig,
 ) -> TrialRecord:
-    """One trial: :func:`run_trials` on a batch of one."""
+    """One trial: :func:`run_trials` on a batch of one (``predictor_params`` of one setting
+    where ``predictor.per_setting_params``)."""
     one = functools.partial(jax.tree.map, lambda x: jnp.asarray(x)[None])
+    if predictor.per_setting_params:
+        predictor_params = one(predictor_params)
     record = run_trials(
         key[None],
         one(scene),
@@ -294,9 +308,18 @@ def _tick(
     now = agent_positions(loop.world)
     history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
     observed = loop.observed[:: config.history_stride]  # (history_length, 1 + N)
-    samples = predictor.predict(
-        predictor_params, jax.random.fold_in(key, tick_index), history, observed
-    )
+    predictor_key = jax.random.fold_in(key, tick_index)
+    if predictor.needs_future:  # an oracle: what is known of the humans' future, robot unknown
+        future, known = known_future(
+            scene, loop.world, predictor.pred_len, config.history_stride, config.world
+        )
+        future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
+        known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
+        samples = predictor.predict(
+            predictor_params, predictor_key, history, observed, future, known
+        )
+    else:
+        samples = predictor.predict(predictor_params, predictor_key, history, observed)
 
     def control_step(loop: LoopState, offset):
         state = loop.world

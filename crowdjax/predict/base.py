@@ -19,6 +19,23 @@ Shapes (time-first, one scene; add batch axes with ``vmap``):
 ``num_samples`` and ``pred_len`` are static and fixed when the predictor is built, so every
 predictor is jit- and vmap-able. ``params`` is a pytree (empty for constant-velocity models,
 network weights for S-GAN); it is passed, never closed over.
+
+Two static flags (``NamedTuple`` defaults, so a predictor built without them has neither):
+
+* ``needs_future``: the predictor is also given what is known of the future (an oracle,
+  :mod:`crowdjax.predict.oracle`)::
+
+      futures = predictor.predict(params, key, history, valid, future, known)
+
+  with ``future (pred_len, N, 2)`` metres, each agent's true position at the ``pred_len`` grid
+  steps, and ``known (pred_len, N)`` bool, where it is determined without the robot (the
+  closed loop computes them, :func:`crowdjax.sim.future.known_future`; the robot, agent 0, is
+  never known). Positions where ``known`` is false are meaningless.
+* ``per_setting_params``: ``params`` has a leading axis ``(W,)`` aligned with the MPC weight
+  settings of a batch (:func:`crowdjax.evaluate.evaluate`): setting ``w`` runs with
+  ``params[w]``, so a sweep over a predictor's parameters (an oracle's error dial) is one
+  batched call like a weight sweep, and a new value never recompiles. Set it on a built
+  predictor with ``predictor._replace(per_setting_params=True)``.
 """
 
 from __future__ import annotations
@@ -38,13 +55,16 @@ def step_mask(valid: jax.Array, obs_len: int) -> jax.Array:
 
 
 class Predictor(NamedTuple):
-    """A motion predictor: ``init(key) -> params``; ``predict(params, key, history, valid)``."""
+    """A motion predictor: ``init(key) -> params``; ``predict(params, key, history, valid)``
+    (``..., future, known)`` where ``needs_future``; module docstring)."""
 
     name: str
     num_samples: int
     pred_len: int
     init: Callable[[jax.Array], Any]
-    predict: Callable[[Any, jax.Array, jax.Array, jax.Array], jax.Array]
+    predict: Callable[..., jax.Array]
+    per_setting_params: bool = False  # params carry a leading (W,) axis, one per setting
+    needs_future: bool = False  # predict also takes (future, known)
 
 
 _REGISTRY: dict[str, Callable[..., Predictor]] = {}
