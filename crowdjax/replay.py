@@ -10,6 +10,8 @@ This module builds what a batch needs for them:
 * :func:`trial_config` widens a trial's world to the table: ``max_humans`` = the slots (every
   condition of the batch is padded to it, masked), the frame grid (0.4 s = ``replay_stride``
   control steps) and the recorded past (``past_frames``);
+* the ``sgan-crowd`` condition's crowd model rides on the same widening (a past of
+  ``PAST_FRAMES`` frames, :func:`crowdjax.sim.scenarios.model_crowd`);
 * :func:`leave_one_out` says which S-GAN checkpoint a replayed scene is fair for: the model
   trained without that scene (``checkpoints/sgan_<scene>``, the leave-one-out splits of
   :mod:`crowdjax.data.eth_ucy`).
@@ -29,6 +31,7 @@ import numpy as np
 
 from crowdjax.data import replay as tables
 from crowdjax.data.eth_ucy import FRAME_SECONDS
+from crowdjax.predict import Predictor
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import REPLAY_SCENES, ReplayData, is_replay
 from crowdjax.sim.world import WorldConfig
@@ -82,18 +85,27 @@ def load(
     return data, loaded
 
 
-def trial_config(config: TrialConfig, data: ReplayData | None) -> TrialConfig:
-    """``config`` with its world widened to the replay ``data`` (unchanged if None)."""
-    if data is None:
+def trial_config(
+    config: TrialConfig, data: ReplayData | None, crowd: Predictor | None = None
+) -> TrialConfig:
+    """``config`` with its world widened to the replay ``data`` and the crowd model ``crowd``
+    of the sgan-crowd condition (which needs a past of ``PAST_FRAMES``); unchanged if both are
+    None."""
+    if crowd is not None:
+        config = dataclasses.replace(config, crowd=crowd)
+    if data is None and crowd is None:
         return config
-    _, slots, frames, _ = data.positions.shape
-    future = math.ceil(config.world.num_steps / frame_stride(config.world)) + 1
+    stride = frame_stride(config.world)
+    future = math.ceil(config.world.num_steps / stride) + 1
+    slots, frames = 0, tables.PAST_FRAMES + 1
+    if data is not None:
+        _, slots, frames, _ = data.positions.shape
     world = dataclasses.replace(
         config.world,
         max_humans=max(config.world.max_humans, slots),
         replay_length=frames,
-        replay_stride=frame_stride(config.world),
-        past_frames=frames - future,
+        replay_stride=stride,
+        past_frames=frames - future if data is not None else tables.PAST_FRAMES,
     )
     return dataclasses.replace(config, world=world)
 

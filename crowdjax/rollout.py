@@ -43,7 +43,7 @@ import jax.numpy as jnp
 from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
-from crowdjax.sim.behaviours import replay_frame
+from crowdjax.sim.behaviours import MODEL_WALKER, replay_frame
 from crowdjax.sim.future import known_future
 from crowdjax.sim.world import SimParams, WorldConfig, humans_present, initial_state, world_step
 from crowdjax.types import (
@@ -70,6 +70,9 @@ class TrialConfig:
     # is scored on the same prediction times (:class:`crowdjax.metrics.TrialMetrics`).
     score_window: float = 6.8
     snapshot_record: int = 6  # the recorded prediction kept for the scene figure (2.4 s)
+    # The crowd model of model walkers (``behaviours.MODEL_WALKER``, the sgan-crowd
+    # condition; its parameters are ``SimParams.crowd``); None: no model walks.
+    crowd: Predictor | None = None
 
     def __post_init__(self):
         if self.world.num_steps % self.steps_per_prediction:
@@ -288,6 +291,23 @@ def _empty_records(shapes, config: TrialConfig):
     return ticks, control
 
 
+CROWD_STREAM = 1  # the crowd model's key at tick τ: fold_in(fold_in(key, τ), CROWD_STREAM)
+
+
+def _crowd_walks(crowd_params, key, loop: LoopState, scene: Scene, history, observed, config):
+    """Model walkers take the velocity that brings them to one sample of the crowd model one
+    history step (0.4 s) ahead; the model sees everyone's history, the robot's included."""
+    sample = config.crowd.predict(crowd_params, key, history, observed)[0, 0, 1:]  # (N, 2)
+    velocity = (sample - loop.world.human_position) / config.grid_seconds
+    walking = (scene.behaviour.kind == MODEL_WALKER) & humans_present(
+        scene, loop.world.step, config.world
+    )
+    world = loop.world.replace(
+        human_velocity=jnp.where(walking[:, None], velocity, loop.world.human_velocity)
+    )
+    return loop._replace(world=world)
+
+
 def _tick(
     sim_params: SimParams,
     cost_params: Any,
@@ -309,6 +329,9 @@ def _tick(
     history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
     observed = loop.observed[:: config.history_stride]  # (history_length, 1 + N)
     predictor_key = jax.random.fold_in(key, tick_index)
+    if config.crowd is not None:
+        crowd_key = jax.random.fold_in(predictor_key, CROWD_STREAM)
+        loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
     if predictor.needs_future:  # an oracle: what is known of the humans' future, robot unknown
         future, known = known_future(
             scene, loop.world, predictor.pred_len, config.history_stride, config.world

@@ -21,6 +21,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
@@ -132,13 +133,18 @@ class Batch:
     replay: ReplayData | None = None  # the recorded windows of the replay conditions
     # S-GAN checkpoints other than the predictor's own, per condition (leave-one-out replays)
     checkpoints: tuple[tuple[str, str], ...] = ()
+    crowd: Predictor | None = None  # the sgan-crowd condition's crowd model (no ``init``)
+    crowd_params: Any = None  # its parameters
 
     def trial_config(self, name: str):
-        """Predictor ``name``'s trial shape, its world widened to the replay windows."""
-        return replay.trial_config(self.profile.trial_config(name, self.smoke), self.replay)
+        """Predictor ``name``'s trial shape, its world widened to the replay windows and the
+        crowd model."""
+        config = self.profile.trial_config(name, self.smoke)
+        return replay.trial_config(config, self.replay, self.crowd)
 
     def study_params(self) -> StudyParams:
-        return study_params(self.profile, self.replay)
+        params = study_params(self.profile, self.replay)
+        return params.replace(sim=params.sim.replace(crowd=self.crowd_params))
 
 
 def evaluate_settings(
@@ -187,7 +193,7 @@ def _evaluate_group(
     replayed windows; :class:`ChunkFolder`): a rerun of the same request after an interruption
     reuses them."""
     request = repr((describe(batch.profile), name, batch.smoke, list(map(weights_label, settings))))
-    arrays = jax.tree.leaves(params) + jax.tree.leaves(batch.replay)
+    arrays = jax.tree.leaves(params) + jax.tree.leaves(batch.study_params())
     digest = hashlib.sha256(
         repr(
             (
@@ -361,6 +367,7 @@ def run_study(
     chunks = chunks_folder(final)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
     replay_data, notes = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
+    crowd, crowd_params, crowd_notes = crowd_setup(profile, conditions, checkpoint, seed)
     batch = Batch(
         profile,
         tuple(conditions),
@@ -372,7 +379,10 @@ def run_study(
         chunk_trials,
         replay_data,
         leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
+        crowd,
+        crowd_params,
     )
+    notes = notes + crowd_notes
     hosts, weights = {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)
@@ -405,6 +415,23 @@ def leave_one_out_checkpoints(
     default = profile_checkpoint(profile, None)
     pairs = [(c, replay.leave_one_out(c, default)) for c in conditions if is_replay(c)]
     return tuple((c, path) for c, path in pairs if Path(path).resolve() != Path(default).resolve())
+
+
+def crowd_setup(profile: Profile, conditions, checkpoint, seed: int):
+    """The sgan-crowd condition's crowd model (S-GAN with one sample, the study's checkpoint),
+    its parameters and the report's note; ``(None, None, ())`` without that condition."""
+    if "sgan-crowd" not in conditions:
+        return None, None, ()
+    crowd = build_predictor("sgan-1", profile, checkpoint)
+    params = crowd.init(jax.random.key(seed))
+    note = (
+        "sgan-crowd: the humans start at the cooperative corners with a straight 3.2 s past "
+        f"and then walk one S-GAN sample (`{Path(profile_checkpoint(profile, checkpoint)).name}`) "
+        "0.4 s ahead at every tick, conditioned on everyone's history, the robot's included: "
+        "for sgan-20 (same checkpoint) the crowd is its own model. The crowd model runs for "
+        "every trial of the run's batch."
+    )
+    return crowd._replace(init=None), params, (note,)
 
 
 def replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir):

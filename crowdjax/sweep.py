@@ -26,6 +26,7 @@ from crowdjax.study import (
     Batch,
     check_output_folder,
     chunks_folder,
+    crowd_setup,
     evaluate_settings,
     leave_one_out_checkpoints,
     prepare,
@@ -155,6 +156,7 @@ def run_sweep(
     check_output_folder(final, overwrite)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
     replay_data, _ = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
+    crowd, crowd_params, _ = crowd_setup(profile, conditions, checkpoint, seed)
     batch = Batch(
         profile,
         tuple(conditions),
@@ -165,6 +167,8 @@ def run_sweep(
         chunk_trials=chunk_trials,
         replay=replay_data,
         checkpoints=leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
+        crowd=crowd,
+        crowd_params=crowd_params,
     )
     choices = {
         name: _sweep_predictor(batch, name, predictor, grid, seed, confirm_seed, finalists_count)

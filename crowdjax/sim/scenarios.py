@@ -42,7 +42,8 @@ DISTRACTED = 2
 REPLAY_SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 FIRST_REPLAY = 3  # condition id of replay-eth; replay-<scene> is FIRST_REPLAY + its index
 SIMULATED = ("cooperative", "aggressive", "distracted")  # the paper's three conditions
-CONDITIONS = SIMULATED + tuple(f"replay-{scene}" for scene in REPLAY_SCENES)
+CONDITIONS = SIMULATED + tuple(f"replay-{scene}" for scene in REPLAY_SCENES) + ("sgan-crowd",)
+MODEL_CROWD = CONDITIONS.index("sgan-crowd")
 
 
 def is_replay(condition: str) -> bool:
@@ -251,6 +252,30 @@ def replay(
     )
 
 
+def model_crowd(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+    """The cooperative corners walked by a crowd model (``behaviours.MODEL_WALKER``, e.g.
+    S-GAN; :mod:`crowdjax.rollout` sets their velocity every tick from one sample).
+
+    Starts, goals and speeds as :func:`cooperative`; each human comes with a past: it walked
+    straight towards its goal at its preferred speed for the ``past_frames`` frames before
+    t = 0 (so the model sees a history from the first tick) and starts with that velocity."""
+    scene = cooperative(key, params, config)
+    behaviour = scene.behaviour
+    heading = behaviour.goal - behaviour.start
+    heading = heading / jnp.maximum(jnp.linalg.norm(heading, axis=-1, keepdims=True), 1e-6)
+    velocity = heading * behaviour.preferred_speed[:, None]
+    frames = jnp.arange(config.replay_length) - config.past_frames
+    seconds = jnp.minimum(frames, 0) * config.replay_stride * config.dt
+    trajectory = behaviour.start[:, None] + seconds[None, :, None] * velocity[:, None]
+    kind = jnp.where(scene.human_valid, behaviours.MODEL_WALKER, behaviour.kind)
+    present = jnp.broadcast_to(scene.human_valid[:, None], trajectory.shape[:2])
+    return scene.replace(
+        condition=jnp.asarray(MODEL_CROWD, jnp.int32),
+        human_velocity=jnp.where(scene.human_valid[:, None], velocity, 0.0),
+        behaviour=behaviour.replace(kind=kind, trajectory=trajectory, present=present),
+    )
+
+
 def make_scene(
     key: jax.Array, condition: jax.Array, params: ScenarioParams, config: WorldConfig
 ) -> Scene:
@@ -260,16 +285,23 @@ def make_scene(
     replay generator only where ``params.replay`` holds recorded windows.
     """
     cooperative_key, aggressive_key, distracted_key = jax.random.split(key, 3)
-    replay_key = jax.random.fold_in(key, FIRST_REPLAY)
     scenes = [
         cooperative(cooperative_key, params, config),
         aggressive(aggressive_key, params, config),
         distracted(distracted_key, params, config),
+        model_crowd(jax.random.fold_in(key, MODEL_CROWD), params, config),
     ]
-    index = jnp.minimum(condition, len(scenes) - 1)
+    ids = [COOPERATIVE, AGGRESSIVE, DISTRACTED, MODEL_CROWD]
     if params.replay is not None:
+        replay_key = jax.random.fold_in(key, FIRST_REPLAY)
         scenes.append(replay(replay_key, condition - FIRST_REPLAY, params, config))
-        index = jnp.where(condition >= FIRST_REPLAY, len(scenes) - 1, index)
+    index = jnp.argmax(jnp.asarray(ids) == condition)
+    if params.replay is not None:
+        index = jnp.where(
+            (condition >= FIRST_REPLAY) & (condition < FIRST_REPLAY + len(REPLAY_SCENES)),
+            len(scenes) - 1,
+            index,
+        )
     return jax.tree.map(lambda *leaves: jnp.stack(leaves)[index], *scenes)
 
 

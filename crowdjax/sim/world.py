@@ -24,6 +24,7 @@ Shapes: ``N = config.max_humans`` (padded, ``Scene.human_valid``); metres, secon
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -78,6 +79,7 @@ class SimParams:
     arrival_time: jax.Array | float = 0.1  # () s: 0.1 = dt lands on the goal in one step
     robot_max_speed: jax.Array | float = 0.8  # () m/s: commands are clipped to this speed
     goal_tolerance: jax.Array | float = 0.3  # () metres: success radius around the goal
+    crowd: Any = None  # the crowd model's parameters (model walkers; ``TrialConfig.crowd``)
 
 
 def initial_state(scene: Scene) -> WorldState:
