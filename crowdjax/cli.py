@@ -328,6 +328,29 @@ def sweep(args) -> None:
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
 
 
+def dial(args) -> None:
+    from crowdjax.dial import run_dial
+
+    out = Path(args.out)
+    run_dial(
+        out,
+        args.conditions,
+        args.levels,
+        args.trials,
+        seed=args.seed,
+        profile=args.profile,
+        smoke=args.smoke,
+        predictors=args.predictors,
+        checkpoint=args.checkpoint,
+        data_dir=args.data,
+        progress=_study_progress(),
+        overwrite=args.overwrite,
+        chunk_trials=args.chunk_trials,
+    )
+    print((out / "dial.md").read_text())
+    print(f"wrote {out}/dial.csv, dial.md, trials.csv, dial.png")
+
+
 def show(args) -> None:
     from crowdjax.show import show_trial
 
@@ -541,6 +564,45 @@ def build_parser() -> argparse.ArgumentParser:
     command.set_defaults(run=sweep)
 
     from crowdjax.sim.scenarios import CONDITIONS
+
+    command = commands.add_parser(
+        "dial",
+        help="how good must prediction be: an oracle blended with CV (every level in one "
+        "batched call) against the predictors, where the humans do not react",
+    )
+    command.add_argument(
+        "--conditions",
+        type=names(CONDITIONS, "condition"),
+        default=["aggressive", "distracted"],
+        help="comma-separated conditions whose humans do not react: aggressive, distracted, "
+        "replay-<scene> (default: aggressive,distracted)",
+    )
+    command.add_argument(
+        "--levels",
+        type=number_list,
+        default=[0.0, 0.25, 0.5, 0.75, 1.0],
+        help="blends a in [0, 1] of truth and CV (1: the oracle; default: 0,0.25,0.5,0.75,1)",
+    )
+    command.add_argument(
+        "--predictors",
+        type=names(_predictor_names, "predictor"),
+        default=["cv", "cvn", "sgan-20"],
+        help="comma-separated predictors on the same trials (default: cv,cvn,sgan-20)",
+    )
+    command.add_argument(
+        "--trials", type=positive_int, default=200, help="trials per condition (default: 200)"
+    )
+    command.add_argument("--out", type=out_dir, default="out/dial", help="output folder")
+    command.add_argument("--checkpoint", default=None, help="S-GAN checkpoint, as for run")
+    command.add_argument("--data", type=data_folder, default=None, help="as for run")
+    command.add_argument("--seed", type=seed, default=0)
+    command.add_argument("--smoke", action="store_true", help="short trials, as for run")
+    command.add_argument(
+        "--profile", default="crowdjax", choices=["crowdjax", "released"], help="as for run"
+    )
+    command.add_argument("--overwrite", action="store_true", help="as for run")
+    command.add_argument("--chunk-trials", type=positive_int, default=512, help="as for run")
+    command.set_defaults(run=dial)
 
     command = commands.add_parser(
         "show", help="an animation (GIF or MP4) of one closed-loop trial of crowdjax run"

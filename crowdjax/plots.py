@@ -634,3 +634,48 @@ def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int =
         raise
     finally:
         plt.close(figure)
+
+
+def dial_curves(frame, path, dial: str = "oracle-blend") -> None:
+    """The error dial: per condition (columns), mean Safety (top) and mean Time to goal
+    (bottom) against the mean online ADE at the MPC's horizon, with 95 % intervals both ways.
+    The dial's levels (``predictor == dial``, labelled by ``level``) are joined by a line with
+    markers; every other predictor is a labelled point. ``frame``: :func:`crowdjax.dial.dial_frame`'s
+    columns (``condition, predictor, level, ade_mpc, safety, time_to_goal`` and their
+    ``_low``/``_high``)."""
+    conditions = list(dict.fromkeys(frame["condition"]))
+    others = [name for name in dict.fromkeys(frame["predictor"]) if name != dial]
+    figure, axes = _panels(len(conditions), rows=2)
+    for column, condition in enumerate(conditions):
+        rows = frame[frame.condition == condition]
+        curve = rows[rows.predictor == dial].sort_values("level")
+        for row, metric in enumerate(("safety", "time_to_goal")):
+            axis = axes[row, column]
+
+            def bars(part, name, colour, axis=axis, metric=metric):
+                x, y = part["ade_mpc"].to_numpy(float), part[metric].to_numpy(float)
+                xerr = np.abs(np.stack([x - part["ade_mpc_low"], part["ade_mpc_high"] - x]))
+                yerr = np.abs(np.stack([y - part[f"{metric}_low"], part[f"{metric}_high"] - y]))
+                axis.errorbar(x, y, xerr=xerr, yerr=yerr, fmt="none", ecolor=colour, alpha=0.4)
+                return x, y
+
+            x, y = bars(curve, dial, "k")
+            axis.plot(x, y, "-o", color="k", ms=4, lw=1.4, label=f"{dial} (a)")
+            for level, xi, yi in zip(curve["level"], x, y):
+                axis.annotate(f"{level:g}", (xi, yi), textcoords="offset points", xytext=(4, 4),
+                              fontsize=7)  # fmt: skip
+            for index, name in enumerate(others):
+                part = rows[rows.predictor == name]
+                colour = _colour(name, index)
+                px, py = bars(part, name, colour)
+                axis.scatter(px, py, s=40, color=colour, zorder=3, label=name)
+                for xi, yi in zip(px, py):
+                    axis.annotate(name, (xi, yi), textcoords="offset points", xytext=(4, -10),
+                                  fontsize=7, color=colour)  # fmt: skip
+            axis.grid(alpha=0.3)
+        axes[0, column].set_title(condition)
+        axes[1, column].set_xlabel("online ADE at the MPC horizon (m)")
+    axes[0, 0].set_ylabel("mean Safety (m)")
+    axes[1, 0].set_ylabel("mean Time to goal (s)")
+    axes[0, 0].legend(fontsize=7)
+    _finish(figure, path, "The error dial: navigation against online prediction error (95 % CI)")

@@ -7,6 +7,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
 from crowdjax.config import MpcWeights
@@ -251,3 +252,40 @@ def test_oracle_noise_is_truth_plus_noise_of_the_level():
     )
     noise = samples[:, :, 1] - np.array([5.0, -5.0])
     assert abs(noise.mean()) < 0.02 and abs(noise.std() - 0.3) < 0.02
+
+
+# --- the dial study ----------------------------------------------------------------------------
+
+
+def test_dial_refuses_reactive_conditions_and_bad_levels(capsys):
+    from crowdjax.cli import main
+
+    assert main(["dial", "--conditions", "aggressive,cooperative", "--out", "unused"]) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "cooperative" in error and "react" in error
+    assert main(["dial", "--levels", "0,1.5", "--out", "unused"]) == 2
+    assert "[0, 1]" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # two smoke-size closed loops of their own (the dial's and CV's)
+def test_run_dial_writes_the_dial_paired_with_the_predictors(tmp_path):
+    """One batched call of the levels; a = 0 is CV with CV's weights on the same trials, so
+    its row equals CV's row (its errors to float32 rounding: the batches differ in shape);
+    a = 1 has no online error."""
+    from crowdjax.dial import DIAL, DIAL_COLUMNS, run_dial
+
+    out = tmp_path / "dial"
+    frame = run_dial(out, ["distracted"], [0.0, 1.0], 3, seed=2, smoke=True, predictors=["cv"])
+    assert {p.name for p in out.iterdir()} == {"dial.csv", "dial.md", "trials.csv", "dial.png"}
+    assert list(frame.columns) == DIAL_COLUMNS and len(frame) == 3
+    stored = pd.read_csv(out / "dial.csv")
+    np.testing.assert_allclose(stored["safety"], frame["safety"])
+    zero, one = (frame[(frame.predictor == DIAL) & (frame.level == a)].iloc[0] for a in (0, 1))
+    cv = frame[frame.predictor == "cv"].iloc[0]
+    for metric in ("safety", "success", "time_to_goal"):  # the same decisions
+        assert zero[metric] == cv[metric], metric
+    for metric in ("ade_mpc", "ade"):  # float32 means of other batch shapes: rounding apart
+        assert zero[metric] == pytest.approx(cv[metric], rel=1e-6), metric
+    assert one["ade_mpc"] <= 1e-5 and cv["ade_mpc"] > 0.05
+    trials = pd.read_csv(out / "trials.csv")
+    assert len(trials) == 9 and set(trials.trial) == {0, 1, 2}
