@@ -65,9 +65,9 @@ def check_conditions(conditions: Sequence[str]) -> None:
     reactive = [c for c in conditions if c not in NON_REACTIVE and not is_replay(c)]
     if reactive:
         raise ValueError(
-            f"the dial needs humans that do not react to the robot; {', '.join(reactive)} "
-            f"{'has' if len(reactive) == 1 else 'have'} ORCA humans (use "
-            f"{', '.join(NON_REACTIVE)} or replay-<scene>)"
+            f"the dial needs humans whose future does not depend on the robot; the humans of "
+            f"{', '.join(reactive)} react to it (ORCA, or a crowd model that sees the robot); "
+            f"use {', '.join(NON_REACTIVE)} or replay-<scene>"
         )
 
 
