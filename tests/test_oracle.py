@@ -289,3 +289,26 @@ def test_run_dial_writes_the_dial_paired_with_the_predictors(tmp_path):
     assert one["ade_mpc"] <= 1e-5 and cv["ade_mpc"] > 0.05
     trials = pd.read_csv(out / "trials.csv")
     assert len(trials) == 9 and set(trials.trial) == {0, 1, 2}
+
+
+@pytest.mark.slow  # a replay closed loop of its own (21 padded humans)
+def test_oracle_has_zero_online_error_on_replayed_people(data_dir):
+    """Replayed people appear and leave; the oracle knows each while present since the
+    prediction, exactly the predictions and steps the online error scores."""
+    from crowdjax import replay
+    from crowdjax.profiles import get_profile
+    from crowdjax.study import study_params
+
+    profile = get_profile("crowdjax")
+    base = profile.trial_config("cv", True)
+    data, _ = replay.load(["replay-zara1"], base.world, str(data_dir))
+    config = replay.trial_config(base, data)
+    trials = jax.device_get(
+        evaluate(
+            get_predictor("oracle"), {}, 3, ["replay-zara1"], stack_weights([MpcWeights()]),
+            config, study_params(profile, data),
+        )
+    )  # fmt: skip
+    assert trials.finite.all() and (trials.steps_count.sum(axis=-1) > 0).all()
+    assert np.abs(trials.steps_min).max() <= 1e-5
+    assert np.nanmax(np.abs(trials.ade_mpc)) <= 1e-5
