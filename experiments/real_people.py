@@ -1,0 +1,188 @@
+"""The study on real people (issue 10): the four predictors among replayed ETH/UCY pedestrians
+and in the S-GAN crowd, and the error dial, with the paper's H1 and H2 tested per scene.
+
+    python experiments/real_people.py [--trials 200] [--dial-trials 200] [--data DIR]
+        [--out experiments/real_people] [--work out/real_people]
+
+One ``crowdjax run`` per condition (``replay-<scene>`` for the five test scenes, each padded to
+its own crowd size, and ``sgan-crowd``): cv, cvn, sgan-1, sgan-20 of the ``crowdjax`` profile
+with their committed weights, seed 0, S-GAN on replay-<scene> with the leave-one-out model
+``sgan_<scene>``. Then the error dial (``crowdjax.dial.run_dial``) on the non-reactive
+conditions. Each run writes into ``--work`` (not committed); the small outputs are copied into
+``--out`` with ``summary.md`` (per scene: offline ADE/FDE of ``experiments/offline`` beside the
+online errors, and the tests of H1 and H2) and ``record.json`` (wall time of every run, load).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+
+from crowdjax.study import DEFAULT_PREDICTORS, run_study
+
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
+DIAL_KEPT = ("dial.csv", "dial.md", "dial.png")
+DIAL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
+OFFLINE = Path(__file__).parent / "offline" / "offline.csv"
+
+
+def load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _timed(record: dict, name: str, run) -> None:
+    before, start = load(), time.perf_counter()
+    run()
+    record[name] = dict(
+        wall_seconds=round(time.perf_counter() - start, 1), load_before=before, load_after=load()
+    )
+    print(f"{name}: {record[name]}", flush=True)
+
+
+def _pair(tests: pd.DataFrame, condition: str, metric: str, first: str, second: str) -> dict:
+    """The test row of ``first`` against ``second`` (in either order), signed for ``first``."""
+    rows = tests[(tests.condition == condition) & (tests.metric == metric) & (tests.test == "rank")]
+    for a, b, sign in ((first, second, 1.0), (second, first, -1.0)):
+        row = rows[(rows["first"] == a) & (rows["second"] == b)]
+        if len(row):
+            row = row.iloc[0]
+            means = (row.mean_first, row.mean_second)[:: int(sign)]
+            return dict(
+                mean_first=means[0],
+                mean_second=means[1],
+                wilcoxon_p_holm=row.wilcoxon_p_holm,
+                paired_rank_biserial=sign * row.paired_rank_biserial,
+                mannwhitney_p_holm=row.mannwhitney_p_holm,
+            )
+    return {}
+
+
+def _verdict(test: dict, lower_is_better: bool = True) -> str:
+    if not test:
+        return "n/a"
+    better = (test["mean_first"] < test["mean_second"]) == lower_is_better
+    if test["wilcoxon_p_holm"] >= 0.05:
+        return "no significant difference"
+    return "sgan-20 better" if better else "sgan-20 worse"
+
+
+def summary_markdown(out: Path, conditions: list[str]) -> str:
+    """Per condition: offline ADE/FDE beside the online errors, H1 (online ADE) and H2 (Safety,
+    Time to goal) of sgan-20 against cv."""
+    offline = pd.read_csv(OFFLINE) if OFFLINE.exists() else None
+    lines = [
+        "| condition | offline ADE/FDE cv | offline ADE/FDE sgan-20 (joint) | online ADE cv | "
+        "online ADE sgan-20 | H1: online ADE, sgan-20 vs cv (Wilcoxon p Holm, r) | "
+        "H2: Safety (p, r) | H2: Time to goal (p, r) | success cv / sgan-20 | "
+        "collision cv / sgan-20 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for condition in conditions:
+        summary = pd.read_csv(out / condition / "summary.csv").set_index("predictor")
+        tests = pd.read_csv(out / condition / "tests.csv")
+        scene = condition.removeprefix("replay-")
+        cells = []
+        for predictor, protocol in (("cv", "deterministic"), ("sgan-20", "joint")):
+            if offline is not None and scene in set(offline.scene):
+                row = offline[
+                    (offline.scene == scene)
+                    & (offline.predictor == predictor)
+                    & (offline.protocol == protocol)
+                ].iloc[0]
+                cells.append(f"{row.ade:.2f}/{row.fde:.2f}")
+            else:
+                cells.append("-")
+        for predictor in ("cv", "sgan-20"):
+            s = summary.loc[predictor]
+            cells.append(f"{s.ade:.2f} [{s.ade_low:.2f}, {s.ade_high:.2f}]")
+        for metric in ("ade", "safety", "time_to_goal"):
+            test = _pair(tests, condition, metric, "sgan-20", "cv")
+            lower = metric != "safety"
+            cells.append(
+                f"{_verdict(test, lower)} ({test['wilcoxon_p_holm']:.2g}, "
+                f"{test['paired_rank_biserial']:+.2f})"
+                if test
+                else "n/a"
+            )
+        cells.append(
+            f"{summary.loc['cv'].success_rate:.0%} / {summary.loc['sgan-20'].success_rate:.0%}"
+        )
+        cells.append(
+            f"{summary.loc['cv'].collision_rate:.0%} / {summary.loc['sgan-20'].collision_rate:.0%}"
+        )
+        lines.append(f"| {condition} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--trials", type=int, default=200)
+    parser.add_argument("--dial-trials", type=int, default=200)
+    parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
+    parser.add_argument("--out", type=Path, default=Path("experiments/real_people"))
+    parser.add_argument("--work", type=Path, default=Path("out/real_people"))
+    parser.add_argument("--skip-dial", action="store_true")
+    args = parser.parse_args(argv)
+    conditions = [f"replay-{scene}" for scene in SCENES] + ["sgan-crowd"]
+    record: dict = {}
+    for condition in conditions:
+        _timed(
+            record,
+            condition,
+            lambda condition=condition: run_study(
+                args.work / condition,
+                [condition],
+                DEFAULT_PREDICTORS,
+                args.trials,
+                data_dir=args.data,
+                overwrite=True,
+            ),
+        )
+        (args.out / condition).mkdir(parents=True, exist_ok=True)
+        for name in KEPT:
+            shutil.copy(args.work / condition / name, args.out / condition / name)
+    if not args.skip_dial:
+        from crowdjax.dial import run_dial
+
+        dial_conditions = ["aggressive", "distracted"] + [f"replay-{s}" for s in SCENES]
+        _timed(
+            record,
+            "dial",
+            lambda: run_dial(
+                args.work / "dial",
+                dial_conditions,
+                DIAL_LEVELS,
+                args.dial_trials,
+                data_dir=args.data,
+                overwrite=True,
+            ),
+        )
+        (args.out / "dial").mkdir(parents=True, exist_ok=True)
+        for name in DIAL_KEPT:
+            shutil.copy(args.work / "dial" / name, args.out / "dial" / name)
+    (args.out / "summary.md").write_text(summary_markdown(args.out, conditions))
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+    ).stdout.strip()
+    record = dict(
+        command=" ".join(["python", "experiments/real_people.py", *(argv or sys.argv[1:])]),
+        commit=commit,
+        trials_per_condition_and_predictor=args.trials,
+        cpus=os.cpu_count(),
+        runs=record,
+    )
+    (args.out / "record.json").write_text(json.dumps(record, indent=2) + "\n")
+    print((args.out / "summary.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
