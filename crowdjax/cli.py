@@ -264,10 +264,23 @@ def _number(text: str, option: str) -> float:
     return value
 
 
+def check_replay_data(conditions, data: str | None) -> None:
+    """The ETH/UCY test folder of every replay condition exists (before any work)."""
+    from crowdjax.data.eth_ucy import split_files
+
+    for condition in conditions:
+        if condition.startswith("replay-"):
+            try:
+                split_files(data, condition.removeprefix("replay-"), "test")
+            except DataError as error:
+                raise DataError(f"--conditions {condition}: {error}") from None
+
+
 def run(args) -> None:
     from crowdjax.study import run_study
 
     out = Path(args.out)
+    check_replay_data(args.conditions, args.data)
     if args.weights is not None and args.profile != "crowdjax":
         raise ValueError(
             "--weights a_g,a_d,a_p,a_c sets the crowdjax profile's MPC; "
@@ -297,6 +310,7 @@ def run(args) -> None:
 def sweep(args) -> None:
     from crowdjax.sweep import DEFAULT_GRID, RELEASED_GRID, run_sweep
 
+    check_replay_data(args.conditions, args.data)
     grid = dict(DEFAULT_GRID if args.profile == "crowdjax" else RELEASED_GRID)
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
@@ -332,6 +346,7 @@ def dial(args) -> None:
     from crowdjax.dial import run_dial
 
     out = Path(args.out)
+    check_replay_data(args.conditions, args.data)
     run_dial(
         out,
         args.conditions,

@@ -90,6 +90,10 @@ CASES = [
     ([*TRAIN, "--data", "{data}/grid", "--out", "{out}"], "biwi_eth_train.txt:3: frame 15"),
     (["evaluate-sgan", "--data", "{missing}"], "missing"),
     (["evaluate-sgan", "--data", "{data}/gap", "--scenes", "eth", "--split", "train"], ":5:"),
+    # replay conditions need the ETH/UCY test recordings of their scene
+    (["run", "--conditions", "replay-eth", "--out", "{out}"], "CROWDJAX_DATA"),
+    (["run", "--conditions", "replay-eth", "--data", "{missing}", "--out", "{out}"], "missing"),
+    (["sweep", "--conditions", "replay-hotel", "--data", "{data}/gap", "--out", "{out}"], "hotel"),
 ]
 
 
