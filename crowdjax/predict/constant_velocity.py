@@ -11,6 +11,7 @@ about pedestrian motion prediction", RA-L 2020).
 
 from __future__ import annotations
 
+import functools
 import math
 
 import jax
@@ -39,6 +40,7 @@ def last_velocity(history: jax.Array, valid: jax.Array) -> jax.Array:
 
 
 @register("cv")
+@functools.lru_cache(maxsize=None)  # one Predictor per options: its compiled programs are shared
 def constant_velocity(pred_len: int = 12, num_samples: int = 1) -> Predictor:
     """The deterministic constant-velocity model (``num_samples`` copies of one future)."""
 
@@ -51,6 +53,7 @@ def constant_velocity(pred_len: int = 12, num_samples: int = 1) -> Predictor:
 
 
 @register("cvn")
+@functools.lru_cache(maxsize=None)
 def constant_velocity_noisy(
     pred_len: int = 12,
     num_samples: int = 20,
