@@ -166,19 +166,21 @@ def cv_trials(shared_predictor):
     return jax.device_get(evaluate(cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG))
 
 
-def test_blend_of_one_has_zero_online_error_and_cv_does_not(dial_trials, cv_trials):
+def test_blend_of_one_has_zero_online_error_and_zero_does_not(dial_trials):
     oracle = jax.tree.map(lambda x: x[:, LEVELS.index(1.0)], dial_trials)
     assert oracle.finite.all()
     for metric in ("ade_mpc", "ade", "fde_mpc", "fde"):
         values = getattr(oracle, metric)
         assert np.isfinite(values).all() and np.abs(values).max() <= 1e-5, metric
     distracted = CONDITIONS.index("distracted")
-    assert (cv_trials.ade_mpc[distracted] > 0.05).all()  # the turn is not constant velocity
-    # The blend's error sits between: at a = 0.5 it is half of CV's on a scripted walker.
-    half = dial_trials.ade_mpc[:, LEVELS.index(0.5)]
-    np.testing.assert_allclose(half[distracted], 0.5 * cv_trials.ade_mpc[distracted, 0], rtol=0.3)
+    cv = dial_trials.ade_mpc[distracted, LEVELS.index(0.0)]  # a = 0: CV's future
+    assert (cv > 0.05).all()  # the turn is not constant velocity
+    # The blend's error sits between: at a = 0.5 about half of CV's on a scripted walker.
+    half = dial_trials.ade_mpc[distracted, LEVELS.index(0.5)]
+    np.testing.assert_allclose(half, 0.5 * cv, rtol=0.3)
 
 
+@pytest.mark.slow  # compiles CV's closed loop of these shapes
 def test_blend_of_zero_is_cv_exactly(dial_trials, cv_trials):
     """a = 0 is the CV future bit for bit: the same decisions, paths and metrics."""
     blend = jax.tree.map(lambda x: x[:, LEVELS.index(0.0)], dial_trials)
