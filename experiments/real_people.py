@@ -130,11 +130,12 @@ def main(argv=None) -> None:
     parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
     parser.add_argument("--out", type=Path, default=Path("experiments/real_people"))
     parser.add_argument("--work", type=Path, default=Path("out/real_people"))
-    parser.add_argument("--skip-dial", action="store_true")
+    parser.add_argument("--skip-dial", action="store_true", help="the studies only")
+    parser.add_argument("--only-dial", action="store_true", help="the dial only")
     args = parser.parse_args(argv)
     conditions = [f"replay-{scene}" for scene in SCENES] + ["sgan-crowd"]
     record: dict = {}
-    for condition in conditions:
+    for condition in [] if args.only_dial else conditions:
         _timed(
             record,
             condition,
@@ -153,34 +154,48 @@ def main(argv=None) -> None:
     if not args.skip_dial:
         from crowdjax.dial import run_dial
 
-        dial_conditions = ["aggressive", "distracted"] + [f"replay-{s}" for s in SCENES]
-        _timed(
-            record,
-            "dial",
-            lambda: run_dial(
-                args.work / "dial",
-                dial_conditions,
-                DIAL_LEVELS,
-                args.dial_trials,
-                data_dir=args.data,
-                overwrite=True,
-            ),
-        )
-        (args.out / "dial").mkdir(parents=True, exist_ok=True)
-        for name in DIAL_KEPT:
-            shutil.copy(args.work / "dial" / name, args.out / "dial" / name)
-    (args.out / "summary.md").write_text(summary_markdown(args.out, conditions))
+        # one dial per group, each padded to its own crowd (univ's 68 slots are not imposed on
+        # the others)
+        groups = {"dial-simulated": ["aggressive", "distracted"]}
+        groups.update({f"dial-replay-{s}": [f"replay-{s}"] for s in SCENES})
+        for name, group in groups.items():
+            _timed(
+                record,
+                name,
+                lambda name=name, group=group: run_dial(
+                    args.work / name,
+                    group,
+                    DIAL_LEVELS,
+                    args.dial_trials,
+                    data_dir=args.data,
+                    overwrite=True,
+                ),
+            )
+            (args.out / name).mkdir(parents=True, exist_ok=True)
+            for kept in DIAL_KEPT:
+                shutil.copy(args.work / name / kept, args.out / name / kept)
+    done = [c for c in conditions if (args.out / c / "summary.csv").exists()]
+    (args.out / "summary.md").write_text(summary_markdown(args.out, done))
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
     ).stdout.strip()
-    record = dict(
-        command=" ".join(["python", "experiments/real_people.py", *(argv or sys.argv[1:])]),
-        commit=commit,
-        trials_per_condition_and_predictor=args.trials,
-        cpus=os.cpu_count(),
-        runs=record,
+    path = args.out / "record.json"
+    previous = []
+    if path.exists():  # every command that wrote here, oldest first
+        document = json.loads(path.read_text())
+        previous = document.get("commands", [document])
+    command = " ".join(["python", "experiments/real_people.py", *(argv or sys.argv[1:])])
+    previous.append(
+        dict(
+            command=command,
+            commit=commit,
+            trials=args.trials,
+            dial_trials=args.dial_trials,
+            cpus=os.cpu_count(),
+            runs=record,
+        )
     )
-    (args.out / "record.json").write_text(json.dumps(record, indent=2) + "\n")
+    path.write_text(json.dumps(dict(commands=previous), indent=2) + "\n")
     print((args.out / "summary.md").read_text())
 
 
