@@ -372,6 +372,7 @@ def show(args) -> None:
     if len(args.condition) != 1 or len(args.predictor) != 1:
         raise ValueError("--condition and --predictor take one name each")
     (condition,), (predictor,) = args.condition, args.predictor
+    check_replay_data(args.condition, args.data)
     out = Path(args.out or f"out/show/{condition}_{predictor}_trial{args.trial}.gif")
     frames = show_trial(
         out,
@@ -384,6 +385,7 @@ def show(args) -> None:
         checkpoint=args.checkpoint,
         every=args.every,
         smoke=args.smoke,
+        data_dir=args.data,
     )
     print(
         f"trial {args.trial} of {condition}, {predictor} (profile {args.profile}, seed "
@@ -648,7 +650,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument("--seed", type=seed, default=0, help="as for run (default: 0)")
     command.add_argument(
-        "--checkpoint", default=None, help="S-GAN checkpoint, as for run (default: the profile's)"
+        "--checkpoint",
+        default=None,
+        help="S-GAN checkpoint, as for run (default: the profile's; on replay-<scene>, the "
+        "leave-one-out checkpoints/sgan_<scene>)",
     )
     command.add_argument(
         "--fps", type=positive_float, default=None, help="frames per second (default: real time)"
@@ -658,6 +663,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--smoke", action="store_true", help="the short trials of run --smoke (CI-sized)"
+    )
+    command.add_argument(
+        "--data",
+        type=data_folder,
+        default=None,
+        help="ETH/UCY root for the replay conditions (default: $CROWDJAX_DATA)",
     )
     command.set_defaults(run=show)
 

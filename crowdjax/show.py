@@ -4,6 +4,13 @@ Trial ``trial`` of seed ``seed`` is the trial of that index in ``crowdjax run``'
 ``trials.csv`` (same profile, predictor weights, seed and ``--smoke``): its key is
 ``fold_in(key(seed), trial)`` (:mod:`crowdjax.evaluate`) and it runs through the same closed loop
 (:func:`crowdjax.evaluate.trial_record`; a trial run alone gives the lockstep batch's result).
+The trial's config, study parameters and predictor parameters are built as ``crowdjax run``
+with ``--conditions <the condition>`` builds them (:mod:`crowdjax.study`): a ``replay-<scene>``
+condition's recorded windows (``--data``, :func:`crowdjax.study.replay_setup`) and, for S-GAN,
+its leave-one-out checkpoint (:func:`crowdjax.study.leave_one_out_checkpoints`); the
+``sgan-crowd`` condition's crowd model (:func:`crowdjax.study.crowd_setup`). A replayed scene
+is padded to its own number of slots, not to the largest of a run's scenes: the trial (window,
+route, people) is the same, only the masked padding differs.
 
 Frame ``f`` shows the world after ``s_f = f · every`` control steps (the last frame after the
 trial's last active step ``S``), at time ``s_f · dt``:
@@ -20,6 +27,11 @@ trial's last active step ``S``), at time ``s_f · dt``:
 * Safety so far: ``min_{t < s_f} min_distance_t - r_robot - r_human`` (metres; the trial's
   Safety metric at the last frame, ``inf`` before the first step), and whether a collision
   (Safety so far ``< 0``) or the success has happened by then.
+
+The drawn extent: the whole trial (the workspace, the robot and every human it shows) for the
+simulated conditions; for a replayed scene (about 15 m across, people everywhere) the robot's
+neighbourhood: the bounding box of its route (start, goal, the path it took) grown by
+``REPLAY_MARGIN``. Only humans present and inside the extent are drawn.
 """
 
 from __future__ import annotations
@@ -36,10 +48,18 @@ from crowdjax.evaluate import condition_ids, trial_record
 from crowdjax.predict import Predictor
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.rollout import TrialConfig
-from crowdjax.study import build_predictor, study_params
+from crowdjax.sim.scenarios import is_replay
+from crowdjax.study import (
+    Batch,
+    build_predictor,
+    crowd_setup,
+    leave_one_out_checkpoints,
+    replay_setup,
+)
 from crowdjax.types import ControllerInput
 
 TRACK_SECONDS = 3.2  # past track drawn behind each human (s)
+REPLAY_MARGIN = 4.0  # m around the robot's route drawn for a replayed scene
 
 
 class TrialFrames(NamedTuple):
@@ -51,7 +71,7 @@ class TrialFrames(NamedTuple):
     robot_position: np.ndarray  # (F, 2)
     robot_path: np.ndarray  # (F, T + 1, 2) the robot's positions up to the frame (NaN after)
     human_position: np.ndarray  # (F, N, 2)
-    human_visible: np.ndarray  # (F, N) bool: a real human, present at the frame
+    human_visible: np.ndarray  # (F, N) bool: a real human, present at the frame, in the extent
     human_track: np.ndarray  # (F, L, N, 2) the last TRACK_SECONDS of positions (NaN: none)
     samples: np.ndarray  # (F, M, J + 1, N, 2) latest prediction, from the position it started
     has_prediction: np.ndarray  # (F, N) bool: the human has a recorded prediction to draw
@@ -63,7 +83,9 @@ class TrialFrames(NamedTuple):
     goal: np.ndarray  # (2,)
     robot_radius: float
     human_radius: np.ndarray  # (N,)
-    workspace: tuple[float, float]  # (width, height)
+    workspace: tuple[float, float]  # (width, height) of the simulated conditions' workspace
+    extent: tuple[float, float, float, float]  # (x_min, y_min, x_max, y_max) drawn
+    draw_workspace: bool  # the workspace means something (not a replayed recording)
     outcome: str  # how it ended: "success", "timeout", "collision" (that ended it), or
     # "success after a collision" / "timeout after a collision"
     title: str  # condition, predictor, trial
@@ -149,10 +171,32 @@ def _presence(world, initial: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.concatenate([initial[None], present]).astype(bool) & valid[None]
 
 
-def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **labels) -> TrialFrames:
+def _extent(robot, humans, present, radius, workspace, route_margin):
+    """``(x_min, y_min, x_max, y_max)`` drawn (module docstring): with ``route_margin`` (m), the
+    robot's positions (its route: start, path, and the goal in ``robot``) grown by it; else
+    everything the trial shows, the workspace included, as the figure always drew it."""
+    if route_margin is not None:
+        low, high = robot.min(axis=0) - route_margin, robot.max(axis=0) + route_margin
+    else:
+        points = np.concatenate([robot, humans[present], [[0.0, 0.0]]])
+        margin = 0.3 + radius
+        low = np.minimum(points.min(axis=0) - margin, -0.8)
+        high = np.maximum(points.max(axis=0) + margin, np.asarray(workspace) + 0.8)
+    return tuple(float(v) for v in (*low, *high))
+
+
+def frames_of(
+    data: TrialData,
+    config: TrialConfig,
+    study,
+    every: int = 1,
+    route_margin: float | None = None,
+    **labels,
+) -> TrialFrames:
     """The :class:`TrialFrames` of a trial's host :class:`TrialData` (module docstring):
-    a frame every ``every`` control steps and one at the trial's end. ``labels``: ``condition``,
-    ``predictor``, ``trial`` for the title."""
+    a frame every ``every`` control steps and one at the trial's end; ``route_margin`` (m):
+    draw the robot's route grown by it (a replayed scene), not the whole trial. ``labels``:
+    ``condition``, ``predictor``, ``trial`` for the title."""
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     scene, record, rollouts, initial = data
@@ -165,6 +209,26 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     robot = np.concatenate([scene.robot_position[None], world.robot_position])  # (T + 1, 2)
     humans = np.concatenate([scene.human_position[None], world.human_positions])  # (T + 1, N, 2)
     present = _presence(world, np.asarray(initial, bool), valid)
+    radius = float(study.sim.robot_radius)
+    human_radius = np.broadcast_to(np.asarray(study.sim.human_radius, float), valid.shape)
+    workspace = (float(study.scenario.width), float(study.scenario.height))
+    route = np.concatenate([robot[: end + 1], np.asarray(scene.robot_goal)[None]])
+    shown_steps = present[: end + 1]
+    extent = _extent(
+        route,
+        humans[: end + 1],
+        shown_steps,
+        max(radius, float(np.max(human_radius, initial=0.0))),
+        workspace,
+        route_margin,
+    )
+    if route_margin is not None:  # only the people in (or touching) the extent
+        reach = float(np.max(human_radius, initial=0.0))
+        inside = np.all(
+            (humans >= np.array(extent[:2]) - reach) & (humans <= np.array(extent[2:]) + reach),
+            axis=-1,
+        )
+        present = present & inside
 
     length = round(TRACK_SECONDS / dt) + 1
     window = steps[:, None] - np.arange(length)[::-1][None]  # (F, L) steps, oldest first
@@ -191,8 +255,6 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
     plan_step = np.minimum(steps, rollouts.shape[0] - 1)
     safety_steps = np.where(active, world.min_distance, np.inf)
     running = np.minimum.accumulate(np.concatenate([[np.inf], safety_steps]))
-    radius = float(study.sim.robot_radius)
-    human_radius = np.broadcast_to(np.asarray(study.sim.human_radius, float), valid.shape)
     safety = running[steps] - radius - float(np.min(human_radius))
     success, collided = bool(record.success), bool(record.collided)
     ending = "success" if success else "timeout" if bool(record.timeout) else "collision"
@@ -216,10 +278,50 @@ def frames_of(data: TrialData, config: TrialConfig, study, every: int = 1, **lab
         goal=np.asarray(scene.robot_goal),
         robot_radius=radius,
         human_radius=np.asarray(human_radius),
-        workspace=(float(study.scenario.width), float(study.scenario.height)),
+        workspace=workspace,
+        extent=extent,
+        draw_workspace=route_margin is None,
         outcome=outcome,
         title=f"{condition}, {predictor}, trial {trial}",
     )
+
+
+def trial_setup(
+    condition: str,
+    predictor: str,
+    profile: Profile | str = "crowdjax",
+    seed: int = 0,
+    checkpoint: str | None = None,
+    smoke: bool = False,
+    data_dir: str | None = None,
+) -> tuple[Predictor, Any, TrialConfig, Any]:
+    """The predictor, its parameters, the trial config and the study parameters of
+    ``crowdjax run --conditions condition --predictors predictor`` (:mod:`crowdjax.study`: the
+    replay windows from ``data_dir``, the leave-one-out S-GAN checkpoint of a replayed scene,
+    the sgan-crowd crowd model)."""
+    profile = get_profile(profile) if isinstance(profile, str) else profile
+    conditions, predictors = [condition], [predictor]
+    condition_ids(conditions)
+    model = build_predictor(predictor, profile, checkpoint)
+    replay_data, _ = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
+    crowd, crowd_params, _ = crowd_setup(profile, conditions, checkpoint, seed)
+    batch = Batch(
+        profile,
+        tuple(conditions),
+        1,
+        smoke,
+        chunks=Path("unused"),  # nothing is kept: one trial
+        replay=replay_data,
+        checkpoints=leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
+        crowd=crowd,
+        crowd_params=crowd_params,
+    )
+    # the condition's own S-GAN checkpoint, as crowdjax.study.evaluate_settings picks it
+    own = dict(batch.checkpoints).get(condition) if predictor.startswith("sgan") else None
+    if own is not None:
+        model = build_predictor(predictor, profile, own)
+    params = model.init(jax.random.key(seed))
+    return model, params, batch.trial_config(predictor), batch.study_params()
 
 
 def trial_host_data(
@@ -230,21 +332,21 @@ def trial_host_data(
     seed: int = 0,
     checkpoint: str | None = None,
     smoke: bool = False,
+    data_dir: str | None = None,
 ) -> tuple[TrialData, TrialConfig, Any]:
     """Trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (the profile's
-    committed weights, key ``fold_in(key(seed), trial)``) as host arrays (one ``device_get``),
-    with its trial config and study parameters."""
+    committed weights, key ``fold_in(key(seed), trial)``; :func:`trial_setup`) as host arrays
+    (one ``device_get``), with its trial config and study parameters."""
     if trial < 0:
         raise ValueError(f"trial must be >= 0, got {trial}")
     profile = get_profile(profile) if isinstance(profile, str) else profile
-    wiring = profile.wiring(predictor)
+    weights = profile.wiring(predictor).weights
+    model, params, config, study = trial_setup(
+        condition, predictor, profile, seed, checkpoint, smoke, data_dir
+    )
     condition_id = condition_ids([condition])[0]
-    model = build_predictor(predictor, profile, checkpoint)
-    config = profile.trial_config(predictor, smoke)
-    study = study_params(profile)
-    params = model.init(jax.random.key(seed))
     key = jax.random.fold_in(jax.random.key(seed), trial)
-    data = trial_data(model, config, params, key, condition_id, wiring.weights, study)
+    data = trial_data(model, config, params, key, condition_id, weights, study)
     return jax.device_get(data), config, study
 
 
@@ -257,17 +359,74 @@ def trial_frames(
     checkpoint: str | None = None,
     every: int = 1,
     smoke: bool = False,
+    data_dir: str | None = None,
 ) -> TrialFrames:
     """The frames of trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (with
-    the profile's committed weights): the trial runs on the device, then one ``device_get``."""
+    the profile's committed weights): the trial runs on the device, then one ``device_get``; a
+    replayed scene is drawn around the robot's route (``REPLAY_MARGIN``)."""
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     data, config, study = trial_host_data(
-        condition, predictor, trial, profile, seed, checkpoint, smoke
+        condition, predictor, trial, profile, seed, checkpoint, smoke, data_dir
     )
+    margin = REPLAY_MARGIN if is_replay(condition) else None
     return frames_of(
-        data, config, study, every, condition=condition, predictor=predictor, trial=trial
+        data, config, study, every, margin, condition=condition, predictor=predictor, trial=trial
     )
+
+
+def animate(frames: TrialFrames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int = 80) -> None:
+    """:func:`crowdjax.plots.trial_animation` drawn on ``frames.extent`` (the dashed
+    workspace only where ``frames.draw_workspace``): the same artists and the same atomic
+    write (``.gif`` or ``.mp4``)."""
+    import os
+    import tempfile
+
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+    from matplotlib.layout_engine import TightLayoutEngine
+
+    from crowdjax import plots
+
+    path = Path(path)
+    plots.check_animation_path(path)
+    figure, axis = plt.subplots(figsize=size)
+    x_min, y_min, x_max, y_max = frames.extent
+    axis.set_xlim(x_min, x_max)
+    axis.set_ylim(y_min, y_max)
+    axis.set_aspect("equal")
+    axis.grid(alpha=0.3)
+    if frames.draw_workspace:
+        width, height = frames.workspace
+        axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
+    axis.plot(*frames.goal, marker="*", color="gold", mec="k", ms=14, zorder=3, label="goal")
+    axis.set_title(frames.title, fontsize=9)
+    artists = plots._animation_artists(axis, frames)
+    # tight_layout() once, without leaving a layout engine (which would draw twice per frame)
+    TightLayoutEngine().execute(figure)
+    if path.suffix.lower() == ".mp4":
+        writer = animation.FFMpegWriter(fps=fps)
+    else:
+        writer = animation.PillowWriter(fps=fps)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, partial = tempfile.mkstemp(
+        prefix=f".{path.stem}.partial-", suffix=path.suffix, dir=path.parent
+    )
+    os.close(handle)
+    try:
+        with writer.saving(figure, partial, dpi):  # one draw per frame (FuncAnimation: 3)
+            for f in range(len(frames.time)):
+                plots._animation_update(artists, frames, f)
+                writer.grab_frame()
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(partial, 0o666 & ~umask)  # mkstemp's file is private
+        os.replace(partial, path)
+    except BaseException:
+        Path(partial).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(figure)
 
 
 def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
@@ -280,5 +439,5 @@ def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
     frames = trial_frames(**request)
     if fps is None:
         fps = 1.0 / float(np.diff(frames.time[:2])[0]) if len(frames.time) > 1 else 10.0
-    plots.trial_animation(frames, out, fps=fps)
+    animate(frames, out, fps=fps)
     return frames

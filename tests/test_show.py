@@ -15,7 +15,14 @@ from PIL import Image
 
 from crowdjax import plots
 from crowdjax.cli import main
-from crowdjax.show import TRACK_SECONDS, frames_of, step_inputs, trial_host_data
+from crowdjax.show import (
+    TRACK_SECONDS,
+    animate,
+    frames_of,
+    step_inputs,
+    trial_host_data,
+    trial_setup,
+)
 
 EVERY = 3
 TRIAL = 1
@@ -161,13 +168,99 @@ def test_absent_humans_are_not_drawn(shown):
     assert track[-1] and not track[-21:-1].any()  # the steps 11..30 left out
 
 
-def test_animation_has_one_image_per_frame(shown, tmp_path):
-    frames = shown[3]
+def test_a_replayed_scene_is_drawn_around_the_route(shown):
+    """With a route margin (replayed scenes), the extent is the robot's route (start, path,
+    goal) grown by it, and only the humans present and in the extent (grown by their radius)
+    are drawn, tracked and predicted; without one, the whole trial and the workspace."""
+    data, config, study, whole = shown
+    margin = -1.0  # a box inside the route's (it spans the workspace): some humans are cut
+    frames = frames_of(data, config, study, EVERY, margin)
+    end = _end(data)
+    world = data.record.control.world
+    route = np.concatenate(
+        [data.scene.robot_position[None], world.robot_position[:end], data.scene.robot_goal[None]]
+    )
+    np.testing.assert_allclose(
+        frames.extent, [*(route.min(axis=0) - margin), *(route.max(axis=0) + margin)], rtol=1e-6
+    )
+    assert not frames.draw_workspace and whole.draw_workspace
+    reach = float(np.max(study.sim.human_radius))
+    low, high = np.array(frames.extent[:2]) - reach, np.array(frames.extent[2:]) + reach
+    inside = np.all((frames.human_position >= low) & (frames.human_position <= high), axis=-1)
+    np.testing.assert_array_equal(frames.human_visible, inside & whole.human_visible)
+    assert frames.human_visible.any() and not frames.human_visible.all()  # some are cut
+    assert not frames.has_prediction[~frames.human_visible].any()
+    track = frames.human_track[np.isfinite(frames.human_track[..., 0])]
+    assert np.all((track >= low) & (track <= high))
+    # the whole trial: everything shown, the workspace included
+    x_min, y_min, x_max, y_max = whole.extent
+    width, height = whole.workspace
+    assert x_min <= -0.8 and y_min <= -0.8 and x_max >= width + 0.8 and y_max >= height + 0.8
+    shown_humans = whole.human_position[whole.human_visible]
+    assert np.all(shown_humans >= [x_min, y_min]) and np.all(shown_humans <= [x_max, y_max])
+
+
+def test_animation_has_one_image_per_frame(shown, tmp_path, monkeypatch):
+    """One GIF image per frame, drawn on the frames' extent; no partial file left."""
+    data, config, study, _ = shown
+    frames = frames_of(data, config, study, 4 * EVERY, 0.4)
+    limits = []
+    artists = plots._animation_artists
+
+    def spy(axis, frames):
+        limits.append((*axis.get_xlim(), *axis.get_ylim()))
+        return artists(axis, frames)
+
+    monkeypatch.setattr(plots, "_animation_artists", spy)
     out = tmp_path / "trial.gif"
-    plots.trial_animation(frames, out, fps=20, size=(2.4, 2.8), dpi=40)
+    animate(frames, out, fps=20, size=(2.4, 2.8), dpi=40)
+    x_min, y_min, x_max, y_max = frames.extent
+    np.testing.assert_allclose(limits, [(x_min, x_max, y_min, y_max)])
     with Image.open(out) as image:
         assert image.n_frames == len(frames.time)
     assert not [p for p in tmp_path.iterdir() if p.name != "trial.gif"]  # no partial file left
+
+
+def _leaves_equal(a, b) -> bool:
+    pairs = zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in pairs)
+
+
+def test_sgan_crowd_setup_is_the_runs():
+    """sgan-crowd: the trial's crowd model and its parameters, as crowdjax.study builds them
+    (S-GAN-1 of the study's checkpoint, initialised from the seed) and a model past."""
+    from crowdjax.data.replay import PAST_FRAMES
+    from crowdjax.profiles import get_profile
+    from crowdjax.study import crowd_setup
+
+    _, _, config, study = trial_setup("sgan-crowd", "cv", seed=3, smoke=True)
+    _, params, _ = crowd_setup(get_profile("crowdjax"), ["sgan-crowd"], None, 3)
+    assert config.crowd is not None and config.world.past_frames == PAST_FRAMES
+    assert _leaves_equal(study.sim.crowd, params)
+    assert study.scenario.replay is None
+    _, _, plain, plain_study = trial_setup("cooperative", "cv", smoke=True)
+    assert plain.crowd is None and plain_study.sim.crowd is None
+
+
+def test_replay_setup_is_the_runs(data_dir):
+    """replay-<scene>: the scene's windows in the study parameters, the world widened to its
+    slots, and S-GAN with the scene's leave-one-out checkpoint unless one is given."""
+    from crowdjax.profiles import get_profile
+    from crowdjax.study import build_predictor
+
+    profile = get_profile("crowdjax")
+    args = dict(seed=0, smoke=True, data_dir=str(data_dir))
+    _, _, config, study = trial_setup("replay-zara1", "cv", **args)
+    _, slots, frames, _ = study.scenario.replay.positions.shape
+    assert config.world.max_humans == slots and config.world.replay_length == frames
+    root = Path(__file__).resolve().parents[1] / "checkpoints"
+    _, params, _, _ = trial_setup("replay-zara1", "sgan-1", **args)
+    fair = build_predictor("sgan-1", profile, str(root / "sgan_zara1"))
+    assert _leaves_equal(params, fair.init(jax.random.key(0)))
+    given = str(root / "sgan_eth")
+    _, params, _, _ = trial_setup("replay-zara1", "sgan-1", checkpoint=given, **args)
+    assert _leaves_equal(params, build_predictor("sgan-1", profile, given).init(jax.random.key(0)))
+    assert not _leaves_equal(params, fair.init(jax.random.key(0)))
 
 
 @pytest.mark.parametrize(
@@ -181,6 +274,7 @@ def test_animation_has_one_image_per_frame(shown, tmp_path):
         (["--condition", "cooperative", "--predictor", "cv", "--out", "x.png"], "a .gif or"),
         (["--condition", "cooperative", "--predictor", "cv", "--out", "/proc/no/x.gif"], "cannot"),
         (["--condition", "cooperative", "--predictor", "cv", "--profile", "mine"], "--profile"),
+        (["--condition", "replay-eth", "--predictor", "cv", "--data", "/no/eth_ucy"], "not found"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2(arguments, message, capsys):
@@ -188,6 +282,13 @@ def test_bad_input_is_one_line_and_exit_2(arguments, message, capsys):
     error = capsys.readouterr().err
     assert error.count("\n") == 1 and error.startswith("crowdjax show: error:")
     assert message in error
+
+
+def test_a_replay_without_data_says_where_to_get_it(monkeypatch, capsys):
+    monkeypatch.delenv("CROWDJAX_DATA", raising=False)
+    assert main(["show", "--condition", "replay-eth", "--predictor", "cv"]) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "--data DIR" in error and "CROWDJAX_DATA" in error
 
 
 def test_mp4_without_ffmpeg_suggests_a_gif(monkeypatch, capsys, tmp_path):
@@ -249,3 +350,33 @@ def test_show_is_trial_n_of_run(shown, tmp_path, capsys):
         assert image.n_frames == len(
             np.unique(np.append(np.arange(0, _end(data) + 1, 8), _end(data)))
         )
+
+
+@pytest.mark.slow
+def test_replay_show_is_trial_n_of_run(data_dir, tmp_path, capsys):
+    """Trial N of ``crowdjax show`` on a replayed scene is trial N of ``crowdjax run --smoke
+    --conditions replay-zara1 --trials 3`` (cv, and sgan-20 with the leave-one-out model
+    sgan_zara1): the same Safety and outcome."""
+    import pandas as pd
+
+    from crowdjax.show import trial_frames
+
+    out = tmp_path / "run"
+    common = ["--smoke", "--data", str(data_dir)]
+    run = ["run", "--conditions", "replay-zara1", "--trials", "3", "--predictors", "cv,sgan-20"]
+    assert main([*run, *common, "--out", str(out)]) == 0
+    trials = pd.read_csv(out / "trials.csv")
+    for _, row in trials[trials.trial == 2].iterrows():
+        frames = trial_frames(
+            "replay-zara1", row.predictor, 2, every=8, smoke=True, data_dir=str(data_dir)
+        )
+        np.testing.assert_allclose(frames.safety[-1], row.safety, rtol=1e-5)
+        assert frames.success[-1] == row.success and frames.collided[-1] == row.collision
+        assert (frames.outcome.split()[0] == "timeout") == row.timeout
+        if row.success:
+            np.testing.assert_allclose(frames.time[-1], row.time_to_goal, rtol=1e-6)
+    capsys.readouterr()
+    gif = tmp_path / "show.gif"
+    show = ["show", "--condition", "replay-zara1", "--predictor", "cv", "--trial", "2"]
+    assert main([*show, *common, "--every", "8", "--out", str(gif)]) == 0
+    assert str(gif) in capsys.readouterr().out and gif.stat().st_size > 0
