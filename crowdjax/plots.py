@@ -578,42 +578,36 @@ def _animation_update(artists, frames, f: int) -> None:
 
 def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int = 80) -> None:
     """An animation of one closed-loop trial (:class:`crowdjax.show.TrialFrames`, one frame
-    each): the robot (dark disc; its path dotted) with its goal, each present human (a coloured
-    disc) with its recent track and the samples of the latest prediction (thin lines), the
+    each) drawn on ``frames.extent`` (the dashed workspace only where ``frames.draw_workspace``):
+    the robot (dark disc; its path dotted) with its goal, each present human (a coloured disc)
+    with its recent track and the samples of the latest prediction (thin lines), the
     controller's candidate rollouts (grey) and the chosen one (black), the time, Safety so far
     and success / collision once they happen. ``path``: ``.gif`` (Pillow) or ``.mp4``
-    (ffmpeg), written atomically (a temporary file beside it, then renamed)."""
+    (ffmpeg), written atomically (a temporary file beside it, then renamed); one draw per frame
+    (``FuncAnimation`` draws three)."""
     import os
     import tempfile
     from pathlib import Path
 
     from matplotlib import animation
+    from matplotlib.layout_engine import TightLayoutEngine
 
     path = Path(path)
     check_animation_path(path)
     figure, axis = plt.subplots(figsize=size)
-    width, height = frames.workspace
-    points = np.concatenate(
-        [frames.robot_position, frames.human_position[frames.human_visible], [[0, 0]]]
-    )
-    margin = 0.3 + max(frames.robot_radius, float(np.max(frames.human_radius, initial=0)))
-    low = np.minimum(points.min(axis=0) - margin, -0.8)
-    high = np.maximum(points.max(axis=0) + margin, [width + 0.8, height + 0.8])
-    axis.set_xlim(low[0], high[0])
-    axis.set_ylim(low[1], high[1])
+    x_min, y_min, x_max, y_max = frames.extent
+    axis.set_xlim(x_min, x_max)
+    axis.set_ylim(y_min, y_max)
     axis.set_aspect("equal")
     axis.grid(alpha=0.3)
-    axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
+    if frames.draw_workspace:
+        width, height = frames.workspace
+        axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
     axis.plot(*frames.goal, marker="*", color="gold", mec="k", ms=14, zorder=3, label="goal")
     axis.set_title(frames.title, fontsize=9)
     artists = _animation_artists(axis, frames)
-    figure.tight_layout()
-
-    def draw(f):
-        _animation_update(artists, frames, f)
-        return []
-
-    movie = animation.FuncAnimation(figure, draw, frames=len(frames.time), blit=False)
+    # tight_layout() once, without leaving a layout engine (which would draw twice per frame)
+    TightLayoutEngine().execute(figure)
     if path.suffix.lower() == ".mp4":
         writer = animation.FFMpegWriter(fps=fps)
     else:
@@ -624,7 +618,10 @@ def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int =
     )
     os.close(handle)
     try:
-        movie.save(partial, writer=writer, dpi=dpi)
+        with writer.saving(figure, partial, dpi):
+            for f in range(len(frames.time)):
+                _animation_update(artists, frames, f)
+                writer.grab_frame()
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(partial, 0o666 & ~umask)  # mkstemp's file is private

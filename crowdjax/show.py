@@ -375,60 +375,6 @@ def trial_frames(
     )
 
 
-def animate(frames: TrialFrames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int = 80) -> None:
-    """:func:`crowdjax.plots.trial_animation` drawn on ``frames.extent`` (the dashed
-    workspace only where ``frames.draw_workspace``): the same artists and the same atomic
-    write (``.gif`` or ``.mp4``)."""
-    import os
-    import tempfile
-
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
-    from matplotlib.layout_engine import TightLayoutEngine
-
-    from crowdjax import plots
-
-    path = Path(path)
-    plots.check_animation_path(path)
-    figure, axis = plt.subplots(figsize=size)
-    x_min, y_min, x_max, y_max = frames.extent
-    axis.set_xlim(x_min, x_max)
-    axis.set_ylim(y_min, y_max)
-    axis.set_aspect("equal")
-    axis.grid(alpha=0.3)
-    if frames.draw_workspace:
-        width, height = frames.workspace
-        axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
-    axis.plot(*frames.goal, marker="*", color="gold", mec="k", ms=14, zorder=3, label="goal")
-    axis.set_title(frames.title, fontsize=9)
-    artists = plots._animation_artists(axis, frames)
-    # tight_layout() once, without leaving a layout engine (which would draw twice per frame)
-    TightLayoutEngine().execute(figure)
-    if path.suffix.lower() == ".mp4":
-        writer = animation.FFMpegWriter(fps=fps)
-    else:
-        writer = animation.PillowWriter(fps=fps)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, partial = tempfile.mkstemp(
-        prefix=f".{path.stem}.partial-", suffix=path.suffix, dir=path.parent
-    )
-    os.close(handle)
-    try:
-        with writer.saving(figure, partial, dpi):  # one draw per frame (FuncAnimation: 3)
-            for f in range(len(frames.time)):
-                plots._animation_update(artists, frames, f)
-                writer.grab_frame()
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(partial, 0o666 & ~umask)  # mkstemp's file is private
-        os.replace(partial, path)
-    except BaseException:
-        Path(partial).unlink(missing_ok=True)
-        raise
-    finally:
-        plt.close(figure)
-
-
 def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
     """Write the animation of :func:`trial_frames` (``request``) to ``out`` (``.gif``, or
     ``.mp4`` with ffmpeg) at ``fps`` frames per second (default: real time); returns the
@@ -439,5 +385,5 @@ def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
     frames = trial_frames(**request)
     if fps is None:
         fps = 1.0 / float(np.diff(frames.time[:2])[0]) if len(frames.time) > 1 else 10.0
-    animate(frames, out, fps=fps)
+    plots.trial_animation(frames, out, fps=fps)
     return frames

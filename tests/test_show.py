@@ -15,14 +15,7 @@ from PIL import Image
 
 from crowdjax import plots
 from crowdjax.cli import main
-from crowdjax.show import (
-    TRACK_SECONDS,
-    animate,
-    frames_of,
-    step_inputs,
-    trial_host_data,
-    trial_setup,
-)
+from crowdjax.show import TRACK_SECONDS, frames_of, step_inputs, trial_host_data, trial_setup
 
 EVERY = 3
 TRIAL = 1
@@ -201,21 +194,30 @@ def test_a_replayed_scene_is_drawn_around_the_route(shown):
 
 
 def test_animation_has_one_image_per_frame(shown, tmp_path, monkeypatch):
-    """One GIF image per frame, drawn on the frames' extent; no partial file left."""
+    """One GIF image per frame, drawn on the frames' extent, one draw each; no partial file
+    left."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     data, config, study, _ = shown
     frames = frames_of(data, config, study, 4 * EVERY, 0.4)
-    limits = []
-    artists = plots._animation_artists
+    limits, draws = [], []
+    artists, draw = plots._animation_artists, FigureCanvasAgg.draw
 
     def spy(axis, frames):
         limits.append((*axis.get_xlim(), *axis.get_ylim()))
         return artists(axis, frames)
 
+    def counted(canvas, *args, **kwargs):
+        draws.append(1)
+        return draw(canvas, *args, **kwargs)
+
     monkeypatch.setattr(plots, "_animation_artists", spy)
+    monkeypatch.setattr(FigureCanvasAgg, "draw", counted)
     out = tmp_path / "trial.gif"
-    animate(frames, out, fps=20, size=(2.4, 2.8), dpi=40)
+    plots.trial_animation(frames, out, fps=20, size=(2.4, 2.8), dpi=40)
     x_min, y_min, x_max, y_max = frames.extent
     np.testing.assert_allclose(limits, [(x_min, x_max, y_min, y_max)])
+    assert len(draws) == len(frames.time)
     with Image.open(out) as image:
         assert image.n_frames == len(frames.time)
     assert not [p for p in tmp_path.iterdir() if p.name != "trial.gif"]  # no partial file left
