@@ -62,6 +62,7 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig) -> TrialMet
         config.history_stride,
         config.mpc_horizon,
         config.score_window,
+        config.history_length,
     )
     return metrics._replace(snapshot=_snapshot(record, scene, study, config))
 

@@ -88,7 +88,11 @@ class TrialMetrics(NamedTuple):
 
     * the predictor's full horizon ``J``: ``ade``/``fde`` (min over samples), ``ade_mean``/
       ``fde_mean`` (mean over samples);
-    * the MPC's horizon ``J_mpc = ceil(longest rollout time / grid)``: ``ade_mpc``/``fde_mpc``.
+    * the MPC's horizon ``J_mpc = ceil(longest rollout time / grid)``: ``ade_mpc``/``fde_mpc``;
+    * the full horizon over the predictions of humans observed for the whole history
+      (``history_length`` positions, the offline protocol's 8 observed steps): ``ade_full``/
+      ``fde_full`` (min over samples; NaN without ``history_length``). People who have just
+      appeared (replayed pedestrians entering the scene) are in ``ade`` but not here.
 
     Per-trial values average the predictions made at times ``t`` with ``t + horizon <=
     score_window`` (``TrialConfig.score_window``, no later than the fastest possible trial ends),
@@ -117,6 +121,8 @@ class TrialMetrics(NamedTuple):
     fde_mean: jax.Array
     ade_mpc: jax.Array
     fde_mpc: jax.Array
+    ade_full: jax.Array
+    fde_full: jax.Array
     ego_ade: jax.Array
     ego_fde: jax.Array
     steps_min: jax.Array
@@ -248,11 +254,13 @@ def trial_metrics(
     stride: int,
     mpc_horizon: int,
     score_window: float,
+    history_length: int | None = None,
 ):
     """:class:`TrialMetrics` of one :class:`crowdjax.rollout.TrialRecord` and its scene.
 
     ``stride`` control steps per prediction-grid step; ``mpc_horizon`` grid steps of the MPC's
-    horizon; ``score_window`` seconds (see :class:`TrialMetrics`)."""
+    horizon; ``score_window`` seconds; ``history_length`` positions of a full history (see
+    :class:`TrialMetrics`)."""
     world = record.control.world
     active = world.active  # (T,)
     end_step = active.sum()
@@ -284,12 +292,19 @@ def trial_metrics(
     )
     human_summary = _error_summary(errors, available & humans, **summary)
     ego_summary = _error_summary(errors, available & ego, **summary)
+    if history_length is None:
+        full_summary = dict(ade=jnp.asarray(jnp.nan), fde=jnp.asarray(jnp.nan))
+    else:
+        full = (ticks.observed >= history_length)[:, None, :]  # (P, 1, A)
+        full_summary = _error_summary(errors, available & humans & full, **summary)
     # A trial that ended inside the scoring window (a collision that ends it) has an incomplete
     # set of predictions: its per-trial errors are undefined rather than biased.
     complete = end_step >= window_steps
     for name in ("ade", "fde", "ade_mean", "fde_mean", "ade_mpc", "fde_mpc"):
         for part in (human_summary, ego_summary):
             part[name] = jnp.where(complete, part[name], jnp.nan)
+    for name in ("ade", "fde"):
+        full_summary[name] = jnp.where(complete, full_summary[name], jnp.nan)
     distance = safe_norm(ticks.positions[:, 1:] - ticks.positions[:, :1])  # (S, N)
     return TrialMetrics(
         success=record.success,
@@ -309,6 +324,8 @@ def trial_metrics(
         fde_mean=human_summary["fde_mean"],
         ade_mpc=human_summary["ade_mpc"],
         fde_mpc=human_summary["fde_mpc"],
+        ade_full=full_summary["ade"],
+        fde_full=full_summary["fde"],
         ego_ade=ego_summary["ade"],
         ego_fde=ego_summary["fde"],
         steps_min=human_summary["steps_min"],

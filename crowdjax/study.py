@@ -266,6 +266,8 @@ class ChunkFolder:
             return None
         leaves, structure = jax.tree.flatten(like)
         with np.load(path) as stored:
+            if len(stored.files) != len(leaves):
+                return None  # written by another version of the metrics: recompute
             values = [stored[f"leaf{i}"] for i in range(len(leaves))]
         if any(v.shape != leaf.shape or v.dtype != leaf.dtype for v, leaf in zip(values, leaves)):
             return None  # another request's file: recompute
@@ -494,7 +496,7 @@ def _study_results(
         ],
         ignore_index=True,
     )
-    test_metrics = ["safety", "time_to_goal", "path_length", "ade", "fde", "ade_mpc"]
+    test_metrics = ["safety", "time_to_goal", "path_length", "ade", "fde", "ade_mpc", "ade_full"]
     return StudyResults(
         trials=trials,
         summary=tables.summary_frame(trials, seed=seed),

@@ -122,6 +122,8 @@ PREDICTION_METRICS = [
     "fde_mean",
     "ade_mpc",
     "fde_mpc",
+    "ade_full",
+    "fde_full",
     "ego_ade",
     "ego_fde",
 ]
@@ -487,6 +489,12 @@ def prediction_table(summary: pd.DataFrame) -> pd.DataFrame:
             "FDE mean (m)": interval_cells(summary, "fde_mean"),
             "ADE min, MPC horizon (m)": interval_cells(summary, "ade_mpc"),
             "FDE min, MPC horizon (m)": interval_cells(summary, "fde_mpc"),
+            "ADE/FDE min, full histories (m)": [
+                f"{a} / {f}"
+                for a, f in zip(
+                    interval_cells(summary, "ade_full"), interval_cells(summary, "fde_full")
+                )
+            ],
             "ego ADE (m)": interval_cells(summary, "ego_ade"),
         }
     )

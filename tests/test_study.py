@@ -57,11 +57,13 @@ def test_run_writes_every_output(tmp_path):
     assert trials.finite.all()
     tests = pd.read_csv(out / "tests.csv")
     counts = tests.groupby("test").size()
-    assert counts["rank"] == 3 * 6 * 6  # conditions x metrics x predictor pairs
+    assert counts["rank"] == 3 * 7 * 6  # conditions x metrics x predictor pairs
     assert counts["mcnemar"] == 3 * 2 * 6  # success and collision
     assert counts["ks"] == 3 * 2 * 6  # Safety and Time to goal
     rank = tests[tests.test == "rank"]
-    assert (rank.mannwhitney_p_holm >= rank.mannwhitney_p - 1e-12).all()
+    scored = rank.mannwhitney_p.notna()  # ade_full: no full history inside the window here
+    assert scored.sum() == 3 * 6 * 6 and rank.mannwhitney_p_holm[scored].notna().all()
+    assert (rank.mannwhitney_p_holm[scored] >= rank.mannwhitney_p[scored] - 1e-12).all()
     report = (out / "report.md").read_text()
     assert "H1" in report and "H2" in report and "H3" in report
     assert "![safety vs time](safety_vs_time.png)" in report

@@ -1,7 +1,9 @@
 """Motion predictors: the interface, the registry and the built-in models."""
 
-from crowdjax.predict import constant_velocity  # noqa: F401  (registers cv, cvn)
-from crowdjax.predict import oracle  # noqa: F401  (registers oracle, oracle-blend, oracle-noise)
+from crowdjax.predict import (
+    constant_velocity,  # noqa: F401  (registers cv, cvn)
+    oracle,  # noqa: F401  (registers oracle, oracle-blend, oracle-noise)
+)
 from crowdjax.predict.base import Predictor, available, get_predictor, register
 from crowdjax.predict.sgan import predictor as _sgan_predictor  # noqa: F401  (registers sgan-1, sgan-20)
 
