@@ -134,6 +134,11 @@ def _predictor_names() -> list[str]:
     return available()
 
 
+def _offline_predictor_names() -> list[str]:
+    """The predictors that predict from histories alone (the oracles need a closed loop)."""
+    return [name for name in _predictor_names() if not name.startswith("oracle")]
+
+
 def _no_file_in_the_way(path: Path, text: str) -> None:
     for part in [path, *path.parents]:
         if part.exists() and not part.is_dir():
@@ -496,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
     command.add_argument(
         "--predictors",
-        type=names(_predictor_names, "predictor"),
+        type=names(_offline_predictor_names, "predictor"),
         default=["cv", "cvn"],
         help="comma-separated predictor names (default: cv,cvn)",
     )

@@ -127,6 +127,11 @@ def run_offline(
         if not sgan or checkpoint is not None:
             options = {"checkpoint": checkpoint} if sgan else {}
             shared_predictor = get_predictor(name, pred_len=pred_len, **options)
+            if shared_predictor.needs_future:
+                raise ValueError(
+                    f"{name} needs the true future (a closed-loop predictor): offline scores "
+                    "predictions from histories alone"
+                )
         evaluator = None if shared_predictor is None else make_batch_evaluator(shared_predictor)
         for scene in scenes:
             if shared_predictor is None:

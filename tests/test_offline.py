@@ -95,7 +95,8 @@ def test_same_seed_same_table(data_dir, tmp_path):
     "argv, message",
     [
         (["--scenes", "mars"], "unknown scene 'mars'"),
-        (["--predictors", "oracle"], "unknown predictor 'oracle'"),
+        (["--predictors", "lstm"], "unknown predictor 'lstm'"),
+        (["--predictors", "oracle"], "--predictors"),  # the oracles need a closed loop
         (["--data", "/nonexistent/eth_ucy"], "ETH/UCY directory not found"),
     ],
 )
