@@ -38,9 +38,8 @@ from crowdjax.study import (
     check_output_folder,
     chunks_folder,
     evaluate_settings,
-    leave_one_out_checkpoints,
     prepare,
-    replay_setup,
+    request_batch,
     results_folder,
 )
 
@@ -121,18 +120,19 @@ def run_dial(
     final = Path(out)
     check_output_folder(final, overwrite)
     prepared = prepare(profile, list(predictors), conditions, num_trials, checkpoint)
-    replay_data, notes = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
-    batch = Batch(
+    batch, notes = request_batch(
         profile,
-        tuple(conditions),
+        conditions,
+        predictors,
         num_trials,
+        checkpoint,
         smoke,
+        seed,
+        data_dir,
         chunks_folder(final),
         progress,
         memory_budget_bytes,
         chunk_trials,
-        replay_data,
-        leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
     )
     hosts = {DIAL: _run_dial(batch, levels, seed)}
     labels = {DIAL: [level_label(level) for level in levels]}

@@ -49,13 +49,7 @@ from crowdjax.predict import Predictor
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import is_replay
-from crowdjax.study import (
-    Batch,
-    build_predictor,
-    crowd_setup,
-    leave_one_out_checkpoints,
-    replay_setup,
-)
+from crowdjax.study import build_predictor, request_batch
 from crowdjax.types import ControllerInput
 
 TRACK_SECONDS = 3.2  # past track drawn behind each human (s)
@@ -303,21 +297,10 @@ def trial_setup(
     conditions, predictors = [condition], [predictor]
     condition_ids(conditions)
     model = build_predictor(predictor, profile, checkpoint)
-    replay_data, _ = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
-    crowd, crowd_params, _ = crowd_setup(profile, conditions, checkpoint, seed)
-    batch = Batch(
-        profile,
-        tuple(conditions),
-        1,
-        smoke,
-        chunks=Path("unused"),  # nothing is kept: one trial
-        replay=replay_data,
-        checkpoints=leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
-        crowd=crowd,
-        crowd_params=crowd_params,
+    batch, _ = request_batch(
+        profile, conditions, predictors, 1, checkpoint, smoke, seed, data_dir, Path("unused")
     )
-    # the condition's own S-GAN checkpoint, as crowdjax.study.evaluate_settings picks it
-    own = dict(batch.checkpoints).get(condition) if predictor.startswith("sgan") else None
+    own = batch.checkpoint_for(predictor, condition)  # as crowdjax.study.evaluate_settings
     if own is not None:
         model = build_predictor(predictor, profile, own)
     params = model.init(jax.random.key(seed))

@@ -142,6 +142,11 @@ class Batch:
         config = self.profile.trial_config(name, self.smoke)
         return replay.trial_config(config, self.replay, self.crowd)
 
+    def checkpoint_for(self, name: str, condition: str) -> str | None:
+        """The S-GAN checkpoint predictor ``name`` runs ``condition`` with, where it is not the
+        predictor's own (a leave-one-out replay); None otherwise."""
+        return dict(self.checkpoints).get(condition) if name.startswith("sgan") else None
+
     def study_params(self) -> StudyParams:
         params = study_params(self.profile, self.replay)
         return params.replace(sim=params.sim.replace(crowd=self.crowd_params))
@@ -162,10 +167,9 @@ def evaluate_settings(
     S-GAN conditions with their own checkpoint (``batch.checkpoints``, leave-one-out replays)
     run in a call of their own with that checkpoint's parameters (the same compiled program
     for models of one shape); the results come back in ``batch.conditions``' order."""
-    own = dict(batch.checkpoints) if name.startswith("sgan") else {}
     groups: dict[str | None, list[str]] = {}
     for condition in batch.conditions:
-        groups.setdefault(own.get(condition), []).append(condition)
+        groups.setdefault(batch.checkpoint_for(name, condition), []).append(condition)
     parts = {}
     for checkpoint, conditions in groups.items():
         group_predictor, group_params, group_label = predictor, params, label or name
@@ -368,23 +372,20 @@ def run_study(
     chosen = {**from_file, **(weights_override or {})}
     chunks = chunks_folder(final)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
-    replay_data, notes = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
-    crowd, crowd_params, crowd_notes = crowd_setup(profile, conditions, checkpoint, seed)
-    batch = Batch(
+    batch, notes = request_batch(
         profile,
-        tuple(conditions),
+        conditions,
+        predictors,
         num_trials,
+        checkpoint,
         smoke,
+        seed,
+        data_dir,
         chunks,
         progress,
         memory_budget_bytes,
         chunk_trials,
-        replay_data,
-        leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
-        crowd,
-        crowd_params,
     )
-    notes = notes + crowd_notes
     hosts, weights = {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)
@@ -402,6 +403,43 @@ def run_study(
         correlations=results.correlations,
         report=report,
     )
+
+
+def request_batch(
+    profile: Profile,
+    conditions: Sequence[str],
+    predictors: Sequence[str],
+    num_trials: int,
+    checkpoint: str | None,
+    smoke: bool,
+    seed: int,
+    data_dir: str | None,
+    chunks: Path,
+    progress: Callable[[str, int, int], None] | None = None,
+    memory_budget_bytes: int = 2 * 2**30,
+    chunk_trials: int = 512,
+) -> tuple[Batch, tuple[str, ...]]:
+    """The :class:`Batch` of a request (``run``, ``sweep``, ``dial``, ``show``) and the
+    report's notes on its conditions: the replay windows (:func:`replay_setup`), the
+    leave-one-out S-GAN checkpoints (:func:`leave_one_out_checkpoints`) and the sgan-crowd crowd
+    model (:func:`crowd_setup`)."""
+    replay_data, notes = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
+    crowd, crowd_params, crowd_notes = crowd_setup(profile, conditions, checkpoint, seed)
+    batch = Batch(
+        profile,
+        tuple(conditions),
+        num_trials,
+        smoke,
+        chunks,
+        progress,
+        memory_budget_bytes,
+        chunk_trials,
+        replay_data,
+        leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
+        crowd,
+        crowd_params,
+    )
+    return batch, notes + crowd_notes
 
 
 def leave_one_out_checkpoints(

@@ -26,11 +26,9 @@ from crowdjax.study import (
     Batch,
     check_output_folder,
     chunks_folder,
-    crowd_setup,
     evaluate_settings,
-    leave_one_out_checkpoints,
     prepare,
-    replay_setup,
+    request_batch,
     results_folder,
 )
 
@@ -155,20 +153,18 @@ def run_sweep(
     final = Path(out)
     check_output_folder(final, overwrite)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
-    replay_data, _ = replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir)
-    crowd, crowd_params, _ = crowd_setup(profile, conditions, checkpoint, seed)
-    batch = Batch(
+    batch, _ = request_batch(
         profile,
-        tuple(conditions),
+        conditions,
+        predictors,
         num_trials,
+        checkpoint,
         smoke,
+        seed,
+        data_dir,
         chunks_folder(final),
         progress,
         chunk_trials=chunk_trials,
-        replay=replay_data,
-        checkpoints=leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
-        crowd=crowd,
-        crowd_params=crowd_params,
     )
     choices = {
         name: _sweep_predictor(batch, name, predictor, grid, seed, confirm_seed, finalists_count)
