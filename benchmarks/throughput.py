@@ -672,7 +672,7 @@ def tick_costs(arm: Arm, batch: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from crowdjax.evaluate import _scene_and_key, condition_ids
+    from crowdjax.evaluate import scene_and_key, condition_ids
     from crowdjax.profiles import get_profile
     from crowdjax.rollout import _initial_loop, _tick
     from crowdjax.study import study_params
@@ -681,7 +681,7 @@ def tick_costs(arm: Arm, batch: int) -> dict:
     study = study_params(get_profile(PROFILE))
     condition = condition_ids([CONDITION])[0]
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(batch))
-    scenes, predictor_keys = jax.vmap(lambda k: _scene_and_key(k, condition, study, config))(keys)
+    scenes, predictor_keys = jax.vmap(lambda k: scene_and_key(k, condition, study, config))(keys)
     loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
     weights = jax.tree.map(
         lambda w: jnp.broadcast_to(jnp.asarray(w, jnp.float32), (batch,)), arm.weights

@@ -46,7 +46,7 @@ class StudyParams:
     cost: CostParams = struct.field(default_factory=CostParams)
 
 
-def _scene_and_key(key: jax.Array, condition: jax.Array, study: StudyParams, config: TrialConfig):
+def scene_and_key(key: jax.Array, condition: jax.Array, study: StudyParams, config: TrialConfig):
     """Trial key -> (scene, predictor key): the key splits into a scene key and a predictor key."""
     scene_key, predictor_key = jax.random.split(key)
     return make_scene(scene_key, condition, study.scenario, config.world), predictor_key
@@ -77,7 +77,7 @@ def trial_record(
     study: StudyParams,
 ):
     """The scene and the closed-loop record of the trial with key ``key`` (run alone)."""
-    scene, predictor_key = _scene_and_key(key, condition, study, config)
+    scene, predictor_key = scene_and_key(key, condition, study, config)
     record = run_trial(
         predictor_key,
         scene,
@@ -138,7 +138,7 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
 
     def batch(params, key, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
-        setup = functools.partial(_scene_and_key, study=study, config=config)
+        setup = functools.partial(scene_and_key, study=study, config=config)
         scenes, predictor_keys = jax.vmap(jax.vmap(setup, in_axes=(0, None)), in_axes=(None, 0))(
             keys, conditions
         )  # (C, B)

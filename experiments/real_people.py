@@ -24,15 +24,23 @@ import sys
 import time
 from pathlib import Path
 
+import jax
+import numpy as np
 import pandas as pd
+from scipy import stats
 
-from crowdjax.study import DEFAULT_PREDICTORS, run_study
+from crowdjax import replay
+from crowdjax.evaluate import scene_and_key
+from crowdjax.profiles import get_profile
+from crowdjax.sim.scenarios import CONDITIONS
+from crowdjax.study import DEFAULT_PREDICTORS, run_study, study_params
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
 DIAL_KEPT = ("dial.csv", "dial.md", "dial.png")
 DIAL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 OFFLINE = Path(__file__).parent / "offline" / "offline.csv"
+WINDOW_METRICS = ("ade", "safety", "time_to_goal")
 
 
 def load() -> list[float]:
@@ -75,16 +83,60 @@ def _verdict(test: dict, lower_is_better: bool = True) -> str:
     return "sgan-20 better" if better else "sgan-20 worse"
 
 
-def summary_markdown(out: Path, conditions: list[str]) -> str:
+def trial_windows(condition: str, num_trials: int, data_dir, seed: int = 0) -> np.ndarray:
+    """``(num_trials,)`` the recorded window each trial of ``crowdjax run --conditions
+    condition`` replays (its index in the scene's table): the scenes rebuilt from the trial keys
+    as the run builds them (``crowdjax.evaluate.scene_and_key``)."""
+    profile = get_profile("crowdjax")
+    config = profile.trial_config("cv")
+    data, (table,) = replay.load([condition], config.world, data_dir)
+    config = replay.trial_config(config, data)
+    study = study_params(profile, data)
+    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(np.arange(num_trials))
+    condition_id = CONDITIONS.index(condition)
+    scenes, _ = jax.vmap(lambda k: scene_and_key(k, condition_id, study, config))(keys)
+    trajectories = np.asarray(scenes.behaviour.trajectory)  # (B, N, F, 2)
+    flat = table.positions.reshape(table.num_windows, -1)
+    distance = np.abs(trajectories.reshape(num_trials, 1, -1) - flat[None]).max(axis=-1)
+    assert (distance.min(axis=1) == 0).all()
+    return distance.argmin(axis=1)
+
+
+def window_test(trials: pd.DataFrame, windows: np.ndarray, metric: str) -> tuple[float, int]:
+    """Wilcoxon signed-rank p over windows of the per-window mean paired difference sgan-20 -
+    cv (trials sharing a recorded window are not independent; this test counts windows), and
+    the number of windows."""
+    values = {
+        name: trials[trials.predictor == name].sort_values("trial")[metric].to_numpy()
+        for name in ("cv", "sgan-20")
+    }
+    difference = pd.Series(values["sgan-20"] - values["cv"]).groupby(windows).mean().dropna()
+    if len(difference) < 2 or not difference.any():
+        return float("nan"), len(difference)
+    return float(stats.wilcoxon(difference).pvalue), len(difference)
+
+
+def _tested(tests: pd.DataFrame, condition: str, metric: str) -> str:
+    test = _pair(tests, condition, metric, "sgan-20", "cv")
+    if not test:
+        return "n/a"
+    return (
+        f"{_verdict(test, metric != 'safety')} ({test['wilcoxon_p_holm']:.2g}, "
+        f"{test['paired_rank_biserial']:+.2f})"
+    )
+
+
+def summary_markdown(out: Path, work: Path, conditions: list[str], data_dir=None) -> str:
     """Per condition: offline ADE/FDE beside the online errors, H1 (online ADE) and H2 (Safety,
     Time to goal) of sgan-20 against cv."""
     offline = pd.read_csv(OFFLINE) if OFFLINE.exists() else None
     lines = [
         "| condition | offline ADE/FDE cv | offline ADE/FDE sgan-20 (joint) | online ADE cv | "
         "online ADE sgan-20 | H1: online ADE, sgan-20 vs cv (Wilcoxon p Holm, r) | "
-        "H2: Safety (p, r) | H2: Time to goal (p, r) | success cv / sgan-20 | "
-        "collision cv / sgan-20 |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "online ADE, full histories, cv / sgan-20 | H1 on full histories (p, r) | "
+        "H2: Safety (p, r) | H2: Time to goal (p, r) | windows: p of ADE / Safety / Time "
+        "(n) | success cv / sgan-20 | collision cv / sgan-20 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for condition in conditions:
         summary = pd.read_csv(out / condition / "summary.csv").set_index("predictor")
@@ -104,15 +156,21 @@ def summary_markdown(out: Path, conditions: list[str]) -> str:
         for predictor in ("cv", "sgan-20"):
             s = summary.loc[predictor]
             cells.append(f"{s.ade:.2f} [{s.ade_low:.2f}, {s.ade_high:.2f}]")
-        for metric in ("ade", "safety", "time_to_goal"):
-            test = _pair(tests, condition, metric, "sgan-20", "cv")
-            lower = metric != "safety"
+
+        cells.append(_tested(tests, condition, "ade"))
+        full = [f"{summary.loc[p].ade_full:.2f}" for p in ("cv", "sgan-20")]
+        cells.append(" / ".join(full))
+        cells += [_tested(tests, condition, m) for m in ("ade_full", "safety", "time_to_goal")]
+        if condition.startswith("replay-"):
+            trials = pd.read_csv(work / condition / "trials.csv")
+            windows = trial_windows(condition, trials.trial.nunique(), data_dir)
+            tests_over_windows = [window_test(trials, windows, m) for m in WINDOW_METRICS]
             cells.append(
-                f"{_verdict(test, lower)} ({test['wilcoxon_p_holm']:.2g}, "
-                f"{test['paired_rank_biserial']:+.2f})"
-                if test
-                else "n/a"
+                " / ".join(f"{p:.2g}" for p, _ in tests_over_windows)
+                + f" ({tests_over_windows[0][1]})"
             )
+        else:
+            cells.append("-")
         cells.append(
             f"{summary.loc['cv'].success_rate:.0%} / {summary.loc['sgan-20'].success_rate:.0%}"
         )
@@ -175,7 +233,7 @@ def main(argv=None) -> None:
             for kept in DIAL_KEPT:
                 shutil.copy(args.work / name / kept, args.out / name / kept)
     done = [c for c in conditions if (args.out / c / "summary.csv").exists()]
-    (args.out / "summary.md").write_text(summary_markdown(args.out, done))
+    (args.out / "summary.md").write_text(summary_markdown(args.out, args.work, done, args.data))
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
     ).stdout.strip()

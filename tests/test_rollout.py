@@ -65,7 +65,7 @@ def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
     same path up to float rounding (XLA vectorises a batch differently). This caught XLA
     miscomputing a gather fused into the MPC costs at batch sizes above 4 (see
     :func:`crowdjax.predict.resample.resample_future`)."""
-    from crowdjax.evaluate import _scene_and_key, trial_record
+    from crowdjax.evaluate import scene_and_key, trial_record
     from crowdjax.rollout import run_trials
 
     study = StudyParams()
@@ -75,7 +75,7 @@ def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
 
     @jax.jit
     def lockstep(keys, conditions, trials, weights):  # the batch as evaluate builds it
-        scenes, predictor_keys = jax.vmap(lambda c, t: _scene_and_key(keys[t], c, study, CONFIG))(
+        scenes, predictor_keys = jax.vmap(lambda c, t: scene_and_key(keys[t], c, study, CONFIG))(
             conditions, trials
         )
         return run_trials(
