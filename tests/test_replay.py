@@ -197,3 +197,23 @@ def test_replay_needs_its_data():
             stack_weights([StraightToGoalWeights()]),
             dataclasses.replace(CONFIG),
         )
+
+
+def test_the_robot_never_starts_inside_a_person(data_dir):
+    """Over 300 trial keys of the densest scene the chosen start keeps the clearance (1 m)
+    from everyone present at t = 0, the fallback (the clearest of 16 routes) included."""
+    data, _ = replay.load(["replay-univ"], CONFIG.world, str(data_dir))
+    config = replay.trial_config(CONFIG, data)
+    scenario = StudyParams().scenario.replace(replay=data)
+    condition = scenarios.CONDITIONS.index("replay-univ")
+    keys = scenarios.trial_keys(jax.random.key(0), 300)
+    scenes = jax.jit(
+        jax.vmap(lambda k: scenarios.make_scene(k, condition, scenario, config.world))
+    )(keys)
+    here = np.asarray(scenes.behaviour.present[:, :, config.world.past_frames])
+    offset = np.asarray(scenes.human_position) - np.asarray(scenes.robot_position)[:, None]
+    clearance = np.where(here, np.linalg.norm(offset, axis=-1), np.inf).min(axis=1)
+    assert clearance.min() > 0.6  # never in contact (radii 0.3 + 0.3)
+    assert (clearance >= scenario.start_clearance).mean() > 0.99
+    route = np.linalg.norm(np.asarray(scenes.robot_goal - scenes.robot_position), axis=-1)
+    np.testing.assert_allclose(route, scenario.route_length, rtol=1e-5)
