@@ -2,7 +2,8 @@
 and in the S-GAN crowd, and the error dial, with the paper's H1 and H2 tested per scene.
 
     python experiments/real_people.py [--trials 200] [--dial-trials 200] [--data DIR]
-        [--out experiments/real_people] [--work out/real_people]
+        [--out experiments/real_people] [--work out/real_people] [--skip-dial | --only-dial |
+        --only-report]
 
 One ``crowdjax run`` per condition (``replay-<scene>`` for the five test scenes, each padded to
 its own crowd size, and ``sgan-crowd``): cv, cvn, sgan-1, sgan-20 of the ``crowdjax`` profile
@@ -41,6 +42,9 @@ DIAL_KEPT = ("dial.csv", "dial.md", "dial.png")
 DIAL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 OFFLINE = Path(__file__).parent / "offline" / "offline.csv"
 WINDOW_METRICS = ("ade", "safety", "time_to_goal")
+# one dial per group, each padded to its own crowd (univ's 68 slots are not imposed on the others)
+DIAL_GROUPS = {"dial-simulated": ["aggressive", "distracted"]}
+DIAL_GROUPS.update({f"dial-replay-{scene}": [f"replay-{scene}"] for scene in SCENES})
 
 
 def load() -> list[float]:
@@ -181,6 +185,41 @@ def summary_markdown(out: Path, work: Path, conditions: list[str], data_dir=None
     return "\n".join(lines) + "\n"
 
 
+def dial_summary(work: Path, groups: list[str]) -> str:
+    """One table of every dial group (from its ``trials.csv``): per condition, level or
+    predictor, the means of the online ADE at the MPC horizon, Safety, the collision and
+    success rates and the time to goal (successful trials)."""
+    frames = [pd.read_csv(work / group / "trials.csv") for group in groups]
+    trials = pd.concat(frames, ignore_index=True)
+    trials["setting"] = np.where(
+        trials.level.notna(), "a = " + trials.level.astype(str), trials.predictor
+    )
+    table = (
+        trials.groupby(["condition", "setting"], sort=False)
+        .agg(
+            trials=("trial", "size"),
+            ade_mpc=("ade_mpc", "mean"),
+            safety=("safety", "mean"),
+            collision=("collision", "mean"),
+            success=("success", "mean"),
+            time_to_goal=("time_to_goal", "mean"),
+        )
+        .reset_index()
+    )
+    lines = [
+        "| condition | setting | trials | online ADE, MPC horizon (m) | Safety (m) | collision "
+        "| success | Time to goal (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for row in table.itertuples():
+        lines.append(
+            f"| {row.condition} | {row.setting} | {row.trials} | {row.ade_mpc:.3f} | "
+            f"{row.safety:.2f} | {row.collision:.0%} | {row.success:.0%} | "
+            f"{row.time_to_goal:.2f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--trials", type=int, default=200)
@@ -190,7 +229,12 @@ def main(argv=None) -> None:
     parser.add_argument("--work", type=Path, default=Path("out/real_people"))
     parser.add_argument("--skip-dial", action="store_true", help="the studies only")
     parser.add_argument("--only-dial", action="store_true", help="the dial only")
+    parser.add_argument(
+        "--only-report", action="store_true", help="summary.md and dial_summary.md from --work"
+    )
     args = parser.parse_args(argv)
+    if args.only_report:
+        args.only_dial = args.skip_dial = True
     conditions = [f"replay-{scene}" for scene in SCENES] + ["sgan-crowd"]
     record: dict = {}
     for condition in [] if args.only_dial else conditions:
@@ -212,11 +256,7 @@ def main(argv=None) -> None:
     if not args.skip_dial:
         from crowdjax.dial import run_dial
 
-        # one dial per group, each padded to its own crowd (univ's 68 slots are not imposed on
-        # the others)
-        groups = {"dial-simulated": ["aggressive", "distracted"]}
-        groups.update({f"dial-replay-{s}": [f"replay-{s}"] for s in SCENES})
-        for name, group in groups.items():
+        for name, group in DIAL_GROUPS.items():
             _timed(
                 record,
                 name,
@@ -232,6 +272,9 @@ def main(argv=None) -> None:
             (args.out / name).mkdir(parents=True, exist_ok=True)
             for kept in DIAL_KEPT:
                 shutil.copy(args.work / name / kept, args.out / name / kept)
+    dials = [g for g in DIAL_GROUPS if (args.work / g / "trials.csv").exists()]
+    if dials:
+        (args.out / "dial_summary.md").write_text(dial_summary(args.work, dials))
     done = [c for c in conditions if (args.out / c / "summary.csv").exists()]
     (args.out / "summary.md").write_text(summary_markdown(args.out, args.work, done, args.data))
     commit = subprocess.run(
