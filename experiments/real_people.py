@@ -281,6 +281,9 @@ def main(argv=None) -> None:
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
     ).stdout.strip()
     path = args.out / "record.json"
+    if not record:  # nothing ran (--only-report)
+        print((args.out / "summary.md").read_text())
+        return
     previous = []
     if path.exists():  # every command that wrote here, oldest first
         document = json.loads(path.read_text())
