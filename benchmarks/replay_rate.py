@@ -6,7 +6,8 @@
 For each scene alone (padded to its own crowd size: univ's 68 slots make it the most
 expensive), each predictor of the ``crowdjax`` profile with its committed weights and, for
 S-GAN, the scene's leave-one-out model: one ``evaluate`` call of ``--trials`` trials to
-compile, then the same call timed. Reports trials/s, the success rate (long trials cost more
+compile, then the same call timed (with ``--orca-ratio`` cv also with ORCA computed, which a
+batch without goal seekers skips). Reports trials/s, the success rate (long trials cost more
 ticks) and the machine's load before and after each timed call (a shared machine halves these
 rates).
 """
@@ -14,6 +15,7 @@ rates).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -29,7 +31,7 @@ SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
 
-def measure(scene: str, name: str, trials: int, data_dir) -> dict:
+def measure(scene: str, name: str, trials: int, data_dir, orca: bool = False) -> dict:
     profile = get_profile("crowdjax")
     conditions = [f"replay-{scene}"]
     data, _ = replay_setup(profile, conditions, [name], None, False, data_dir)
@@ -37,6 +39,9 @@ def measure(scene: str, name: str, trials: int, data_dir) -> dict:
     predictor = build_predictor(name, profile, own.get(conditions[0]))
     batch = Batch(profile, tuple(conditions), trials, False, Path("."), replay=data)
     config, study = batch.trial_config(name), batch.study_params()
+    if orca:  # as before ORCA was skipped for batches without goal seekers
+        world = dataclasses.replace(config.world, reactive_humans=True)
+        config = dataclasses.replace(config, world=world)
     params = predictor.init(jax.random.key(0))
     weights = stack_weights([profile.wiring(name).weights])
 
@@ -55,6 +60,7 @@ def measure(scene: str, name: str, trials: int, data_dir) -> dict:
     return dict(
         scene=scene,
         predictor=name,
+        orca=config.world.reactive_humans,
         slots=config.world.max_humans,
         trials=trials,
         compile_seconds=round(first - seconds, 1),
@@ -73,11 +79,18 @@ def main(argv=None) -> None:
     parser.add_argument("--predictors", default=",".join(PREDICTORS))
     parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/replay_rate.json"))
+    parser.add_argument(
+        "--orca-ratio",
+        action="store_true",
+        help="also time cv with ORCA computed (as before it was skipped) on every scene",
+    )
     args = parser.parse_args(argv)
     rows = []
     for scene in args.scenes.split(","):
-        for name in args.predictors.split(","):
-            rows.append(measure(scene, name, args.trials, args.data))
+        names = args.predictors.split(",")
+        variants = [(name, False) for name in names] + ([("cv", True)] if args.orca_ratio else [])
+        for name, orca in variants:
+            rows.append(measure(scene, name, args.trials, args.data, orca))
             print(json.dumps(rows[-1]), flush=True)
     args.out.write_text(json.dumps(dict(cpus=os.cpu_count(), rows=rows), indent=2) + "\n")
 

@@ -34,7 +34,7 @@ from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
-from crowdjax.sim.scenarios import SIMULATED, ReplayData, is_replay
+from crowdjax.sim.scenarios import REACTIVE, SIMULATED, ReplayData, is_replay
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
@@ -139,8 +139,13 @@ class Batch:
     def trial_config(self, name: str):
         """Predictor ``name``'s trial shape, its world widened to the replay windows and the
         crowd model."""
-        config = self.profile.trial_config(name, self.smoke)
-        return replay.trial_config(config, self.replay, self.crowd)
+        config = replay.trial_config(
+            self.profile.trial_config(name, self.smoke), self.replay, self.crowd
+        )
+        if any(condition in REACTIVE for condition in self.conditions):
+            return config
+        world = dataclasses.replace(config.world, reactive_humans=False)  # no ORCA to run
+        return dataclasses.replace(config, world=world)
 
     def checkpoint_for(self, name: str, condition: str) -> str | None:
         """The S-GAN checkpoint predictor ``name`` runs ``condition`` with, where it is not the

@@ -217,3 +217,19 @@ def test_the_robot_never_starts_inside_a_person(data_dir):
     assert (clearance >= scenario.start_clearance).mean() > 0.99
     route = np.linalg.norm(np.asarray(scenes.robot_goal - scenes.robot_position), axis=-1)
     np.testing.assert_allclose(route, scenario.route_length, rtol=1e-5)
+
+
+def test_a_batch_without_goal_seekers_skips_orca_and_gets_the_same_trials(replayed):
+    """``WorldConfig.reactive_humans=False`` (what a study of non-reactive conditions runs):
+    ORCA is not computed, and every record equals the one computed with it."""
+    table, scenes, records, config = replayed
+    study = StudyParams()
+    skipping = dataclasses.replace(
+        config, world=dataclasses.replace(config.world, reactive_humans=False)
+    )
+    keys = scenarios.trial_keys(jax.random.key(3), NUM_TRIALS)
+    weights = jax.tree.map(lambda x: jnp.full((NUM_TRIALS,), x), StraightToGoalWeights())
+    run = jax.jit(run_trials, static_argnames=("predictor", "config"))
+    again = run(keys, scenes, study.sim, weights, study.cost, {}, predictor=CV, config=skipping)
+    for a, b in zip(jax.tree.leaves(jax.device_get(again)), jax.tree.leaves(records)):
+        np.testing.assert_array_equal(a, b)

@@ -44,6 +44,7 @@ FIRST_REPLAY = 3  # condition id of replay-eth; replay-<scene> is FIRST_REPLAY +
 SIMULATED = ("cooperative", "aggressive", "distracted")  # the paper's three conditions
 CONDITIONS = SIMULATED + tuple(f"replay-{scene}" for scene in REPLAY_SCENES) + ("sgan-crowd",)
 MODEL_CROWD = CONDITIONS.index("sgan-crowd")
+REACTIVE = ("cooperative",)  # the conditions whose humans run ORCA (react to the robot)
 
 
 def is_replay(condition: str) -> bool:

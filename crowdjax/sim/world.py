@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.sim import behaviours
-from crowdjax.sim.orca import OrcaParams, orca_velocities
+from crowdjax.sim.orca import OrcaInfo, OrcaParams, orca_velocities
 from crowdjax.types import Scene, StepOutput, WorldState
 
 
@@ -51,6 +51,9 @@ class WorldConfig:
     # react to what the robot does now) or "current" (the last applied one: everyone acts on the
     # pre-step state, as in CrowdNav).
     robot_seen_velocity: str = "command"
+    # Some scene may hold ORCA goal seekers. False (a batch of non-reactive people only, e.g.
+    # replays): ORCA is not run; its result would decide nobody's velocity.
+    reactive_humans: bool = True
 
     def __post_init__(self):
         if self.robot_seen_velocity not in ("command", "current"):
@@ -173,15 +176,19 @@ def world_step(
         velocities = jnp.concatenate([state.human_velocity, seen[None]])
         preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
         valid = jnp.concatenate([here, jnp.ones((1,), bool)])
-        orca, info = orca_velocities(
-            positions,
-            velocities,
-            preferred,
-            valid,
-            _orca_params_with_robot(params, num_humans),
-            dt,
-            num_deciding=num_humans,
-        )
+        if config.reactive_humans:
+            orca, info = orca_velocities(
+                positions,
+                velocities,
+                preferred,
+                valid,
+                _orca_params_with_robot(params, num_humans),
+                dt,
+                num_deciding=num_humans,
+            )
+        else:  # no goal seeker in any scene of the batch: ORCA would decide nobody's velocity
+            orca = desired
+            info = OrcaInfo(jnp.zeros((num_humans,), jnp.int32), jnp.zeros((num_humans,), bool))
         reactive = behaviours.is_reactive(scene.behaviour)
         human_velocity = jnp.where(reactive[:, None], orca, desired)
         human_velocity = jnp.where(scene.human_valid[:, None], human_velocity, state.human_velocity)
