@@ -269,6 +269,16 @@ def _number(text: str, option: str) -> float:
     return value
 
 
+def _written_elsewhere(out: Path) -> bool:
+    """In a multi-process run only process 0 writes the results: the others say so."""
+    import jax
+
+    if jax.process_index() == 0:
+        return False
+    print(f"process {jax.process_index()}: done; process 0 writes {out}")
+    return True
+
+
 def check_replay_data(conditions, data: str | None) -> None:
     """The ETH/UCY test folder of every replay condition exists (before any work)."""
     from crowdjax.data.eth_ucy import split_files
@@ -308,6 +318,8 @@ def run(args) -> None:
         chunk_trials=args.chunk_trials,
         data_dir=args.data,
     )
+    if _written_elsewhere(out):
+        return
     print((out / "table_navigation.md").read_text())
     print(f"wrote {out}/report.md with its tables and figures")
 
@@ -343,6 +355,8 @@ def sweep(args) -> None:
         chunk_trials=args.chunk_trials,
         data_dir=args.data,
     )
+    if _written_elsewhere(out):
+        return
     print((out / "chosen_weights.json").read_text())
     print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
 
@@ -367,6 +381,8 @@ def dial(args) -> None:
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
     )
+    if _written_elsewhere(out):
+        return
     print((out / "dial.md").read_text())
     print(f"wrote {out}/dial.csv, dial.md, trials.csv, dial.png")
 

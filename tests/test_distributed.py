@@ -39,12 +39,10 @@ def test_two_processes_give_the_one_process_trials(tmp_path):
         )
         out = tmp_path / "together"
         processes.append(
-            subprocess.Popen(
-                ARGV + ["--out", str(out)], env=env, stderr=subprocess.PIPE, text=True
-            )
+            subprocess.Popen(ARGV + ["--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
         )
     errors = [process.communicate(timeout=600)[1] for process in processes]
-    assert [process.returncode for process in processes] == [0, 0], errors[0][-2000:]
+    assert [process.returncode for process in processes] == [0, 0], [e[-2000:] for e in errors]
     assert "on 2 cpu devices in 2 processes" in errors[0]
     expected = (tmp_path / "alone" / "trials.csv").read_bytes()
     assert (tmp_path / "together" / "trials.csv").read_bytes() == expected
