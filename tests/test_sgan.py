@@ -15,8 +15,10 @@ from crowdjax.predict import get_predictor
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import variety_loss
 from crowdjax.predict.sgan.model import (
+    Generator,
     SGANConfig,
     discriminate,
+    folded_decode,
     generate,
     init_discriminator,
     init_generator,
@@ -319,3 +321,27 @@ def test_committed_checkpoints_load_and_predict(config_path):
     steady = history[-1] + jnp.arange(1, 13)[:, None, None] * (history[-1] - history[-2])
     best = jnp.linalg.norm(futures - steady, axis=-1).mean(axis=1).min(axis=0)  # (4,) m
     assert float(best.mean()) < 1.0, best
+
+
+@pytest.mark.parametrize("config", [TINY, SGANConfig()], ids=["tiny", "released-shape"])
+@pytest.mark.parametrize("pred_len", [1, 4, 12])
+def test_folded_decoder_is_the_flax_decoder(config, pred_len):
+    """The predictors' decoder (embedding and output layer folded into the recurrence) gives
+    the flax Generator.decode's displacements for every sample, agent and step."""
+    params = init_generator(jax.random.key(3), config, num_agents=5)
+    keys = jax.random.split(jax.random.key(4), 4)
+    displacements = 0.3 * jax.random.normal(keys[0], (config.obs_len, 5, 2))
+    last = jax.random.normal(keys[1], (5, 2))
+    valid = jnp.asarray([True, True, False, True, True])
+    noise = jax.random.normal(keys[2], (7, 5, config.noise_dim))
+    model = Generator(dataclasses.replace(config, pred_len=pred_len))
+    variables = {"params": params}
+    context = model.apply(variables, displacements, last, valid, method=Generator.context)
+    expected = jax.vmap(
+        lambda z: model.apply(
+            variables, context, z, displacements[-1], last, valid, method=Generator.decode
+        )
+    )(noise)
+    folded = folded_decode(params["decoder"], context, noise, displacements[-1], pred_len)
+    assert folded.shape == expected.shape == (7, pred_len, 5, 2)
+    np.testing.assert_allclose(folded, expected, atol=1e-6, rtol=1e-5)

@@ -412,13 +412,72 @@ def futures_from_displacements(
         variables, displacements, last_positions, valid, step_mask, method=Generator.context
     )
     noise = broadcast_noise(noise, config, valid.shape[0])
+    if config.pool_every_step:
 
-    def one(z):
-        return model.apply(
-            variables, context, z, displacements[-1], last_positions, valid, method=Generator.decode
+        def one(z):
+            return model.apply(
+                variables,
+                context,
+                z,
+                displacements[-1],
+                last_positions,
+                valid,
+                method=Generator.decode,
+            )
+
+        predicted = jax.vmap(one)(noise)
+    else:
+        predicted = folded_decode(
+            params["decoder"], context, noise, displacements[-1], model.config.pred_len
         )
+    return last_positions + jnp.cumsum(predicted, axis=1)
 
-    return last_positions + jnp.cumsum(jax.vmap(one)(noise), axis=1)
+
+def folded_decode(decoder, context, noise, last_displacement, pred_len: int) -> jax.Array:
+    """The decoder without re-pooling (``pool_every_step=False``) for every noise sample at
+    once, in folded form: predicted displacements ``(S, P, N, 2)`` of ``context (N, C)``,
+    ``noise (S, N, noise)``, ``last_displacement (N, 2)``; the same function as
+    :meth:`Generator.decode` (equal to float rounding, ``tests/test_sgan.py``).
+
+    The step's input is the embedded previous displacement, itself linear in the previous
+    hidden state (``Δx̂[s-1] = h[s-1] W_o + b_o``), so from the second step on the LSTM's gate
+    pre-activations are one product ``h[s-1] (W_hh + W_o W_e W_ih) + b``: one ``(S N, dec_h) x
+    (dec_h, 4 dec_h)`` matrix product per step instead of the embedding, the input and hidden
+    products and the output layer."""
+    lstm = decoder["lstm"]
+    gates = "ifgo"  # flax OptimizedLSTMCell: i, f, o sigmoid; g tanh
+    w_input = jnp.concatenate([lstm[f"i{g}"]["kernel"] for g in gates], axis=1)  # (emb, 4h)
+    w_hidden = jnp.concatenate([lstm[f"h{g}"]["kernel"] for g in gates], axis=1)  # (h, 4h)
+    b_hidden = jnp.concatenate([lstm[f"h{g}"]["bias"] for g in gates])
+    w_embed = decoder["spatial_embedding"]["kernel"]  # (2, emb)
+    b_embed = decoder["spatial_embedding"]["bias"]
+    w_out = decoder["hidden_to_position"]["kernel"]  # (h, 2)
+    b_out = decoder["hidden_to_position"]["bias"]
+    displacement_to_gates = w_embed @ w_input  # (2, 4h)
+    b_first = b_embed @ w_input + b_hidden
+    w_recurrent = w_hidden + w_out @ displacement_to_gates
+    b_recurrent = b_first + b_out @ displacement_to_gates
+
+    def cell(c, pre):
+        i, f, g, o = jnp.split(pre, 4, axis=-1)
+        c = jax.nn.sigmoid(f) * c + jax.nn.sigmoid(i) * jnp.tanh(g)
+        return c, jax.nn.sigmoid(o) * jnp.tanh(c)
+
+    num_samples = noise.shape[0]
+    hidden = jnp.concatenate(
+        [jnp.broadcast_to(context, (num_samples, *context.shape)), noise], axis=-1
+    )  # (S, N, h)
+    first = last_displacement @ displacement_to_gates + b_first  # (N, 4h), every sample's
+    c, hidden = cell(jnp.zeros_like(hidden), first + hidden @ w_hidden)
+
+    def step(carry, _):
+        c, hidden = carry
+        c, hidden = cell(c, hidden @ w_recurrent + b_recurrent)
+        return (c, hidden), hidden @ w_out + b_out
+
+    _, later = jax.lax.scan(step, (c, hidden), None, length=pred_len - 1)  # (P - 1, S, N, 2)
+    displacements = jnp.concatenate([(hidden @ w_out + b_out)[None], later], axis=0)
+    return jnp.moveaxis(displacements, 0, 1)
 
 
 def generate_with_noise(
