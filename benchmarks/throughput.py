@@ -77,7 +77,7 @@ END_TO_END = {"sgan-20": "sgan", "cvn": "cv"}
 # in-process predictor -> reference run
 IN_PROCESS_PAIRS = {"cv": "cv", "cvn": "cv", "sgan-20": "sgan"}
 DEFAULT_REFERENCE_TRIALS = {"cv": 30, "sgan": 10}
-PARTS = ("peak", "reference", "batch", "samples", "roofline", "end-to-end")
+PARTS = ("peak", "reference", "batch", "samples", "roofline", "end-to-end", "devices")
 
 # issue 9's goals on this CPU (trials/s at 4096 trials after compilation)
 RATE_GOALS = {"sgan-20": 150.0, "cvn": 300.0, "cv": 1000.0, "sgan-1": 1000.0}
@@ -159,6 +159,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=list(END_TO_END),
         help="predictors timed end to end (default: sgan-20,cvn)",
     )
+    add(
+        "--cpu-devices",
+        type=int,
+        default=None,
+        help="JAX CPU devices of every crowdjax measurement (default: one per core, as "
+        "crowdjax run uses; the devices part compares with one)",
+    )
     add("--matmul-size", type=int, default=4096, help="n of the n x n float32 matmul peak")
     add("--copy-mib", type=int, default=512, help="MiB of the bandwidth copy")
     add(
@@ -208,6 +215,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "end_to_end_trials",
         "matmul_size",
         "copy_mib",
+        "cpu_devices",
     ):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -853,6 +861,7 @@ def measure(args) -> dict:
             "repeats": args.repeats,
             "checkpoint": scrub(args.checkpoint) if args.checkpoint else "the profile's",
             "skip": sorted(skip),
+            "cpu_devices": args.cpu_devices,
         },
         "machine": machine(),
         "load_start": load_state(),
@@ -942,9 +951,48 @@ def measure(args) -> dict:
             report["end_to_end"][name] = result
             note(f"  {result['wall_s']:.1f} s")
 
+    if "devices" not in skip and "batch" in report and args.cpu_devices > 1:
+        largest = args.batch_sizes[-1]
+        note(f"devices: the batch part at {largest} trials on one CPU device ...")
+        one = one_device_batch(args, largest)
+        report["devices"] = {}
+        for name in args.predictors:
+            ours = report["batch"][name]["sizes"][str(largest)]["trials_per_s"]
+            alone = one[name]["sizes"][str(largest)]["trials_per_s"]
+            report["devices"][name] = {
+                "trials": largest,
+                "devices": args.cpu_devices,
+                "trials_per_s": ours,
+                "one_device_trials_per_s": alone,
+                "ratio": ours / alone,
+                "one_device_load": one[name]["sizes"][str(largest)]["load"],
+            }
+
     report["load_end"] = load_state()
     report["goals"] = goals(report)
     return report
+
+
+def one_device_batch(args, trials: int) -> dict:
+    """The batch part at ``trials`` trials in a subprocess of this script on one CPU device."""
+    out = Path(tempfile.mkdtemp(prefix="crowdjax-throughput-")) / "one.json"
+    skip = ",".join(p for p in PARTS if p != "batch")
+    command = [
+        sys.executable, str(Path(__file__).resolve()), "--cpu-devices", "1", "--skip", skip,
+        "--predictors", ",".join(args.predictors), "--batch-sizes", str(trials),
+        "--chunk-trials", str(args.chunk_trials), "--repeats", str(args.repeats),
+        "--out", str(out),
+    ]  # fmt: skip
+    if args.checkpoint:
+        command += ["--checkpoint", args.checkpoint]
+    if args.smoke:
+        command.append("--smoke")  # its batch sizes, the largest of which is ``trials``
+    process = subprocess.run(command, check=False, capture_output=True, text=True, cwd=REPO)
+    if process.returncode:
+        raise SystemExit(f"throughput: the one-device run failed:\n{process.stderr[-2000:]}")
+    result = json.loads(out.read_text())["batch"]
+    shutil.rmtree(out.parent, ignore_errors=True)
+    return result
 
 
 def goals(report: dict) -> list[dict]:
@@ -1092,6 +1140,17 @@ def markdown(report: dict) -> str:
                 f"| {_load(c)} |"
             )
         add("")
+    if "devices" in report:
+        add("**Devices** (the batch part's largest size; one CPU device in a subprocess)\n")
+        add("| predictor | trials | devices | trials/s | on one device | ratio | load (1 min) |")
+        add("|---|---:|---:|---:|---:|---:|---:|")
+        for name, r in report["devices"].items():
+            add(
+                f"| {name} | {r['trials']} | {r['devices']} | {r['trials_per_s']:.1f} "
+                f"| {r['one_device_trials_per_s']:.1f} | **{r['ratio']:.2f}x** "
+                f"| {_load({'load': r['one_device_load']})} |"
+            )
+        add("")
     if "samples" in report:
         add('**Sample-count scaling** (`get_predictor("cv", num_samples=k)`, after compilation)\n')
         add("| k | trials | seconds | trials/s | run steps/s | compile (s) | load (1 min) |")
@@ -1167,11 +1226,23 @@ def markdown(report: dict) -> str:
     return "\n".join(out)
 
 
+def use_cpu_devices(count: int | None) -> int:
+    """Set JAX's CPU device count (before JAX starts; default one per core, as ``crowdjax
+    run`` does); the count set."""
+    if count is None:
+        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
+    flags.append(f"--xla_force_host_platform_device_count={count}")
+    os.environ["XLA_FLAGS"] = " ".join(flags)
+    return count
+
+
 def main(argv=None) -> None:
     args = parse_args(argv)
     if args.report is not None:
         print(markdown(json.loads(args.report.read_text())))
         return
+    args.cpu_devices = use_cpu_devices(args.cpu_devices)
     report = measure(args)
     print(markdown(report))
     start, end = report["load_start"], report["load_end"]

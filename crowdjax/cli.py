@@ -739,12 +739,30 @@ def start_distributed() -> None:
     jax.distributed.initialize(address, num_processes=count, process_id=index)
 
 
+def use_cpu_cores_as_devices() -> None:
+    """On a CPU, one JAX device per core, so that chunks run side by side (a chunk's program
+    leaves cores idle in its many small sequential steps, ORCA's above all; the results do not
+    depend on the number of devices). Left alone where ``XLA_FLAGS`` already sets the count,
+    and without effect once JAX has started its backends (e.g. a command run in-process)."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" in flags:
+        return
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    count = f"--xla_force_host_platform_device_count={cores}"
+    os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit:  # a bad option (one line, 2) or --help (0): a status, no raise
         return exit.code if isinstance(exit.code, int) else int(exit.code is not None)
     try:
+        if args.command in ("run", "sweep", "dial"):
+            use_cpu_cores_as_devices()
         if args.command in ("run", "sweep"):
             start_distributed()
         status = args.run(args)

@@ -277,9 +277,10 @@ def evaluate(
     like)``, from an interrupted earlier run of the same request) is not recomputed.
 
     Chunks hold at most ``chunk_trials`` trials (fewer where ``memory_budget_bytes`` demands)
-    and run one per device (:func:`make_device_batch`). The chunk size is a function of the
-    request alone, never of the devices: the same request gives byte-identical results on one
-    device or many, resumed or not.
+    and run one per device (:func:`make_device_batch`); in one process, a last group of fewer
+    chunks than devices runs on as many devices as it has chunks (no device computes trials
+    that are cut). The chunk size is a function of the request alone, never of the devices:
+    the same request gives byte-identical results on one device or many, resumed or not.
     """
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
@@ -293,15 +294,21 @@ def evaluate(
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
     chunk = min(num_trials, per_chunk, chunk_trials)
     devices = tuple(jax.devices())
-    batch = make_device_batch(predictor, config, devices)
     key = jax.random.key(seed)
     begins = list(range(0, num_trials, chunk))
     arguments = (params, key, condition_array, weights, study)
-    _check_results_fit(batch, len(devices), chunk, num_trials, arguments)
+    _check_results_fit(
+        make_device_batch(predictor, config, devices), len(devices), chunk, num_trials, arguments
+    )
     parts = []
     for group in range(0, len(begins), len(devices)):
-        # One chunk per device; past the last chunk, devices run overrunning chunks (cut).
-        starts = [begins[group] + chunk * d for d in range(len(devices))]
+        # One chunk per device. Past the last chunk, several processes must still run one
+        # program together (overrunning chunks, cut); one process uses fewer devices.
+        used = devices
+        if jax.process_count() == 1:
+            used = devices[: min(len(devices), len(begins) - group)]
+        batch = make_device_batch(predictor, config, used)
+        starts = [begins[group] + chunk * d for d in range(len(used))]
         results = _group(batch, store, starts, chunk, arguments)
         for begin, result in zip(starts, results):
             if begin < num_trials:

@@ -24,7 +24,7 @@ def _run(tmp_path, devices: int):
 @pytest.mark.slow
 def test_one_and_four_devices_give_the_same_trials(tmp_path):
     """5 trials in chunks of 2: three chunks, run one after another on one device and side by
-    side on four (the fourth device runs a padding chunk that is cut)."""
+    side on three of four (a group of fewer chunks than devices leaves the others idle)."""
     one, four = _run(tmp_path, 1), _run(tmp_path, 4)
     assert one.count(b"\n") == 1 + 2 * 2 * 5  # header, 2 predictors x 2 conditions x 5 trials
     assert one == four
