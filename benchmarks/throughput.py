@@ -680,7 +680,7 @@ def tick_costs(arm: Arm, batch: int) -> dict:
     import jax
     import jax.numpy as jnp
 
-    from crowdjax.evaluate import scene_and_key, condition_ids
+    from crowdjax.evaluate import condition_ids, scene_and_key
     from crowdjax.profiles import get_profile
     from crowdjax.rollout import _initial_loop, _tick
     from crowdjax.study import study_params
