@@ -707,7 +707,7 @@ def tick_costs(arm: Arm, batch: int) -> dict:
     tick_args = (jnp.asarray(0), loop, predictor_keys, scenes, weights)
     history = loop.buffer[:, :: config.history_stride]
     agents = jnp.concatenate([jnp.ones((batch, 1), bool), scenes.human_valid], axis=1)
-    valid = loop.observed[:, :: config.history_stride, None] & agents[:, None, :]
+    valid = loop.observed[:, :: config.history_stride] & agents[:, None, :]  # (B, T, 1 + N)
     predict_args = (predictor_keys, history, valid)
     result = {}
     for label, make, arguments in (
@@ -874,6 +874,7 @@ def measure(args) -> dict:
         report["peak"] = measure_peaks(args.matmul_size, args.copy_mib)
         report["peak"]["load"] = load
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if need_reference:
         report["reference"] = {}
         for name, trials in DEFAULT_REFERENCE_TRIALS.items():
@@ -883,6 +884,7 @@ def measure(args) -> dict:
                 reference_path, name, trials, args.k, args.repeats
             )
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     arms = {}
     if "batch" in skip and "roofline" not in skip:
         raise SystemExit("throughput: the roofline needs the batch part's rates (--skip batch)")
@@ -895,6 +897,7 @@ def measure(args) -> dict:
                 arms[name], args.batch_sizes, args.chunk_trials, args.repeats
             )
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if "samples" not in skip:
         report["samples"] = {}
         for k in args.samples:
@@ -904,6 +907,7 @@ def measure(args) -> dict:
                 arm, [args.samples_trials], args.chunk_trials, args.repeats
             )
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if "reference" in report and "batch" in report:
         report["ratios"] = {}
         largest = str(args.batch_sizes[-1])
@@ -921,6 +925,7 @@ def measure(args) -> dict:
                 "useful_steps_per_s": ours["useful_steps_per_s"] / theirs["steps_per_s"],
             }
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if "peak" in report and "roofline" not in skip:
         report["roofline"] = {}
         largest = str(args.batch_sizes[-1])
@@ -935,6 +940,7 @@ def measure(args) -> dict:
             )
             report["roofline"][name]["load"] = load
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if "end-to-end" not in skip:
         report["end_to_end"] = {}
         for name in args.end_to_end:
@@ -951,6 +957,7 @@ def measure(args) -> dict:
             report["end_to_end"][name] = result
             note(f"  {result['wall_s']:.1f} s")
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     if "devices" not in skip and "batch" in report and args.cpu_devices > 1:
         largest = args.batch_sizes[-1]
         note(f"devices: the batch part at {largest} trials on one CPU device ...")
@@ -968,9 +975,17 @@ def measure(args) -> dict:
                 "one_device_load": one[name]["sizes"][str(largest)]["load"],
             }
 
+    keep(report, args.out)  # what is measured so far survives a later failure
     report["load_end"] = load_state()
     report["goals"] = goals(report)
     return report
+
+
+def keep(report: dict, out: Path | None) -> None:
+    """Write the results measured so far (marked partial) to ``out``."""
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps({**report, "partial": True}, indent=2) + "\n")
 
 
 def one_device_batch(args, trials: int) -> dict:
