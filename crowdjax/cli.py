@@ -279,16 +279,18 @@ def _written_elsewhere(out: Path) -> bool:
     return True
 
 
-def check_replay_data(conditions, data: str | None) -> None:
-    """The ETH/UCY test folder of every replay condition exists (before any work)."""
+def check_replay_data(conditions, data: str | None, option: str = "--conditions") -> None:
+    """The ETH/UCY test folder of every replay condition exists (before any work); errors name
+    the command's ``option``."""
     from crowdjax.data.eth_ucy import split_files
+    from crowdjax.sim.scenarios import is_replay
 
     for condition in conditions:
-        if condition.startswith("replay-"):
+        if is_replay(condition):
             try:
                 split_files(data, condition.removeprefix("replay-"), "test")
             except DataError as error:
-                raise DataError(f"--conditions {condition}: {error}") from None
+                raise DataError(f"{option} {condition}: {error}") from None
 
 
 def run(args) -> None:
@@ -393,7 +395,7 @@ def show(args) -> None:
     if len(args.condition) != 1 or len(args.predictor) != 1:
         raise ValueError("--condition and --predictor take one name each")
     (condition,), (predictor,) = args.condition, args.predictor
-    check_replay_data(args.condition, args.data)
+    check_replay_data(args.condition, args.data, "--condition")
     out = Path(args.out or f"out/show/{condition}_{predictor}_trial{args.trial}.gif")
     frames = show_trial(
         out,

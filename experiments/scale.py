@@ -8,7 +8,8 @@ Runs ``crowdjax.study.run_study`` (all three conditions; cv, cvn, sgan-1, sgan-2
 ``trials.csv`` has a row per trial), then copies the small outputs (``report.md``,
 ``summary.csv``, ``tests.csv``, ``table_navigation.md``, ``table_prediction.md``) into ``--out``
 with ``record.json``: the wall time (compilation, every chunk, tables and figures included), the
-trials per second, the devices, the machine's load before and after, and the command.
+trials per second, the devices (one JAX CPU device per core, as ``crowdjax run`` uses), the
+machine's load before and after, and the command.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 
 import jax
 
+from crowdjax.cli import use_cpu_cores_as_devices
 from crowdjax.study import run_study
 
 KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
@@ -39,6 +41,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=Path("experiments/scale"))
     parser.add_argument("--work", type=Path, default=Path("out/scale"))
     args = parser.parse_args(argv)
+    use_cpu_cores_as_devices()  # as `crowdjax run` does: one JAX device per core on a CPU
     before = load()
     start = time.perf_counter()
     run_study(args.work, num_trials=args.trials, overwrite=True)

@@ -94,6 +94,10 @@ CASES = [
     (["run", "--conditions", "replay-eth", "--out", "{out}"], "CROWDJAX_DATA"),
     (["run", "--conditions", "replay-eth", "--data", "{missing}", "--out", "{out}"], "missing"),
     (["sweep", "--conditions", "replay-hotel", "--data", "{data}/gap", "--out", "{out}"], "hotel"),
+    (
+        ["show", "--condition", "replay-hotel", "--predictor", "cv", "--data", "{data}/gap"],
+        "--condition replay-hotel: ",
+    ),
 ]
 
 
