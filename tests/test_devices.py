@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+from crowdjax.cli import use_cpu_cores_as_devices
+
 
 def _run(tmp_path, devices: int):
     out = tmp_path / f"devices_{devices}"
@@ -28,3 +30,21 @@ def test_one_and_four_devices_give_the_same_trials(tmp_path):
     one, four = _run(tmp_path, 1), _run(tmp_path, 4)
     assert one.count(b"\n") == 1 + 2 * 2 * 5  # header, 2 predictors x 2 conditions x 5 trials
     assert one == four
+
+
+def test_crowdjax_commands_use_one_cpu_device_per_core(monkeypatch):
+    """`crowdjax run` sets one JAX CPU device per core, and leaves a count already set."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
+    use_cpu_cores_as_devices()
+    assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
+    monkeypatch.setenv(
+        "XLA_FLAGS", "--xla_cpu_max_isa=AVX --xla_force_host_platform_device_count=1"
+    )
+    use_cpu_cores_as_devices()
+    assert os.environ["XLA_FLAGS"].endswith("device_count=1")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX")
+    use_cpu_cores_as_devices()
+    assert os.environ["XLA_FLAGS"] == (
+        "--xla_cpu_max_isa=AVX --xla_force_host_platform_device_count=3"
+    )
