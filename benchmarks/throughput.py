@@ -1245,7 +1245,9 @@ def use_cpu_devices(count: int | None) -> int:
     """Set JAX's CPU device count (before JAX starts; default one per core, as ``crowdjax
     run`` does); the count set."""
     if count is None:
-        count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+        from crowdjax.cli import cpu_cores
+
+        count = cpu_cores()
     flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if "device_count" not in f]
     flags.append(f"--xla_force_host_platform_device_count={count}")
     os.environ["XLA_FLAGS"] = " ".join(flags)

@@ -741,19 +741,24 @@ def start_distributed() -> None:
     jax.distributed.initialize(address, num_processes=count, process_id=index)
 
 
-def use_cpu_cores_as_devices() -> None:
-    """On a CPU, one JAX device per core, so that chunks run side by side (a chunk's program
-    leaves cores idle in its many small sequential steps, ORCA's above all; the results do not
-    depend on the number of devices). Left alone where ``XLA_FLAGS`` already sets the count,
-    and without effect once JAX has started its backends (e.g. a command run in-process)."""
+def cpu_cores() -> int:
+    """The cores this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
+def use_cpu_devices(count: int | None = None) -> None:
+    """On a CPU, ``count`` JAX devices (default one per core), so that chunks run side by side
+    (a chunk's program leaves cores idle in its many small sequential steps, ORCA's above all;
+    the results do not depend on the number of devices). Left alone where ``XLA_FLAGS``
+    already sets the count, and without effect once JAX has started its backends (e.g. a
+    command run in-process)."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_force_host_platform_device_count" in flags:
         return
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    count = f"--xla_force_host_platform_device_count={cores}"
+    count = f"--xla_force_host_platform_device_count={count or cpu_cores()}"
     os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
 
 
@@ -764,7 +769,7 @@ def main(argv: list[str] | None = None) -> int:
         return exit.code if isinstance(exit.code, int) else int(exit.code is not None)
     try:
         if args.command in ("run", "sweep", "dial"):
-            use_cpu_cores_as_devices()
+            use_cpu_devices()
         if args.command in ("run", "sweep"):
             start_distributed()
         status = args.run(args)

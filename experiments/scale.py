@@ -25,7 +25,7 @@ from pathlib import Path
 
 import jax
 
-from crowdjax.cli import use_cpu_cores_as_devices
+from crowdjax.cli import use_cpu_devices
 from crowdjax.study import run_study
 
 KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
@@ -41,7 +41,7 @@ def main(argv=None) -> None:
     parser.add_argument("--out", type=Path, default=Path("experiments/scale"))
     parser.add_argument("--work", type=Path, default=Path("out/scale"))
     args = parser.parse_args(argv)
-    use_cpu_cores_as_devices()  # as `crowdjax run` does: one JAX device per core on a CPU
+    use_cpu_devices()  # as `crowdjax run` does: one JAX device per core on a CPU
     before = load()
     start = time.perf_counter()
     run_study(args.work, num_trials=args.trials, overwrite=True)

@@ -40,9 +40,9 @@ def pytest_configure(config):
     # One JAX CPU device for the suite and its subprocesses (`crowdjax run` would otherwise
     # make one per core, compiling each program for a second device count: minutes of CI);
     # tests/test_devices.py runs several devices explicitly.
-    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
-        flags = os.environ.get("XLA_FLAGS", "")
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count=1".strip()
+    from crowdjax.cli import use_cpu_devices
+
+    use_cpu_devices(1)
     # The `train` command (crowdjax.predict.sgan.train.configure_jax) and the suite's
     # subprocesses read CROWDJAX_JAX_CACHE: the same folder for all of them.
     os.environ["CROWDJAX_JAX_CACHE"] = cache

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from crowdjax.cli import use_cpu_cores_as_devices
+from crowdjax.cli import use_cpu_devices
 
 
 def _run(tmp_path, devices: int):
@@ -36,15 +36,15 @@ def test_crowdjax_commands_use_one_cpu_device_per_core(monkeypatch):
     """`crowdjax run` sets one JAX CPU device per core, and leaves a count already set."""
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1, 2}, raising=False)
-    use_cpu_cores_as_devices()
+    use_cpu_devices()
     assert os.environ["XLA_FLAGS"] == "--xla_force_host_platform_device_count=3"
     monkeypatch.setenv(
         "XLA_FLAGS", "--xla_cpu_max_isa=AVX --xla_force_host_platform_device_count=1"
     )
-    use_cpu_cores_as_devices()
+    use_cpu_devices()
     assert os.environ["XLA_FLAGS"].endswith("device_count=1")
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=AVX")
-    use_cpu_cores_as_devices()
+    use_cpu_devices()
     assert os.environ["XLA_FLAGS"] == (
         "--xla_cpu_max_isa=AVX --xla_force_host_platform_device_count=3"
     )
