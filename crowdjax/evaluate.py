@@ -163,7 +163,8 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
                 predictor=predictor,
                 config=config,
             )
-            metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
+            with jax.named_scope("metrics"):
+                metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
         return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
 
     return batch

@@ -331,24 +331,29 @@ def _tick(
     predictor_key = jax.random.fold_in(key, tick_index)
     if config.crowd is not None:
         crowd_key = jax.random.fold_in(predictor_key, CROWD_STREAM)
-        loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
-    if predictor.needs_future:  # an oracle: what is known of the humans' future, robot unknown
-        future, known = known_future(
-            scene, loop.world, predictor.pred_len, config.history_stride, config.world
-        )
-        future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
-        known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
-        samples = predictor.predict(
-            predictor_params, predictor_key, history, observed, future, known
-        )
-    else:
-        samples = predictor.predict(predictor_params, predictor_key, history, observed)
+        with jax.named_scope("crowd_model"):
+            loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
+    with jax.named_scope("predict"):
+        if (
+            predictor.needs_future
+        ):  # an oracle: what is known of the humans' future, not the robot's
+            future, known = known_future(
+                scene, loop.world, predictor.pred_len, config.history_stride, config.world
+            )
+            future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
+            known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
+            samples = predictor.predict(
+                predictor_params, predictor_key, history, observed, future, known
+            )
+        else:
+            samples = predictor.predict(predictor_params, predictor_key, history, observed)
 
     def control_step(loop: LoopState, offset):
         state = loop.world
-        futures = resample_samples(
-            now, samples, config.grid_seconds, offset * dt + rollout_times
-        )  # (K, H, 1 + N, 2)
+        with jax.named_scope("resample"):
+            futures = resample_samples(
+                now, samples, config.grid_seconds, offset * dt + rollout_times
+            )  # (K, H, 1 + N, 2)
         inputs = ControllerInput(
             robot_position=state.robot_position,
             robot_velocity=state.robot_velocity,
