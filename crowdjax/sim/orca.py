@@ -363,8 +363,25 @@ def nearest_neighbors(
     dist_sq = _dot(offset, offset)
     others = jnp.arange(positions.shape[0])
     candidate = valid & (others != index) & (dist_sq < neighbor_dist * neighbor_dist)
-    order = jnp.argsort(jnp.where(candidate, dist_sq, jnp.inf), stable=True)[:max_neighbors]
+    order = stable_order(jnp.where(candidate, dist_sq, jnp.inf))[:max_neighbors]
     return order, candidate[order]
+
+
+def stable_order(keys: jax.Array) -> jax.Array:
+    """``jnp.argsort(keys, stable=True)`` of a short ``(M,)`` vector (NaNs last), from the ranks
+    of all ``M x M`` comparisons: for the handful of agents of a scene, elementwise work instead
+    of XLA's sort (the largest single operation of a cv chunk's ORCA)."""
+    index = jnp.arange(keys.shape[0])
+    nan = jnp.isnan(keys)
+    earlier_index = index[:, None] < index[None, :]  # [i, j]: i before j on a tie
+    before = jnp.where(  # [i, j]: key i sorts before key j
+        nan[:, None] | nan[None, :],
+        ~nan[:, None] | earlier_index,
+        (keys[:, None] < keys[None, :]) | ((keys[:, None] == keys[None, :]) & earlier_index),
+    )
+    before = before & ~(nan[:, None] & ~nan[None, :])
+    rank = jnp.sum(before, axis=0)  # keys sorting before each key
+    return jnp.sum(jnp.where(rank[None, :] == index[:, None], index[None, :], 0), axis=1)
 
 
 def agent_velocity(
