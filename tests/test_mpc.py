@@ -152,3 +152,29 @@ def test_straight_to_goal_ignores_predictions_and_lands_on_the_goal():
     rollouts = controller.rollouts(_straight_inputs([0.0, 0.0]))
     assert rollouts.shape == (1, len(controller.rollout_times), 2)
     np.testing.assert_allclose(rollouts[0, -1], [3.0, 4.0])
+
+
+def test_batched_proximity_costs_are_each_trial_alone():
+    """``proximity_costs`` under ``vmap`` (trials last for one sample, the plain ``vmap`` for
+    more) equals the function on each trial alone, padded humans and standing ones included."""
+    rng = np.random.default_rng(3)
+    trials, horizon, humans = 6, CONFIG.horizon, 3
+    for samples in (1, 4):
+        positions = jnp.asarray(rng.uniform(-3, 3, (trials, 2)), jnp.float32)
+        rollouts = jax.vmap(lambda p: candidate_rollouts(p, GOAL, CONFIG).rollouts)(positions)
+        start = rng.uniform(-3, 3, (trials, humans, 2)).astype(np.float32)
+        steps = rng.normal(0, 0.1, (trials, samples, horizon, humans, 2)).astype(np.float32)
+        steps[:, :, :, 1] = 0.0  # a human predicted to stand still (heading +x)
+        predicted = jnp.asarray(start[:, None, None] + np.cumsum(steps, axis=2))
+        valid = jnp.asarray(rng.uniform(size=(trials, humans)) > 0.3)
+        start = jnp.asarray(start)
+        batched = jax.jit(jax.vmap(costs.proximity_costs, in_axes=(0, 0, 0, 0, None)))(
+            rollouts, predicted, start, valid, PARAMS
+        )
+        for p in range(trials):
+            alone = jax.jit(costs.proximity_costs)(
+                rollouts[p], predicted[p], start[p], valid[p], PARAMS
+            )
+            for got, want in zip(batched, alone):
+                assert got[p].shape == (CONFIG.num_headings, samples)
+                np.testing.assert_allclose(got[p], want, rtol=1e-6, atol=1e-7)

@@ -28,8 +28,11 @@ coordinate pair or three humans: about five times faster than a ``vmap`` of per-
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
 
 from crowdjax.config import CostParams
 from crowdjax.geometry import safe_norm
@@ -105,3 +108,72 @@ def predicted_headings(start: jax.Array, humans: jax.Array) -> tuple[jax.Array, 
     cos = jnp.where(moving, step_x * inverse, 1.0)
     sin = jnp.where(moving, step_y * inverse, 0.0)
     return cos[:, :, None, :], sin[:, :, None, :]
+
+
+@custom_vmap
+def proximity_costs(rollouts, humans, human_start, valid, params: CostParams):
+    """``(J_d, J_p)``, each ``(K, M)``: :func:`danger_cost` and :func:`personal_space_cost` of
+    ``rollouts (K, H, 2)`` under ``humans (M, H, N, 2)`` that start from ``human_start (N,
+    2)``.
+
+    Batched over trials (``vmap``) with one sample (``M = 1``), the terms are computed with the
+    trial axis last (:func:`_proximity_trials_last`): every array then has the batch as its
+    contiguous axis instead of a candidate or human axis of 3 to 10 (the cost of a 512-trial
+    control step 1.2-1.4 times as fast on this project's CPU). With more samples the sample axis
+    is contiguous already, and the plain ``vmap`` is the faster."""
+    headings = predicted_headings(human_start, humans)
+    return (
+        danger_cost(rollouts, humans, valid, params),
+        personal_space_cost(rollouts, humans, headings, valid, params),
+    )
+
+
+@proximity_costs.def_vmap
+def _proximity_batched(axis_size, in_batched, rollouts, humans, human_start, valid, params):
+    args = (rollouts, humans, human_start, valid, params)
+    args = jax.tree.map(
+        lambda x, batched: x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
+        args,
+        tuple(in_batched),
+    )
+    if args[1].shape[1] == 1:
+        return _proximity_trials_last(*args), (True, True)
+    return jax.vmap(proximity_costs.fun)(*args), (True, True)
+
+
+def _proximity_trials_last(rollouts, humans, human_start, valid, params: CostParams):
+    """:func:`proximity_costs` of a batch (``(P, ...)`` arguments; ``(P, K, M)`` results),
+    computed as ``(H, N, K, M, P)`` arrays (the same elementwise formulas)."""
+    last = functools.partial(jnp.moveaxis, source=0, destination=-1)
+    rx, ry = (last(rollouts[..., c]).transpose(1, 0, 2)[:, None, :, None] for c in (0, 1))
+    hx, hy = (last(humans[..., c]).transpose(1, 2, 0, 3)[:, :, None] for c in (0, 1))
+    x, y = rx - hx, ry - hy  # (H, N, K, M, P)
+    start = last(human_start)  # (N, 2, P)
+    px = jnp.concatenate([jnp.broadcast_to(start[None, :, 0, None, None], hx[:1].shape), hx[:-1]])
+    py = jnp.concatenate([jnp.broadcast_to(start[None, :, 1, None, None], hy[:1].shape), hy[:-1]])
+    step_x, step_y = hx - px, hy - py
+    length = jnp.sqrt(step_x * step_x + step_y * step_y)
+    moving = length > 1e-9
+    inverse = 1.0 / jnp.maximum(length, 1e-9)
+    cos = jnp.where(moving, step_x * inverse, 1.0)
+    sin = jnp.where(moving, step_y * inverse, 0.0)
+    is_valid = last(valid)[None, :, None, None]  # (1, N, 1, 1, P)
+    squared = jnp.where(is_valid, x * x + y * y, jnp.inf)
+    nearest_squared = jnp.min(squared, axis=(0, 1))
+    nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
+    radius_sum, danger_scale = (
+        last(jnp.asarray(v))[None, None] for v in (params.radius_sum, params.danger_scale)
+    )
+    danger = jnp.where(
+        jnp.isfinite(nearest_squared), jnp.exp(-(nearest - radius_sum) / danger_scale), 0.0
+    )
+    along = cos * x + sin * y
+    across = -sin * x + cos * y
+    front, rear, side = (
+        last(jnp.asarray(v)) for v in (params.sigma_front, params.sigma_rear, params.sigma_side)
+    )
+    inverse_along = jnp.where(along >= 0, 0.5 / jnp.square(front), 0.5 / jnp.square(rear))
+    exponent = along * along * inverse_along + across * across * (0.5 / side**2)
+    personal = jnp.sum(jnp.where(is_valid, jnp.exp(-exponent), 0.0), axis=(0, 1))
+    first = functools.partial(jnp.moveaxis, source=-1, destination=0)
+    return first(danger), first(personal)

@@ -49,11 +49,13 @@ def expected_costs(
     """Cost terms of ``rollouts (K, H, 2)`` under ``human_samples (M, H, N, 2)`` and
     ``ego_samples (M, H, 2)``; ``human_start (N, 2)`` the humans' current positions."""
     rollout_length = config.speed * config.horizon * config.dt
-    headings = costs.predicted_headings(human_start, human_samples)
+    danger, personal_space = costs.proximity_costs(
+        rollouts, human_samples, human_start, valid, params
+    )
     return CostTerms(
         costs.goal_cost(rollouts, goal, rollout_length),
-        costs.danger_cost(rollouts, human_samples, valid, params).mean(axis=1),
-        costs.personal_space_cost(rollouts, human_samples, headings, valid, params).mean(axis=1),
+        danger.mean(axis=1),
+        personal_space.mean(axis=1),
         costs.consistency_cost(rollouts, ego_samples).mean(axis=1),
     )
 
