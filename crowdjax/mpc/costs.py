@@ -28,8 +28,6 @@ coordinate pair or three humans: about five times faster than a ``vmap`` of per-
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
@@ -41,14 +39,23 @@ from crowdjax.geometry import safe_norm
 def offsets(rollouts: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
     """Robot-minus-human offsets ``(x, y)``, each ``(H, N, K, M)``, of ``rollouts (K, H, 2)``
     and ``humans (M, H, N, 2)``."""
-    rx, ry = (rollouts[..., c].T[:, None, :, None] for c in (0, 1))  # (H, 1, K, 1)
-    hx, hy = (_steps_first(humans[..., c])[:, :, None, :] for c in (0, 1))  # (H, N, 1, M)
+    (rx, ry), (hx, hy) = _robot_steps_first(rollouts), _humans_steps_first(humans)
     return rx - hx, ry - hy
 
 
-def _steps_first(values: jax.Array) -> jax.Array:
-    """``(M, H, N) -> (H, N, M)``: the sample axis last."""
-    return jnp.moveaxis(values, 0, -1)
+def _robot_steps_first(rollouts: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``rollouts (K, H, 2)`` as ``(x, y)``, each ``(H, 1, K, 1)``."""
+    return tuple(rollouts[..., c].T[:, None, :, None] for c in (0, 1))
+
+
+def _humans_steps_first(humans: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``humans (M, H, N, 2)`` as ``(x, y)``, each ``(H, N, 1, M)``: the sample axis last."""
+    return tuple(jnp.moveaxis(humans[..., c], 0, -1)[:, :, None, :] for c in (0, 1))
+
+
+def _per_human(values: jax.Array) -> jax.Array:
+    """``(N,)`` values of each human as ``(1, N, 1, 1)``, to broadcast over the layout."""
+    return values[None, :, None, None]
 
 
 def goal_cost(rollouts: jax.Array, goal: jax.Array, rollout_length: float) -> jax.Array:
@@ -57,13 +64,15 @@ def goal_cost(rollouts: jax.Array, goal: jax.Array, rollout_length: float) -> ja
 
 
 def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:
-    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with none): ``(K, M)``.
+    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with none): ``(K, M)``."""
+    return _danger(*offsets(rollouts, humans), _per_human(valid), params)
 
-    Computed as ``exp(-(min_{h,i} d_ih - r) / σ_d)`` (the exponential is monotone): one square
-    root and one exponential per candidate and sample.
-    """
-    x, y = offsets(rollouts, humans)
-    squared = jnp.where(valid[:, None, None], x * x + y * y, jnp.inf)
+
+def _danger(x, y, valid, params: CostParams) -> jax.Array:
+    """:func:`danger_cost` of offsets laid out ``(H, N, ...)``, ``valid`` broadcast against them;
+    computed as ``exp(-(min_{h,i} d_ih - r) / σ_d)`` (the exponential is monotone): one square
+    root and one exponential per candidate and sample."""
+    squared = jnp.where(valid, x * x + y * y, jnp.inf)
     nearest_squared = jnp.min(squared, axis=(0, 1))
     nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
     return jnp.where(
@@ -77,15 +86,18 @@ def personal_space_cost(rollouts, humans, human_headings, valid, params: CostPar
     """``J_p (K, M)``: asymmetric Gaussians around each predicted human, summed over steps and
     humans. ``human_headings``: each human's predicted unit heading ``(cos, sin)``, each ``(H,
     N, 1, M)`` (:func:`predicted_headings`)."""
-    x, y = offsets(rollouts, humans)
-    cos, sin = human_headings
+    return _personal_space(*offsets(rollouts, humans), *human_headings, _per_human(valid), params)
+
+
+def _personal_space(x, y, cos, sin, valid, params: CostParams) -> jax.Array:
+    """:func:`personal_space_cost` of offsets and headings laid out ``(H, N, ...)``."""
     along = cos * x + sin * y
     across = -sin * x + cos * y
     inverse_front = 0.5 / jnp.square(params.sigma_front)
     inverse_rear = 0.5 / jnp.square(params.sigma_rear)
     inverse_along = jnp.where(along >= 0, inverse_front, inverse_rear)
     exponent = along * along * inverse_along + across * across * (0.5 / params.sigma_side**2)
-    return jnp.sum(jnp.where(valid[:, None, None], jnp.exp(-exponent), 0.0), axis=(0, 1))
+    return jnp.sum(jnp.where(valid, jnp.exp(-exponent), 0.0), axis=(0, 1))
 
 
 def consistency_cost(rollouts: jax.Array, ego_predictions: jax.Array) -> jax.Array:
@@ -98,16 +110,20 @@ def predicted_headings(start: jax.Array, humans: jax.Array) -> tuple[jax.Array, 
     """Unit heading ``(cos, sin)``, each ``(H, N, 1, M)``, of each step of the samples ``humans
     (M, H, N, 2)`` that start from ``start (N, 2)``; a human predicted to stand still faces +x
     (as ``atan2(0, 0) = 0``)."""
-    previous = jnp.concatenate(
-        [jnp.broadcast_to(start, (humans.shape[0], 1, *start.shape)), humans[:, :-1]], axis=1
+    return _headings(_humans_steps_first(humans), [_per_human(start[:, c]) for c in (0, 1)])
+
+
+def _headings(humans, start) -> tuple[jax.Array, jax.Array]:
+    """:func:`predicted_headings` of ``humans (x, y)`` laid out ``(H, N, ...)`` from ``start (x,
+    y)`` laid out ``(1, N, ...)``."""
+    step_x, step_y = (
+        h - jnp.concatenate([jnp.broadcast_to(s, h[:1].shape), h[:-1]])
+        for h, s in zip(humans, start)
     )
-    step_x, step_y = (_steps_first(humans[..., c] - previous[..., c]) for c in (0, 1))
     length = jnp.sqrt(step_x * step_x + step_y * step_y)
     moving = length > 1e-9
     inverse = 1.0 / jnp.maximum(length, 1e-9)
-    cos = jnp.where(moving, step_x * inverse, 1.0)
-    sin = jnp.where(moving, step_y * inverse, 0.0)
-    return cos[:, :, None, :], sin[:, :, None, :]
+    return jnp.where(moving, step_x * inverse, 1.0), jnp.where(moving, step_y * inverse, 0.0)
 
 
 @custom_vmap
@@ -121,11 +137,23 @@ def proximity_costs(rollouts, humans, human_start, valid, params: CostParams):
     contiguous axis instead of a candidate or human axis of 3 to 10 (the cost of a 512-trial
     control step 1.2-1.4 times as fast on this project's CPU). With more samples the sample axis
     is contiguous already, and the plain ``vmap`` is the faster."""
-    headings = predicted_headings(human_start, humans)
-    return (
-        danger_cost(rollouts, humans, valid, params),
-        personal_space_cost(rollouts, humans, headings, valid, params),
-    )
+    return _proximity(*_steps_first(rollouts, humans, human_start, valid), params)
+
+
+def _steps_first(rollouts, humans, human_start, valid):
+    """The arguments of :func:`proximity_costs` laid out for its terms: robot ``(x, y)`` ``(H,
+    1, K, 1)``, humans ``(x, y)`` ``(H, N, 1, M)``, their start ``(x, y)`` and ``valid`` ``(1, N,
+    1, 1)``."""
+    start = tuple(_per_human(human_start[:, c]) for c in (0, 1))
+    return _robot_steps_first(rollouts), _humans_steps_first(humans), start, _per_human(valid)
+
+
+def _proximity(robot, humans, start, valid, params: CostParams):
+    """``(J_d, J_p)`` of arguments laid out by :func:`_steps_first`, with any trailing axes
+    (``params`` broadcast against them)."""
+    x, y = robot[0] - humans[0], robot[1] - humans[1]
+    headings = _headings(humans, start)
+    return _danger(x, y, valid, params), _personal_space(x, y, *headings, valid, params)
 
 
 @proximity_costs.def_vmap
@@ -142,38 +170,7 @@ def _proximity_batched(axis_size, in_batched, rollouts, humans, human_start, val
 
 
 def _proximity_trials_last(rollouts, humans, human_start, valid, params: CostParams):
-    """:func:`proximity_costs` of a batch (``(P, ...)`` arguments; ``(P, K, M)`` results),
-    computed as ``(H, N, K, M, P)`` arrays (the same elementwise formulas)."""
-    last = functools.partial(jnp.moveaxis, source=0, destination=-1)
-    rx, ry = (last(rollouts[..., c]).transpose(1, 0, 2)[:, None, :, None] for c in (0, 1))
-    hx, hy = (last(humans[..., c]).transpose(1, 2, 0, 3)[:, :, None] for c in (0, 1))
-    x, y = rx - hx, ry - hy  # (H, N, K, M, P)
-    start = last(human_start)  # (N, 2, P)
-    px = jnp.concatenate([jnp.broadcast_to(start[None, :, 0, None, None], hx[:1].shape), hx[:-1]])
-    py = jnp.concatenate([jnp.broadcast_to(start[None, :, 1, None, None], hy[:1].shape), hy[:-1]])
-    step_x, step_y = hx - px, hy - py
-    length = jnp.sqrt(step_x * step_x + step_y * step_y)
-    moving = length > 1e-9
-    inverse = 1.0 / jnp.maximum(length, 1e-9)
-    cos = jnp.where(moving, step_x * inverse, 1.0)
-    sin = jnp.where(moving, step_y * inverse, 0.0)
-    is_valid = last(valid)[None, :, None, None]  # (1, N, 1, 1, P)
-    squared = jnp.where(is_valid, x * x + y * y, jnp.inf)
-    nearest_squared = jnp.min(squared, axis=(0, 1))
-    nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
-    radius_sum, danger_scale = (
-        last(jnp.asarray(v))[None, None] for v in (params.radius_sum, params.danger_scale)
-    )
-    danger = jnp.where(
-        jnp.isfinite(nearest_squared), jnp.exp(-(nearest - radius_sum) / danger_scale), 0.0
-    )
-    along = cos * x + sin * y
-    across = -sin * x + cos * y
-    front, rear, side = (
-        last(jnp.asarray(v)) for v in (params.sigma_front, params.sigma_rear, params.sigma_side)
-    )
-    inverse_along = jnp.where(along >= 0, 0.5 / jnp.square(front), 0.5 / jnp.square(rear))
-    exponent = along * along * inverse_along + across * across * (0.5 / side**2)
-    personal = jnp.sum(jnp.where(is_valid, jnp.exp(-exponent), 0.0), axis=(0, 1))
-    first = functools.partial(jnp.moveaxis, source=-1, destination=0)
-    return first(danger), first(personal)
+    """:func:`proximity_costs` of a batch (``(P, ...)`` arguments, every parameter ``(P,)``;
+    ``(P, K, M)`` results), computed with the trial axis last (``(H, N, K, M, P)``)."""
+    laid_out = jax.vmap(_steps_first, out_axes=-1)(rollouts, humans, human_start, valid)
+    return tuple(jnp.moveaxis(term, -1, 0) for term in _proximity(*laid_out, params))
