@@ -93,6 +93,19 @@ def test_neighbours_are_the_nearest_within_range_in_distance_order():
     assert order[:2].tolist() == [2, 1] and active.tolist() == [True, True, False]
 
 
+def test_stable_order_is_a_stable_argsort():
+    """The neighbour order (``orca.stable_order``) equals NumPy's stable argsort, NaNs last, on
+    keys with ties, infinities, NaNs and signed zeros, for every length a scene pads to."""
+    rng = np.random.default_rng(0)
+    special = np.array([0.0, -0.0, 1.0, 2.0, np.inf, -np.inf, np.nan], np.float32)
+    for length in range(1, 10):
+        ties = rng.choice(special, size=(2000, length))
+        keys = np.where(rng.uniform(size=ties.shape) < 0.5, ties, rng.normal(size=ties.shape))
+        keys = keys.astype(np.float32)
+        got = jax.jit(jax.vmap(orca.stable_order))(jnp.asarray(keys))
+        np.testing.assert_array_equal(got, np.argsort(keys, axis=1, kind="stable"))
+
+
 # --- invariants (hypothesis) ---------------------------------------------------------------------
 
 N_PROP = 6

@@ -374,12 +374,10 @@ def stable_order(keys: jax.Array) -> jax.Array:
     index = jnp.arange(keys.shape[0])
     nan = jnp.isnan(keys)
     earlier_index = index[:, None] < index[None, :]  # [i, j]: i before j on a tie
+    nan_i, nan_j, key_i, key_j = nan[:, None], nan[None, :], keys[:, None], keys[None, :]
     before = jnp.where(  # [i, j]: key i sorts before key j
-        nan[:, None] | nan[None, :],
-        ~nan[:, None] | earlier_index,
-        (keys[:, None] < keys[None, :]) | ((keys[:, None] == keys[None, :]) & earlier_index),
+        nan_i, nan_j & earlier_index, nan_j | (key_i < key_j) | ((key_i == key_j) & earlier_index)
     )
-    before = before & ~(nan[:, None] & ~nan[None, :])
     rank = jnp.sum(before, axis=0)  # keys sorting before each key
     return jnp.sum(jnp.where(rank[None, :] == index[:, None], index[None, :], 0), axis=1)
 
