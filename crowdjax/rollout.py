@@ -18,16 +18,18 @@ grids:
 No history is invented: before ``history_length`` positions exist, the history grows from the
 first observation (t = 0) and the missing steps are masked per agent (``valid (T, 1 + N)``), as
 the authors' released code does; a scene's recorded past (replayed people, ``past_frames``)
-fills the history before t = 0, and a person who appears later is observed from then on. A prediction made from fewer than two observed positions has no velocity to
-go on; the metrics leave it out (:mod:`crowdjax.metrics`).
+fills the history before t = 0, and a person who appears later is observed from then on. A
+prediction made from fewer than two observed positions has no velocity to go on; the metrics
+leave it out (:mod:`crowdjax.metrics`).
 
 A batch of trials runs in lockstep (:func:`run_trials`): one ``lax.while_loop`` over ticks
 (predict once) of a ``lax.scan`` over ``steps_per_prediction`` control steps (plan and step),
 with the ``vmap`` over trials inside the tick, so the predictor runs once per tick without
 ``lax.cond``, the loop's predicate is one scalar (some trial still running), and every tick
 writes its records in place at one slot shared by the batch. A trial that is over keeps its
-state and records; the records keep their full length, later steps marked inactive. Predictions are recorded every
-``record_every`` ticks (one per history step: the online error is scored on the history grid).
+state and records; the records keep their full length, later steps marked inactive.
+Predictions are recorded every ``record_every`` ticks (one per history step: the online error
+is scored on the history grid).
 """
 
 from __future__ import annotations
@@ -334,9 +336,8 @@ def _tick(
         with jax.named_scope("crowd_model"):
             loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
     with jax.named_scope("predict"):
-        if (
-            predictor.needs_future
-        ):  # an oracle: what is known of the humans' future, not the robot's
+        # An oracle is given what is known of the humans' future, not the robot's.
+        if predictor.needs_future:
             future, known = known_future(
                 scene, loop.world, predictor.pred_len, config.history_stride, config.world
             )
