@@ -4,7 +4,7 @@ one tiny Social-GAN training.
 Compiled programs are shared between tests in two ways:
 
 * a persistent JAX compilation cache in a folder made fresh for each session (removed at the
-  end), so that a program compiled by one test (or one ``crowdjax`` command run in-process, or
+  end; one for all of the session's pytest-xdist workers), so that a program compiled by one test (or one ``crowdjax`` command run in-process, or
   a subprocess of the suite) is read back, not recompiled, by every later one with the same
   program. Fresh per session: timings and results never depend on what an earlier run left
   behind, and nothing is written under ``~/.cache``. ``CROWDJAX_TEST_JAX_CACHE=DIR`` keeps the
@@ -37,6 +37,9 @@ def pytest_configure(config):
     if not cache:
         cache = tempfile.mkdtemp(prefix="crowdjax-test-jax-cache-")
         _SESSION_CACHE.append(cache)
+        # pytest-xdist's workers start after this and inherit the environment: one cache for
+        # all of them (a worker reading an entry another is still writing warns and compiles).
+        os.environ["CROWDJAX_TEST_JAX_CACHE"] = cache
     # One JAX CPU device for the suite and its subprocesses (`crowdjax run` would otherwise
     # make one per core, compiling each program for a second device count: minutes of CI);
     # tests/test_devices.py runs several devices explicitly.
@@ -48,6 +51,15 @@ def pytest_configure(config):
     os.environ["CROWDJAX_JAX_CACHE"] = cache
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # configure_jax's
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (pyproject.toml): one worker per core, at most 4 (each worker imports JAX and
+    compiles the programs its tests need; its memory is the suite's again)."""
+    from crowdjax.cli import cpu_cores
+
+    return min(cpu_cores(), 4)
 
 
 def pytest_unconfigure(config):
