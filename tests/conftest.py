@@ -3,12 +3,13 @@ one tiny Social-GAN training.
 
 Compiled programs are shared between tests in two ways:
 
-* a persistent JAX compilation cache in a folder made fresh for each session (removed at the
-  end; one for all of the session's pytest-xdist workers), so that a program compiled by one test (or one ``crowdjax`` command run in-process, or
-  a subprocess of the suite) is read back, not recompiled, by every later one with the same
-  program. Fresh per session: timings and results never depend on what an earlier run left
-  behind, and nothing is written under ``~/.cache``. ``CROWDJAX_TEST_JAX_CACHE=DIR`` keeps the
-  cache in ``DIR`` instead (reused across runs, for quick local iterations).
+* a persistent JAX compilation cache in a folder made fresh for each session (removed at the end;
+  one for all of the session's pytest-xdist workers), so that a program compiled by one test (or one
+  ``crowdjax`` command run in-process, or a subprocess of the suite) is read back, not recompiled,
+  by every later one with the same program. Fresh per session: timings and results never depend on
+  what an earlier run left behind, and nothing is written under ``~/.cache``.
+  ``CROWDJAX_TEST_JAX_CACHE=DIR`` keeps the cache in ``DIR`` instead (reused across runs, for quick
+  local iterations).
 * the session-scoped predictors below: ``crowdjax.evaluate`` caches its jitted batch per
   predictor and config (``make_batch``, ``make_device_batch``), and a CV or CVN predictor built
   twice is two different keys; calls with the same shapes (trials per chunk, conditions, weight
