@@ -26,8 +26,8 @@ One run measures, in this order and on the same machine (the ``crowdjax`` profil
    linear-program loops), divided by the batch and by ``steps_per_prediction``; against the
    measured peaks;
 6. **end to end**: ``crowdjax run --conditions cooperative --predictors P --trials 4096`` as a
-   subprocess (``python -m crowdjax.cli``, fresh output folder, compile, tables and figures
-   included), for ``sgan-20`` and ``cvn``, wall time and trials/s, against the reference's
+   subprocess (``python -m crowdjax.cli``, fresh output folder, compile without the command's
+   compilation cache, tables and figures included), for ``sgan-20`` and ``cvn``, wall time and trials/s, against the reference's
    ``sgan`` (k = 20) and ``cv`` (k = 20) trials/s.
 
 Control steps ("trial-steps"): a trial's *useful* steps are ``time_to_goal / dt`` on success,
@@ -802,9 +802,13 @@ def end_to_end(name: str, trials: int, smoke: bool, checkpoint: str | None) -> d
     if checkpoint:
         arguments += ["--checkpoint", checkpoint]
     command = [sys.executable, "-m", "crowdjax.cli", *arguments]
+    # Cold: compiled from scratch, not read back from the command's compilation cache.
+    environment = {**os.environ, "CROWDJAX_JAX_CACHE": "off"}
     load = load_state()
     start = time.perf_counter()
-    process = subprocess.run(command, check=False, capture_output=True, text=True, cwd=REPO)
+    process = subprocess.run(
+        command, check=False, capture_output=True, text=True, cwd=REPO, env=environment
+    )
     wall = time.perf_counter() - start
     files = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     shutil.rmtree(folder, ignore_errors=True)

@@ -762,12 +762,40 @@ def use_cpu_devices(count: int | None = None) -> None:
     os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
 
 
+def compilation_cache_folder(environ=os.environ) -> str | None:
+    """The persistent compilation cache's folder: ``$CROWDJAX_JAX_CACHE``, by default
+    ``~/.cache/crowdjax/jax``; ``None`` where it is ``off`` (or empty)."""
+    folder = environ.get("CROWDJAX_JAX_CACHE", os.path.join("~", ".cache", "crowdjax", "jax"))
+    if folder.strip().lower() in ("", "off"):
+        return None
+    return os.path.expanduser(folder)
+
+
+def use_compilation_cache() -> None:
+    """JAX's persistent compilation cache in :func:`compilation_cache_folder`: a later command
+    that runs the same programs (any seed, checkpoint or weight grid: they are arguments) reads
+    them back instead of compiling them (the default ``crowdjax run``: 110 s the first time, 63 s
+    the next, on the project's 2-core CPU). Left off where the folder cannot be made."""
+    folder = compilation_cache_folder()
+    if folder is None:
+        return
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError:
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", folder)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit:  # a bad option (one line, 2) or --help (0): a status, no raise
         return exit.code if isinstance(exit.code, int) else int(exit.code is not None)
     try:
+        use_compilation_cache()
         if args.command in ("run", "sweep", "dial"):
             use_cpu_devices()
         if args.command in ("run", "sweep"):

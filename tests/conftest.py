@@ -25,7 +25,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 
@@ -44,14 +43,13 @@ def pytest_configure(config):
     # One JAX CPU device for the suite and its subprocesses (`crowdjax run` would otherwise
     # make one per core, compiling each program for a second device count: minutes of CI);
     # tests/test_devices.py runs several devices explicitly.
-    from crowdjax.cli import use_cpu_devices
+    from crowdjax.cli import use_compilation_cache, use_cpu_devices
 
     use_cpu_devices(1)
-    # The `train` command (crowdjax.predict.sgan.train.configure_jax) and the suite's
-    # subprocesses read CROWDJAX_JAX_CACHE: the same folder for all of them.
+    # Every crowdjax command, in-process or a subprocess, reads CROWDJAX_JAX_CACHE
+    # (crowdjax.cli.use_compilation_cache): the same folder for all of them.
     os.environ["CROWDJAX_JAX_CACHE"] = cache
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)  # configure_jax's
+    use_compilation_cache()
 
 
 @pytest.hookimpl(optionalhook=True)

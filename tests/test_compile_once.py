@@ -1,11 +1,15 @@
 """One compilation per predictor kind and trial shape, whatever the seed, checkpoint or weights."""
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+from crowdjax.cli import compilation_cache_folder
 from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
@@ -42,3 +46,34 @@ def test_a_second_checkpoint_seed_and_weights_reuse_the_compiled_study():
     assert not np.array_equal(first.ade, other_model.ade)
     assert not np.array_equal(first.safety, other_seed.safety)
     assert not np.array_equal(first.path_length, other_weights.path_length)
+
+
+def test_the_compilation_cache_folder_comes_from_the_environment():
+    assert compilation_cache_folder({}) == os.path.expanduser("~/.cache/crowdjax/jax")
+    assert compilation_cache_folder({"CROWDJAX_JAX_CACHE": "~/elsewhere"}) == os.path.expanduser(
+        "~/elsewhere"
+    )
+    for off in ("off", "OFF", "", " "):
+        assert compilation_cache_folder({"CROWDJAX_JAX_CACHE": off}) is None
+
+
+@pytest.mark.slow  # two `crowdjax run` processes
+def test_a_second_command_with_another_seed_reads_its_programs_from_the_cache(tmp_path):
+    """The second run (another seed) adds nothing to the compilation cache: every program it
+    compiled the first time (those that take a second or more) is read back, not compiled."""
+    cache = tmp_path / "cache"
+    environment = dict(os.environ, CROWDJAX_JAX_CACHE=str(cache))
+
+    def run(seed: int) -> set[str]:
+        argv = [
+            sys.executable, "-m", "crowdjax.cli", "run", "--smoke", "--trials", "2",
+            "--predictors", "cv", "--conditions", "cooperative", "--seed", str(seed),
+            "--out", str(tmp_path / f"seed_{seed}"),
+        ]  # fmt: skip
+        done = subprocess.run(argv, env=environment, capture_output=True, text=True, timeout=600)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return {path.name for path in cache.iterdir()}
+
+    first = run(1)
+    assert any(name.startswith("jit_") for name in first), first
+    assert run(2) == first

@@ -144,7 +144,6 @@ def run_train(args) -> int:
     from crowdjax import plots
     from crowdjax.predict.sgan import train as sgan_train
 
-    sgan_train.configure_jax()
     out = Path(args.out)
     try:
         result = sgan_train.train_and_evaluate(

@@ -876,10 +876,3 @@ def train_and_evaluate(
     if interrupt.signal is not None:
         result["signal"] = signal.Signals(interrupt.signal).name
     return result
-
-
-def configure_jax() -> None:
-    """Persistent compilation cache so resumed runs skip recompiling each bucket."""
-    cache = os.environ.get("CROWDJAX_JAX_CACHE", os.path.expanduser("~/.cache/crowdjax/jax"))
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
