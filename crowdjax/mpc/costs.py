@@ -135,8 +135,9 @@ def proximity_costs(rollouts, humans, human_start, valid, params: CostParams):
     Batched over trials (``vmap``) with one sample (``M = 1``), the terms are computed with the
     trial axis last (:func:`_proximity_trials_last`): every array then has the batch as its
     contiguous axis instead of a candidate or human axis of 3 to 10 (the cost of a 512-trial
-    control step 1.2-1.4 times as fast on this project's CPU). With more samples the sample axis
-    is contiguous already, and the plain ``vmap`` is the faster."""
+    control step 1.2-1.4 times as fast on this project's CPU); its personal-space sum runs in
+    another order, equal to the plain ``vmap``'s to 1e-6. With more samples the sample axis is
+    contiguous already, and the plain ``vmap`` is the faster."""
     return _proximity(*_steps_first(rollouts, humans, human_start, valid), params)
 
 
