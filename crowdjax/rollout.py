@@ -143,17 +143,13 @@ def run_trials(
     one shared slot, and a trial that is over keeps its state and records (every result is the
     one of a trial run alone, :func:`run_trial`).
     """
-    if predictor.per_setting_params:  # params (P, ...): trial p's setting's, like its weights
-        per_trial = functools.partial(
-            _tick, sim_params, cost_params, predictor=predictor, config=config
-        )
-        mapped = jax.vmap(per_trial, in_axes=(0, None, 0, 0, 0, 0))
-        tick = functools.partial(mapped, predictor_params)
-    else:
-        per_trial = functools.partial(
-            _tick, sim_params, cost_params, predictor_params, predictor=predictor, config=config
-        )
-        tick = jax.vmap(per_trial, in_axes=(None, 0, 0, 0, 0))
+    # params (P, ...) where per_setting_params: trial p's setting's, like its weights
+    params_axis = 0 if predictor.per_setting_params else None
+    per_trial = functools.partial(_tick, predictor=predictor, config=config)
+    mapped = jax.vmap(per_trial, in_axes=(None, None, params_axis, None, 0, 0, 0, 0))
+    # Jitted (and inlined) so that its trace serves both the records' shapes and the loop.
+    mapped = jax.jit(mapped, inline=True)
+    tick = functools.partial(mapped, sim_params, cost_params, predictor_params)
     loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
     ticks, control = _empty_records(
         jax.eval_shape(tick, jnp.asarray(0), loop, keys, scenes, weights)[1:], config
