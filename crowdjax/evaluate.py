@@ -298,16 +298,21 @@ def evaluate(
     key = jax.random.key(seed)
     begins = list(range(0, num_trials, chunk))
     arguments = (params, key, condition_array, weights, study)
+
+    def group_devices(group: int) -> tuple:
+        # One chunk per device. Past the last chunk, several processes must still run one
+        # program together (overrunning chunks, cut); one process uses fewer devices.
+        if jax.process_count() > 1:
+            return devices
+        return devices[: min(len(devices), len(begins) - group)]
+
+    first = group_devices(0)  # checked with the first group's program: traced once, not twice
     _check_results_fit(
-        make_device_batch(predictor, config, devices), len(devices), chunk, num_trials, arguments
+        make_device_batch(predictor, config, first), len(first), chunk, num_trials, arguments
     )
     parts = []
     for group in range(0, len(begins), len(devices)):
-        # One chunk per device. Past the last chunk, several processes must still run one
-        # program together (overrunning chunks, cut); one process uses fewer devices.
-        used = devices
-        if jax.process_count() == 1:
-            used = devices[: min(len(devices), len(begins) - group)]
+        used = group_devices(group)
         batch = make_device_batch(predictor, config, used)
         starts = [begins[group] + chunk * d for d in range(len(used))]
         results = _group(batch, store, starts, chunk, arguments)

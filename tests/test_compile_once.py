@@ -3,14 +3,16 @@
 import os
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+import crowdjax.rollout
 from crowdjax.cli import compilation_cache_folder
-from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
+from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
 from crowdjax.study import study_params
@@ -46,6 +48,60 @@ def test_a_second_checkpoint_seed_and_weights_reuse_the_compiled_study():
     assert not np.array_equal(first.ade, other_model.ade)
     assert not np.array_equal(first.safety, other_seed.safety)
     assert not np.array_equal(first.path_length, other_weights.path_length)
+
+
+def _counting_ticks(monkeypatch) -> list:
+    """Replace the closed loop's tick with one that counts how often it is traced."""
+    traced, tick = [], crowdjax.rollout._tick
+
+    def counted(*args, **kwargs):
+        traced.append(1)
+        return tick(*args, **kwargs)
+
+    monkeypatch.setattr(crowdjax.rollout, "_tick", counted)
+    return traced
+
+
+def test_a_closed_loop_traces_its_tick_once(monkeypatch):
+    """The records' shapes and the tick loop's body come from one trace of the tick (the
+    tick is most of a program's tracing time)."""
+    traced = _counting_ticks(monkeypatch)
+    profile = get_profile("crowdjax")
+    predictor = get_predictor("cvn")
+    batch = make_batch(predictor, profile.trial_config("cvn", True)).__wrapped__  # not cached
+    weights = stack_weights([profile.wiring("cvn").weights])
+    arguments = (np.arange(2), condition_ids(["cooperative"]), weights, study_params(profile))
+    jax.eval_shape(batch, {}, jax.random.key(0), *arguments)
+    assert len(traced) == 1
+
+
+@pytest.mark.slow  # a process of its own with two CPU devices
+def test_a_one_chunk_request_on_two_devices_traces_one_program():
+    """A request of one chunk runs on one of two devices; the check that its results fit in
+    memory uses that program too: the tick is traced once in all."""
+    script = textwrap.dedent(
+        """
+        import jax, crowdjax.rollout
+        from crowdjax.evaluate import evaluate, stack_weights
+        from crowdjax.predict import get_predictor
+        from crowdjax.profiles import get_profile
+        from crowdjax.study import study_params
+        traced, tick = [], crowdjax.rollout._tick
+        crowdjax.rollout._tick = lambda *a, **k: traced.append(1) or tick(*a, **k)
+        profile = get_profile("crowdjax")
+        weights = stack_weights([profile.wiring("cv").weights])
+        evaluate(get_predictor("cv"), {}, 2, ["cooperative"], weights,
+                 profile.trial_config("cv", True), study_params(profile))
+        print(len(jax.devices()), len(traced))
+        """
+    )
+    environment = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    done = subprocess.run(
+        [sys.executable, "-c", script], env=environment, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.split() == ["2", "1"]
 
 
 def test_the_compilation_cache_folder_comes_from_the_environment():
