@@ -12,6 +12,7 @@ import argparse
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 from crowdjax.data import SCENES, DataError
@@ -177,10 +178,12 @@ def data_folder(text: str) -> str:
     return text
 
 
-def _progress_bar(total: int, description: str, unit: str = "win"):
+def _progress_bar(total: int, description: str, unit: str = "win", initial: int = 0):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=description, unit=unit, leave=False, file=sys.stderr)
+    return tqdm(
+        total=total, desc=description, unit=unit, leave=False, file=sys.stderr, initial=initial
+    )
 
 
 def offline(args) -> None:
@@ -228,14 +231,39 @@ def offline(args) -> None:
 
 
 def _study_progress():
-    bars = {}
+    """A study's ``progress(label, done, total)`` on stderr: while a label's program compiles, a
+    bar that says so; then a bar of its trials whose rate and time left count the running alone
+    (the study repeats ``done`` when compilation ends); at its end, one line with its rate and
+    its compile time."""
+    from tqdm import tqdm
+
+    phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
 
     def progress(name, done, total):
-        if name not in bars:
-            bars[name] = _progress_bar(total, f"{name} trials on {_devices()}", unit="trial")
-        bars[name].update(done - bars[name].n)
+        now = time.perf_counter()
+        if name not in phases:
+            bar = _progress_bar(total, f"{name}: compiling for {_devices()}", unit="trial")
+            phases[name] = [bar, None, now, done]
+            return
+        phase = phases[name]
+        bar, compiled, start, first = phase
+        if compiled is None and done == bar.n:  # compiled: the trials start now
+            bar.close()
+            bar = _progress_bar(total, f"{name} trials on {_devices()}", "trial", initial=done)
+            phases[name] = [bar, now - start, now, done]
+            return
+        bar.update(done - bar.n)
         if done >= total:
-            bars[name].close()
+            bar.close()
+            if compiled is None:
+                tqdm.write(f"{name}: {total} trials, read back from earlier chunks", sys.stderr)
+                return
+            seconds = now - start
+            tqdm.write(
+                f"{name}: {done - first} trials in {seconds:.1f} s ({(done - first) / seconds:.1f} "
+                f"trials/s) on {_devices()}, after {compiled:.1f} s of compilation",
+                sys.stderr,
+            )
 
     return progress
 

@@ -273,7 +273,9 @@ def evaluate(
     """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
-    is called after every chunk. With a ``store``, every finished chunk is handed to
+    is called after every chunk, and ``progress(0)`` once before, when the program of the first
+    chunk to compute is compiled (or read from the compilation cache) and that chunk starts: what
+    came before is compilation, what comes after runs trials. With a ``store``, every finished chunk is handed to
     ``store.save(begin, result)`` and a chunk the store already holds (``store.load(begin,
     like)``, from an interrupted earlier run of the same request) is not recomputed.
 
@@ -310,12 +312,18 @@ def evaluate(
     _check_results_fit(
         make_device_batch(predictor, config, first), len(first), chunk, num_trials, arguments
     )
-    parts = []
+    parts, started = [], []
+
+    def start() -> None:  # the first chunk to compute: its program is ready
+        if not started and progress is not None:
+            progress(0)
+        started.append(True)
+
     for group in range(0, len(begins), len(devices)):
         used = group_devices(group)
         batch = make_device_batch(predictor, config, used)
         starts = [begins[group] + chunk * d for d in range(len(used))]
-        results = _group(batch, store, starts, chunk, arguments)
+        results = _group(batch, store, starts, chunk, arguments, start)
         for begin, result in zip(starts, results):
             if begin < num_trials:
                 keep = min(chunk, num_trials - begin)
@@ -346,16 +354,20 @@ def _check_results_fit(batch, num_devices: int, chunk: int, num_trials: int, arg
         )
 
 
-def _group(batch, store, starts, chunk, arguments):
+def _group(batch, store, starts, chunk, arguments, start: Callable[[], None]):
     """The results of the chunks beginning at ``starts`` (one per device), from the store where
-    it has them, else computed together (and saved)."""
+    it has them, else computed together (and saved); ``start()`` when they are computed, after
+    their program is compiled (a no-op when it is already)."""
     params, key, conditions, weights, study = arguments
     indices = np.arange(chunk)[None, :] + np.asarray(starts)[:, None]
-    like = jax.eval_shape(batch, params, key, indices, conditions, weights, study)
+    arguments = (params, key, indices, conditions, weights, study)
+    like = jax.eval_shape(batch, *arguments)
     like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape[1:], x.dtype), like)
     stored = [None if store is None else store.load(begin, like) for begin in starts]
     if any(result is None for result in stored):
-        computed = batch(params, key, indices, conditions, weights, study)
+        batch.lower(*arguments).compile()  # the call below reuses it: compiled once
+        start()
+        computed = batch(*arguments)
         if jax.process_count() > 1:  # every process gets every chunk (jax.distributed)
             computed = multihost_utils.process_allgather(computed, tiled=True)
         computed = jax.device_get(computed)

@@ -127,7 +127,8 @@ class Batch:
     num_trials: int  # per condition and weight setting
     smoke: bool  # the profile's short CI-sized trials
     chunks: Path  # where finished chunks are kept (:func:`chunks_folder`)
-    progress: Callable[[str, int, int], None] | None = None  # (label, done, total) trials
+    # (label, done, total) trials; a report that repeats ``done`` marks the end of compilation
+    progress: Callable[[str, int, int], None] | None = None
     memory_budget_bytes: int = 2 * 2**30
     chunk_trials: int = 512  # trials per chunk, the unit of work of one device
     replay: ReplayData | None = None  # the recorded windows of the replay conditions
@@ -235,7 +236,8 @@ def _evaluate_group(
 
 def _chunk_progress(progress, label: str, total: int) -> Callable[[int], None] | None:
     """:func:`evaluate`'s per-chunk callback (the chunk's trials) as ``progress(label, done,
-    total)``, which reports ``done = 0`` at once."""
+    total)``, which reports ``done = 0`` at once; evaluate's ``progress(0)`` (its first chunk to
+    compute starts, the program compiled) repeats the count."""
     if progress is None:
         return None
     done = [0]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import crowdjax.rollout
-from crowdjax.cli import compilation_cache_folder
+from crowdjax.cli import _study_progress, compilation_cache_folder
 from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
@@ -102,6 +102,50 @@ def test_a_one_chunk_request_on_two_devices_traces_one_program():
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split() == ["2", "1"]
+
+
+def test_evaluate_reports_when_its_compilation_ends():
+    """``progress(0)`` once the program is compiled, before the first chunk's trials (3 trials
+    in chunks of 2); a request whose chunks are all stored compiles nothing and reports no 0."""
+    profile = get_profile("crowdjax")
+    predictor, config = get_predictor("cv"), profile.trial_config("cv", True)
+    weights = stack_weights([profile.wiring("cv").weights])
+
+    class Store(dict):
+        def load(self, begin, like):
+            return self.get(begin)
+
+        def save(self, begin, result):
+            self[begin] = result
+
+    def run(store):
+        reports = []
+        evaluate(
+            predictor, {}, 3, ["cooperative"], weights, config, study_params(profile),
+            progress=reports.append, store=store, chunk_trials=2,
+        )  # fmt: skip
+        return reports
+
+    store = Store()
+    assert run(store) == [0, 2, 1]
+    assert run(store) == [2, 1]
+
+
+def test_the_study_progress_counts_the_running_apart_from_compilation(capsys):
+    """The line a label ends with: its computed trials, their rate, and its compile time; a label
+    whose chunks were all read back says so."""
+    progress = _study_progress()
+    for done in (0, 0, 2, 4):  # begins, compiled, two chunks
+        progress("cv", done, 4)
+    for done in (0, 2, 2, 4):  # begins, one chunk read back, compiled, one chunk
+        progress("cvn", done, 4)
+    for done in (0, 2, 4):  # every chunk read back
+        progress("sgan-1", done, 4)
+    lines = [line for line in capsys.readouterr().err.splitlines() if ": " in line]
+    ended = [line for line in lines if "trials in" in line or "read back" in line]
+    assert ended[0].startswith("cv: 4 trials in ") and ended[0].endswith(" s of compilation")
+    assert ended[1].startswith("cvn: 2 trials in ")
+    assert ended[2] == "sgan-1: 4 trials, read back from earlier chunks"
 
 
 def test_the_compilation_cache_folder_comes_from_the_environment():

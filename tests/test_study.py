@@ -272,7 +272,8 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
             reused.append([f.stat().st_mtime_ns for f in files] == written)
 
     run_study(out, progress=check_reuse, **request)
-    assert reused == [True]
+    # done = 2 twice: the two chunks loaded, then the third one's program compiled
+    assert reused == [True, True]
     assert not chunks_folder(out).exists()  # removed once the study is complete
     run_study(tmp_path / "whole", **request)
     for name in ("trials.csv", "summary.csv", "tests.csv"):
