@@ -228,23 +228,29 @@ def _evaluate_group(
         seed,
         memory_budget_bytes=batch.memory_budget_bytes,
         chunk_trials=batch.chunk_trials,
-        progress=_chunk_progress(batch.progress, label, batch.num_trials),
+        progress=_chunk_progress(
+            batch.progress, label, batch.num_trials, len(batch.conditions) * len(settings)
+        ),
         store=ChunkFolder(batch.chunks / digest),
     )
     return tables.study_host_arrays(metrics)
 
 
-def _chunk_progress(progress, label: str, total: int) -> Callable[[int], None] | None:
-    """:func:`evaluate`'s per-chunk callback (the chunk's trials) as ``progress(label, done,
-    total)``, which reports ``done = 0`` at once; evaluate's ``progress(0)`` (its first chunk to
-    compute starts, the program compiled) repeats the count."""
+def _chunk_progress(
+    progress, label: str, num_trials: int, settings: int
+) -> Callable[[int], None] | None:
+    """:func:`evaluate`'s per-chunk callback (the chunk's trials of each of ``settings``
+    conditions and weight settings) as ``progress(label, done, total)`` closed-loop trials
+    (``total = num_trials · settings``), which reports ``done = 0`` at once; evaluate's
+    ``progress(0)`` (its first chunk to compute starts, the program compiled) repeats the
+    count."""
     if progress is None:
         return None
-    done = [0]
+    done, total = [0], num_trials * settings
     progress(label, 0, total)
 
     def on_chunk(count: int) -> None:
-        done[0] += count
+        done[0] += count * settings
         progress(label, done[0], total)
 
     return on_chunk

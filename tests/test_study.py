@@ -252,8 +252,9 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     class Stop(Exception):
         pass
 
-    def stop_after_two(name, done, total):
-        if done >= 2:
+    def stop_after_two(name, done, total):  # trials of both conditions: 2 per chunk
+        assert total == 10
+        if done >= 4:
             raise Stop
 
     out = tmp_path / "study"
@@ -268,11 +269,11 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     reused = []
 
     def check_reuse(name, done, total):
-        if done == 2:  # the two kept chunks were loaded, not computed and written again
+        if done == 4:  # the two kept chunks were loaded, not computed and written again
             reused.append([f.stat().st_mtime_ns for f in files] == written)
 
     run_study(out, progress=check_reuse, **request)
-    # done = 2 twice: the two chunks loaded, then the third one's program compiled
+    # done = 4 twice: the two chunks loaded, then the third one's program compiled
     assert reused == [True, True]
     assert not chunks_folder(out).exists()  # removed once the study is complete
     run_study(tmp_path / "whole", **request)
