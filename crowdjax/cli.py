@@ -245,8 +245,7 @@ def _study_progress():
             bar = _progress_bar(total, f"{name}: compiling for {_devices()}", unit="trial")
             phases[name] = [bar, None, now, done]
             return
-        phase = phases[name]
-        bar, compiled, start, first = phase
+        bar, compiled, start, first = phases[name]
         if compiled is None and done == bar.n:  # compiled: the trials start now
             bar.close()
             bar = _progress_bar(total, f"{name} trials on {_devices()}", "trial", initial=done)

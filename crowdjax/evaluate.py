@@ -274,10 +274,11 @@ def evaluate(
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
     is called after every chunk, and ``progress(0)`` once before, when the program of the first
-    chunk to compute is compiled (or read from the compilation cache) and that chunk starts: what
-    came before is compilation, what comes after runs trials. With a ``store``, every finished chunk is handed to
-    ``store.save(begin, result)`` and a chunk the store already holds (``store.load(begin,
-    like)``, from an interrupted earlier run of the same request) is not recomputed.
+    chunk to compute is compiled (or read from the compilation cache) and that chunk starts:
+    what came before is compilation, what comes after runs trials. With a ``store``, every
+    finished chunk is handed to ``store.save(begin, result)`` and a chunk the store already
+    holds (``store.load(begin, like)``, from an interrupted earlier run of the same request) is
+    not recomputed.
 
     Chunks hold at most ``chunk_trials`` trials (fewer where ``memory_budget_bytes`` demands)
     and run one per device (:func:`make_device_batch`); in one process, a last group of fewer
