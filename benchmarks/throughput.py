@@ -27,8 +27,8 @@ One run measures, in this order and on the same machine (the ``crowdjax`` profil
    measured peaks;
 6. **end to end**: ``crowdjax run --conditions cooperative --predictors P --trials 4096`` as a
    subprocess (``python -m crowdjax.cli``, fresh output folder, compile without the command's
-   compilation cache, tables and figures included), for ``sgan-20`` and ``cvn``, wall time and trials/s, against the reference's
-   ``sgan`` (k = 20) and ``cv`` (k = 20) trials/s.
+   compilation cache, tables and figures included), for ``sgan-20`` and ``cvn``, wall time and
+   trials/s, against the reference's ``sgan`` (k = 20) and ``cv`` (k = 20) trials/s.
 
 Control steps ("trial-steps"): a trial's *useful* steps are ``time_to_goal / dt`` on success,
 else the time limit (``num_steps`` = 300; in this profile a trial ends only on success or timeout).

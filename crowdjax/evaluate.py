@@ -315,10 +315,11 @@ def evaluate(
     )
     parts, started = [], []
 
-    def start() -> None:  # the first chunk to compute: its program is ready
-        if not started and progress is not None:
-            progress(0)
-        started.append(True)
+    def start() -> None:  # a chunk to compute, its program ready: reported for the first one
+        if not started:
+            started.append(True)
+            if progress is not None:
+                progress(0)
 
     for group in range(0, len(begins), len(devices)):
         used = group_devices(group)
