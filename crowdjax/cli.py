@@ -230,41 +230,74 @@ def offline(args) -> None:
     print(f"wrote {out / 'offline.csv'}, {out / 'offline.md'}, {out / 'offline_multistep.png'}")
 
 
-def _study_progress():
+class _StudyProgress:
     """A study's ``progress(label, done, total)`` on stderr: while a label's program compiles, a
     bar that says so; then a bar of its trials whose rate and time left count the running alone
     (the study repeats ``done`` when compilation ends); at its end, one line with its rate and
-    its compile time."""
-    from tqdm import tqdm
+    its compile time, and the time the study's other arms are estimated to take. ``plan(arms)``
+    (before any work) prints the whole request's estimate from this machine's earlier rates
+    (:mod:`crowdjax.rates`), and every arm that runs keeps its rate there for the next."""
 
-    phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
+    def __init__(self, book=None):
+        from crowdjax import rates
 
-    def progress(name, done, total):
+        self.book = book or rates.RateBook(rates.rates_path(), rates.machine(_devices()))
+        self.phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
+        self.arms = {}  # label -> Arm, of the plan
+
+    def _write(self, line: str) -> None:
+        from tqdm import tqdm
+
+        tqdm.write(line, sys.stderr)
+
+    def plan(self, arms) -> None:
+        from crowdjax import rates
+
+        self.arms = {arm.label: arm for arm in arms}
+        estimate = rates.estimate(self.book, arms)
+        self._write(rates.describe_estimate(estimate, sum(arm.trials for arm in arms)))
+
+    def __call__(self, name, done, total):
         now = time.perf_counter()
-        if name not in phases:
+        if name not in self.phases:
             bar = _progress_bar(total, f"{name}: compiling for {_devices()}", unit="trial")
-            phases[name] = [bar, None, now, done]
+            self.phases[name] = [bar, None, now, done]
             return
-        bar, compiled, start, first = phases[name]
+        bar, compiled, start, first = self.phases[name]
         if compiled is None and done == bar.n:  # compiled: the trials start now
             bar.close()
             bar = _progress_bar(total, f"{name} trials on {_devices()}", "trial", initial=done)
-            phases[name] = [bar, now - start, now, done]
+            self.phases[name] = [bar, now - start, now, done]
             return
         bar.update(done - bar.n)
-        if done >= total:
-            bar.close()
-            if compiled is None:
-                tqdm.write(f"{name}: {total} trials, read back from earlier chunks", sys.stderr)
-                return
-            seconds = now - start
-            tqdm.write(
-                f"{name}: {done - first} trials in {seconds:.1f} s ({(done - first) / seconds:.1f} "
-                f"trials/s) on {_devices()}, after {compiled:.1f} s of compilation",
-                sys.stderr,
-            )
+        if done < total:
+            return
+        bar.close()
+        if compiled is None:
+            self._write(f"{name}: {total} trials, read back from earlier chunks")
+            return
+        seconds = now - start
+        self._write(
+            f"{name}: {done - first} trials in {seconds:.1f} s ({(done - first) / seconds:.1f} "
+            f"trials/s) on {_devices()}, after {compiled:.1f} s of compilation"
+            + self._finished(name, (done - first) / seconds, compiled)
+        )
 
-    return progress
+    def _finished(self, name: str, trials_per_second: float, compiled: float) -> str:
+        """Keep arm ``name``'s rate; the rest of the plan's estimate, to end its line."""
+        from crowdjax import rates
+
+        if name not in self.arms:
+            return ""
+        self.book.record(self.arms[name].cost, rates.Rate(trials_per_second, compiled))
+        rest = [arm for label, arm in self.arms.items() if label not in self.phases]
+        if not rest:
+            return ""
+        estimate = rates.estimate(self.book, rest)
+        if not estimate.parts:
+            return ""
+        bound = "at least " if estimate.unknown else "about "
+        return f"; the rest: {bound}{rates.duration(estimate.seconds)}"
 
 
 def _weights(text: str):
@@ -340,7 +373,7 @@ def run(args) -> None:
         checkpoint=args.checkpoint,
         smoke=args.smoke,
         weights_override=override,
-        progress=_study_progress(),
+        progress=_StudyProgress(),
         profile=args.profile,
         weights_file=args.weights_file,
         overwrite=args.overwrite,
@@ -377,7 +410,7 @@ def sweep(args) -> None:
         seed=args.seed,
         checkpoint=args.checkpoint,
         smoke=args.smoke,
-        progress=_study_progress(),
+        progress=_StudyProgress(),
         profile=args.profile,
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
@@ -406,7 +439,7 @@ def dial(args) -> None:
         predictors=args.predictors,
         checkpoint=args.checkpoint,
         data_dir=args.data,
-        progress=_study_progress(),
+        progress=_StudyProgress(),
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
     )

@@ -35,6 +35,8 @@ from crowdjax.report import weights_label
 from crowdjax.sim.scenarios import is_replay
 from crowdjax.study import (
     Batch,
+    announce,
+    arms,
     check_output_folder,
     chunks_folder,
     evaluate_settings,
@@ -134,6 +136,8 @@ def run_dial(
         memory_budget_bytes,
         chunk_trials,
     )
+    planned = arms(batch, DIAL, len(levels), label="dial")
+    announce(batch, planned + [arm for name, _ in prepared for arm in arms(batch, name, 1)])
     hosts = {DIAL: _run_dial(batch, levels, seed)}
     labels = {DIAL: [level_label(level) for level in levels]}
     for name, predictor in prepared:

@@ -21,7 +21,7 @@ import shutil
 import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
@@ -127,7 +127,8 @@ class Batch:
     num_trials: int  # per condition and weight setting
     smoke: bool  # the profile's short CI-sized trials
     chunks: Path  # where finished chunks are kept (:func:`chunks_folder`)
-    # (label, done, total) trials; a report that repeats ``done`` marks the end of compilation
+    # (label, done, total) trials; a report that repeats ``done`` marks the end of compilation;
+    # its ``plan(arms)``, where it has one, is told every arm before any work (:func:`announce`)
     progress: Callable[[str, int, int], None] | None = None
     memory_budget_bytes: int = 2 * 2**30
     chunk_trials: int = 512  # trials per chunk, the unit of work of one device
@@ -173,16 +174,13 @@ def evaluate_settings(
     S-GAN conditions with their own checkpoint (``batch.checkpoints``, leave-one-out replays)
     run in a call of their own with that checkpoint's parameters (the same compiled program
     for models of one shape); the results come back in ``batch.conditions``' order."""
-    groups: dict[str | None, list[str]] = {}
-    for condition in batch.conditions:
-        groups.setdefault(batch.checkpoint_for(name, condition), []).append(condition)
     parts = {}
-    for checkpoint, conditions in groups.items():
-        group_predictor, group_params, group_label = predictor, params, label or name
+    for checkpoint, conditions in _condition_groups(batch, name).items():
+        group_predictor, group_params = predictor, params
         if checkpoint is not None:
             group_predictor = build_predictor(name, batch.profile, checkpoint)
             group_params = group_predictor.init(jax.random.key(seed))
-            group_label = f"{group_label} ({Path(checkpoint).name})"
+        group_label = _group_label(label or name, checkpoint)
         group = dataclasses.replace(batch, conditions=tuple(conditions))
         host = _evaluate_group(
             group, name, group_predictor, group_params, settings, seed, group_label
@@ -191,6 +189,51 @@ def evaluate_settings(
             parts[condition] = {key: value[index : index + 1] for key, value in host.items()}
     keys = parts[batch.conditions[0]]
     return {key: np.concatenate([parts[c][key] for c in batch.conditions]) for key in keys}
+
+
+def _condition_groups(batch: Batch, name: str) -> dict[str | None, list[str]]:
+    """``batch.conditions`` grouped by the S-GAN checkpoint predictor ``name`` runs them with
+    (None: its own), one batched call each."""
+    groups: dict[str | None, list[str]] = {}
+    for condition in batch.conditions:
+        groups.setdefault(batch.checkpoint_for(name, condition), []).append(condition)
+    return groups
+
+
+def _group_label(label: str, checkpoint: str | None) -> str:
+    return label if checkpoint is None else f"{label} ({Path(checkpoint).name})"
+
+
+class Arm(NamedTuple):
+    """One batched call of a request, as its progress reports it."""
+
+    label: str
+    trials: int  # closed-loop trials: trials x conditions x weight settings
+    cost: str  # what its rate depends on besides the machine (crowdjax.rates)
+
+
+def arms(batch: Batch, name: str, settings: int, label: str | None = None) -> list[Arm]:
+    """The arms of :func:`evaluate_settings` of predictor ``name`` with ``settings`` weight
+    settings (one per group of conditions)."""
+    chunks = -(-batch.num_trials // batch.chunk_trials)
+    devices = min(chunks, jax.device_count())
+    found = []
+    for checkpoint, conditions in _condition_groups(batch, name).items():
+        length = batch.trial_config(name).world.num_steps
+        cost = repr(
+            (batch.profile.name, name, conditions, length, batch.chunk_trials, devices, settings)
+        )
+        trials = batch.num_trials * len(conditions) * settings
+        found.append(Arm(_group_label(label or name, checkpoint), trials, cost))
+    return found
+
+
+def announce(batch: Batch, planned: list[Arm]) -> None:
+    """Hand a request's arms to ``batch.progress.plan`` before any work, where it has one (the
+    command line's progress: the time estimate, :mod:`crowdjax.rates`)."""
+    plan = getattr(batch.progress, "plan", None)
+    if plan is not None:
+        plan(planned)
 
 
 def _evaluate_group(
@@ -399,6 +442,7 @@ def run_study(
         memory_budget_bytes,
         chunk_trials,
     )
+    announce(batch, [arm for name, _ in prepared for arm in arms(batch, name, 1)])
     hosts, weights = {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)

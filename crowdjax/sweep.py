@@ -24,6 +24,8 @@ from crowdjax.sim.scenarios import SIMULATED
 from crowdjax.study import (
     DEFAULT_PREDICTORS,
     Batch,
+    announce,
+    arms,
     check_output_folder,
     chunks_folder,
     evaluate_settings,
@@ -166,6 +168,7 @@ def run_sweep(
         progress,
         chunk_trials=chunk_trials,
     )
+    announce(batch, _sweep_arms(batch, prepared, grid, confirm_seed, finalists_count))
     choices = {
         name: _sweep_predictor(batch, name, predictor, grid, seed, confirm_seed, finalists_count)
         for name, predictor in prepared
@@ -184,6 +187,18 @@ def run_sweep(
         )
     shutil.rmtree(chunks_folder(final), ignore_errors=True)
     return sweep
+
+
+def _sweep_arms(batch: Batch, prepared, grid: dict, confirm_seed, finalists_count: int):
+    """The arms of :func:`run_sweep`: each predictor's grid, then its finalists' confirmation."""
+    planned = []
+    for name, _ in prepared:
+        settings = len(weight_grid(grid, batch.profile.wiring(name).weights))
+        planned += arms(batch, name, settings)
+        if confirm_seed is not None:
+            finalists = min(finalists_count, settings)
+            planned += arms(batch, name, finalists, f"{name} (confirm)")
+    return planned
 
 
 def _sweep_predictor(

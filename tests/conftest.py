@@ -50,6 +50,9 @@ def pytest_configure(config):
     # (crowdjax.cli.use_compilation_cache): the same folder for all of them.
     os.environ["CROWDJAX_JAX_CACHE"] = cache
     use_compilation_cache()
+    # The rates the commands keep for their time estimates (crowdjax.rates): beside that
+    # cache, not in the user's.
+    os.environ["CROWDJAX_RATES"] = os.path.join(cache, "rates.json")
 
 
 @pytest.hookimpl(optionalhook=True)

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 import crowdjax.rollout
-from crowdjax.cli import _study_progress, compilation_cache_folder
+from crowdjax.cli import _StudyProgress, compilation_cache_folder
 from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
+from crowdjax.rates import RateBook
 from crowdjax.study import study_params
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
@@ -85,6 +86,7 @@ def test_a_one_chunk_request_on_two_devices_traces_one_program():
         from crowdjax.evaluate import evaluate, stack_weights
         from crowdjax.predict import get_predictor
         from crowdjax.profiles import get_profile
+from crowdjax.rates import RateBook
         from crowdjax.study import study_params
         traced, tick = [], crowdjax.rollout._tick
         crowdjax.rollout._tick = lambda *a, **k: traced.append(1) or tick(*a, **k)
@@ -134,7 +136,7 @@ def test_evaluate_reports_when_its_compilation_ends():
 def test_the_study_progress_counts_the_running_apart_from_compilation(capsys):
     """The line a label ends with: its computed trials, their rate, and its compile time; a label
     whose chunks were all read back says so."""
-    progress = _study_progress()
+    progress = _StudyProgress(RateBook(None, "this machine"))
     for done in (0, 0, 2, 4):  # begins, compiled, two chunks
         progress("cv", done, 4)
     for done in (0, 2, 2, 4):  # begins, one chunk read back, compiled, one chunk
