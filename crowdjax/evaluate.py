@@ -1,11 +1,11 @@
 """The batch: trials x conditions x MPC weight settings in one jitted call per predictor.
 
 ``evaluate`` builds, for one predictor, ``f(params, trial_indices (B,), conditions (C,),
-weights (W,), ...) -> TrialMetrics`` with axes ``(C, W, B)``: the ``C · W · B`` trials run in
-lockstep as one batch (:func:`crowdjax.rollout.run_trials`), jitted once. Trial ``b`` uses
-``key_b = fold_in(key(seed), b)``, split into a scene key and a predictor key, the same for every
-predictor, condition and weight setting, so every comparison is paired on the same scenes and
-the same predictor noise. Trials run in chunks of a fixed size (the last one padded), sized so
+weights (W,), ...) -> TrialMetrics`` with axes ``(C, W, B)``, jitted once: condition after
+condition, its ``W · B`` trials run in lockstep as one batch
+(:func:`crowdjax.rollout.run_trials`). Trial ``b`` uses ``key_b = fold_in(key(seed), b)``,
+split into a scene key and a predictor key, the same for every predictor, condition and weight
+setting, so every comparison is paired on the same scenes and the same predictor noise. Trials run in chunks of a fixed size (the last one padded), sized so
 that one chunk's intermediate arrays stay under ``memory_budget_bytes``.
 """
 
@@ -132,40 +132,45 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
     returning :class:`TrialMetrics` with axes ``(C, W, B)``; ``key = jax.random.key(seed)``.
     The seed, the predictor's parameters (a checkpoint) and the weights are arguments: one
     compilation per predictor and trial shape serves every seed, checkpoint and weight grid.
-    The ``C · W · B`` trials run in lockstep (:func:`run_trials`). Where
+    The conditions run one after another (a ``lax.map``), the ``W · B`` trials of each in
+    lockstep (:func:`run_trials`) until its own longest trial ends: a condition of short trials
+    does not wait for one of long trials (one loop, compiled once, serves them all). Where
     ``predictor.per_setting_params``, ``params`` has a ``(W,)`` axis aligned with ``weights``
     (setting ``w`` runs with ``params[w]``: a sweep of the predictor's parameters)."""
 
     def batch(params, key, trial_indices, conditions, weights, study):
         keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(trial_indices)
         setup = functools.partial(scene_and_key, study=study, config=config)
-        scenes, predictor_keys = jax.vmap(jax.vmap(setup, in_axes=(0, None)), in_axes=(None, 0))(
-            keys, conditions
-        )  # (C, B)
-        shape = (len(conditions), jax.tree.leaves(weights)[0].shape[0], len(trial_indices))
+        shape = (jax.tree.leaves(weights)[0].shape[0], len(trial_indices))
 
-        def flat(x, axis):  # (C, B, ...) or (W, ...) -> (C · W · B, ...)
+        def flat(x, axis):  # (B, ...) or (W, ...) -> (W · B, ...)
             x = jnp.expand_dims(x, axis)
-            return jnp.broadcast_to(x, shape + x.shape[3:]).reshape((-1, *x.shape[3:]))
+            return jnp.broadcast_to(x, shape + x.shape[2:]).reshape((-1, *x.shape[2:]))
 
-        scenes = jax.tree.map(lambda x: flat(x, 1), scenes)
-        weights = jax.tree.map(lambda w: flat(w[None, :], 2), weights)
+        lane_weights = jax.tree.map(lambda w: flat(w, 1), weights)
+        lane_params = params
         if predictor.per_setting_params:  # (W, ...) like the weights
-            params = jax.tree.map(lambda p: flat(p[None, :], 2), params)
-        with jax.named_scope(f"evaluate_{predictor.name}"):
+            lane_params = jax.tree.map(lambda p: flat(p, 1), params)
+
+        def one_condition(condition):  # its W · B trials in lockstep, until they all end
+            scenes, predictor_keys = jax.vmap(setup, in_axes=(0, None))(keys, condition)
+            scenes = jax.tree.map(lambda x: flat(x, 0), scenes)
             records = run_trials(
-                flat(predictor_keys, 1),
+                flat(predictor_keys, 0),
                 scenes,
                 study.sim,
-                weights,
+                lane_weights,
                 study.cost,
-                params,
+                lane_params,
                 predictor=predictor,
                 config=config,
             )
             with jax.named_scope("metrics"):
                 metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
-        return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
+            return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
+
+        with jax.named_scope(f"evaluate_{predictor.name}"):
+            return jax.lax.map(one_condition, conditions)
 
     return batch
 
