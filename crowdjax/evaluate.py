@@ -299,7 +299,8 @@ def evaluate(
     config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
     _check_replay(conditions, study.scenario.replay)
-    settings = len(condition_array) * jax.tree.leaves(weights)[0].shape[0]
+    # One condition's trials are alive at a time (:func:`_batch`): W per trial index.
+    settings = jax.tree.leaves(weights)[0].shape[0]
     per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
     chunk = min(num_trials, per_chunk, chunk_trials)
     devices = tuple(jax.devices())
