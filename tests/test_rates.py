@@ -97,7 +97,8 @@ def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
     run_study(tmp_path / "study", smoke=True, progress=study, **request)
     assert study.planned == [("cv", 4)] and study.reported == {"cv": 4}
     sweep = Recording()
-    grid = dict(goal=(1.0,), danger=(4.0, 16.0), personal_space=(0.1,), consistency=(1.0,))
+    # one setting, so the study's compiled program serves the sweep and its confirmation
+    grid = dict(goal=(1.0,), danger=(4.0,), personal_space=(0.1,), consistency=(1.0,))
     run_sweep(tmp_path / "sweep", grid=grid, smoke=True, progress=sweep, confirm_seed=1, **request)
-    assert sweep.planned == [("cv", 8), ("cv (confirm)", 8)]
+    assert sweep.planned == [("cv", 4), ("cv (confirm)", 4)]
     assert sweep.reported == dict(sweep.planned)
