@@ -245,6 +245,11 @@ class _StudyProgress:
         self.phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
         self.arms = {}  # label -> Arm, of the plan
 
+    def _on(self, name: str) -> str:
+        """The devices arm ``name`` runs on (all, where it is not in the plan)."""
+        arm = self.arms.get(name)
+        return _devices(None if arm is None else arm.devices)
+
     def _write(self, line: str) -> None:
         from tqdm import tqdm
 
@@ -260,13 +265,13 @@ class _StudyProgress:
     def __call__(self, name, done, total):
         now = time.perf_counter()
         if name not in self.phases:
-            bar = _progress_bar(total, f"{name}: compiling for {_devices()}", unit="trial")
+            bar = _progress_bar(total, f"{name}: compiling for {self._on(name)}", unit="trial")
             self.phases[name] = [bar, None, now, done]
             return
         bar, compiled, start, first = self.phases[name]
         if compiled is None and done == bar.n:  # compiled: the trials start now
             bar.close()
-            bar = _progress_bar(total, f"{name} trials on {_devices()}", "trial", initial=done)
+            bar = _progress_bar(total, f"{name} trials on {self._on(name)}", "trial", initial=done)
             self.phases[name] = [bar, now - start, now, done]
             return
         bar.update(done - bar.n)
@@ -279,7 +284,7 @@ class _StudyProgress:
         seconds = now - start
         self._write(
             f"{name}: {done - first} trials in {seconds:.1f} s ({(done - first) / seconds:.1f} "
-            f"trials/s) on {_devices()}, after {compiled:.1f} s of compilation"
+            f"trials/s) on {self._on(name)}, after {compiled:.1f} s of compilation"
             + self._finished(name, (done - first) / seconds, compiled)
         )
 
@@ -562,14 +567,16 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     )
 
 
-def _devices() -> str:
-    """The devices the trials are split across, one chunk each, for the progress bars."""
+def _devices(count: int | None = None) -> str:
+    """The devices the trials are split across, one chunk each, for the progress bars:
+    ``count`` of them (default all)."""
     import jax
 
     devices = jax.devices()
+    count = len(devices) if count is None else count
     kinds = "/".join(sorted({d.platform for d in devices}))
     processes = f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""
-    return f"{len(devices)} {kinds} device{'s' if len(devices) > 1 else ''}{processes}"
+    return f"{count} {kinds} device{'s' if count > 1 else ''}{processes}"
 
 
 def build_parser() -> argparse.ArgumentParser:

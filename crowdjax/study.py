@@ -210,13 +210,15 @@ class Arm(NamedTuple):
     label: str
     trials: int  # closed-loop trials: trials x conditions x weight settings
     cost: str  # what its rate depends on besides the machine (crowdjax.rates)
+    devices: int  # the devices its first chunks run on (fewer than all for fewer chunks)
 
 
 def arms(batch: Batch, name: str, settings: int, label: str | None = None) -> list[Arm]:
     """The arms of :func:`evaluate_settings` of predictor ``name`` with ``settings`` weight
     settings (one per group of conditions)."""
     chunks = -(-batch.num_trials // batch.chunk_trials)
-    devices = min(chunks, jax.device_count())
+    devices = jax.device_count()  # several processes run every device (crowdjax.evaluate)
+    devices = devices if jax.process_count() > 1 else min(chunks, devices)
     found = []
     for checkpoint, conditions in _condition_groups(batch, name).items():
         length = batch.trial_config(name).world.num_steps
@@ -224,7 +226,7 @@ def arms(batch: Batch, name: str, settings: int, label: str | None = None) -> li
             (batch.profile.name, name, conditions, length, batch.chunk_trials, devices, settings)
         )
         trials = batch.num_trials * len(conditions) * settings
-        found.append(Arm(_group_label(label or name, checkpoint), trials, cost))
+        found.append(Arm(_group_label(label or name, checkpoint), trials, cost, devices))
     return found
 
 

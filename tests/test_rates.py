@@ -40,7 +40,7 @@ def test_the_estimate_adds_up_the_arms_it_has_rates_for_and_names_the_others():
     book = RateBook(None, "machine")
     book.record("a", Rate(100.0, 10.0))
     book.record("b", Rate(50.0, 20.0))
-    arms = [Arm("cv", 1000, "a"), Arm("cvn", 500, "b"), Arm("sgan-20", 500, "c")]
+    arms = [Arm("cv", 1000, "a", 2), Arm("cvn", 500, "b", 2), Arm("sgan-20", 500, "c", 2)]
     result = estimate(book, arms)
     assert result.parts == (("cv", 20.0), ("cvn", 30.0))
     assert result.seconds == 50.0 and result.unknown == ("sgan-20",)
@@ -57,7 +57,7 @@ def test_the_estimate_adds_up_the_arms_it_has_rates_for_and_names_the_others():
 
 def test_the_progress_estimates_a_request_from_the_rates_its_last_run_kept(capsys):
     book = RateBook(None, "machine")
-    arms = [Arm("cv", 4, "cv cost"), Arm("cvn", 4, "cvn cost")]
+    arms = [Arm("cv", 4, "cv cost", 1), Arm("cvn", 4, "cvn cost", 3)]
     first = _StudyProgress(book)
     first.plan(arms)
     for label in ("cv", "cvn"):
@@ -74,6 +74,11 @@ def test_the_progress_estimates_a_request_from_the_rates_its_last_run_kept(capsy
     assert [line for line in lines if line.startswith("8 trials: about ")], lines
     cv_end = [line for line in lines if line.startswith("cv: 4 trials in ")]
     assert "; the rest: about " in cv_end[-1]  # cvn's time from the first run's rate
+    # each arm's lines name the devices its chunks run on, not all the devices there are
+    assert all(" on 1 cpu device, after " in line for line in cv_end)
+    assert [line for line in lines if line.startswith("cvn: 4 trials in ")][0].count(
+        " on 3 cpu devices, after "
+    )
 
 
 @pytest.mark.slow  # a study and a sweep, smoke-sized
@@ -88,6 +93,7 @@ def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
 
         def plan(self, arms):
             self.planned = [(arm.label, arm.trials) for arm in arms]
+            self.devices = {arm.devices for arm in arms}
 
         def __call__(self, label, done, total):
             self.reported[label] = total
@@ -96,6 +102,7 @@ def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
     study = Recording()
     run_study(tmp_path / "study", smoke=True, progress=study, **request)
     assert study.planned == [("cv", 4)] and study.reported == {"cv": 4}
+    assert study.devices == {1}  # two trials: one chunk, one device
     sweep = Recording()
     # one setting, so the study's compiled program serves the sweep and its confirmation
     grid = dict(goal=(1.0,), danger=(4.0,), personal_space=(0.1,), consistency=(1.0,))
