@@ -136,8 +136,8 @@ def run_dial(
         memory_budget_bytes,
         chunk_trials,
     )
-    planned = arms(batch, DIAL, len(levels), label="dial")
-    announce(batch, planned + [arm for name, _ in prepared for arm in arms(batch, name, 1)])
+    planned = arms(batch, DIAL, _dial_predictor(batch), len(levels), label="dial")
+    announce(batch, planned + [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
     hosts = {DIAL: _run_dial(batch, levels, seed)}
     labels = {DIAL: [level_label(level) for level in levels]}
     for name, predictor in prepared:
@@ -166,11 +166,17 @@ def run_dial(
     return frame
 
 
+def _dial_predictor(batch: Batch):
+    """``oracle-blend`` with the profile's options, its level a per-setting parameter."""
+    options = dict(batch.profile.wiring(DIAL).options)
+    return get_predictor(DIAL, **options)._replace(per_setting_params=True)
+
+
 def _run_dial(batch: Batch, levels: tuple[float, ...], seed: int) -> dict:
     """``oracle-blend`` at every level in one batched call: levels on the weight axis, each
     with the ``cv`` wiring's weights. Host arrays ``(C, L, B)``."""
     wiring = batch.profile.wiring(DIAL)
-    predictor = get_predictor(DIAL, **dict(wiring.options))._replace(per_setting_params=True)
+    predictor = _dial_predictor(batch)
     params = {"level": jnp.asarray(levels, jnp.float32)}
     settings = [wiring.weights] * len(levels)
     return evaluate_settings(batch, DIAL, predictor, params, settings, seed, label="dial")

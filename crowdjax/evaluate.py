@@ -234,6 +234,22 @@ def bytes_per_trial(predictor: Predictor, config: TrialConfig) -> int:
     return 4 * 4 * samples
 
 
+def chunk_size(
+    predictor: Predictor,
+    config: TrialConfig,
+    num_trials: int,
+    settings: int,
+    memory_budget_bytes: int,
+    chunk_trials: int,
+) -> int:
+    """Trials per chunk of a request of ``num_trials`` trials and ``settings`` weight settings:
+    at most ``chunk_trials``, fewer where one condition's live arrays (``settings`` per trial:
+    one condition's trials are alive at a time, :func:`_batch`) would pass
+    ``memory_budget_bytes``."""
+    per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
+    return min(num_trials, per_chunk, chunk_trials)
+
+
 def condition_ids(names: Sequence[str]) -> jnp.ndarray:
     unknown = [n for n in names if n not in CONDITIONS]
     if unknown:
@@ -299,10 +315,8 @@ def evaluate(
     config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
     _check_replay(conditions, study.scenario.replay)
-    # One condition's trials are alive at a time (:func:`_batch`): W per trial index.
     settings = jax.tree.leaves(weights)[0].shape[0]
-    per_chunk = max(1, memory_budget_bytes // (bytes_per_trial(predictor, config) * settings))
-    chunk = min(num_trials, per_chunk, chunk_trials)
+    chunk = chunk_size(predictor, config, num_trials, settings, memory_budget_bytes, chunk_trials)
     devices = tuple(jax.devices())
     key = jax.random.key(seed)
     begins = list(range(0, num_trials, chunk))

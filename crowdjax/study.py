@@ -29,7 +29,7 @@ import pandas as pd
 
 from crowdjax import replay, tables
 from crowdjax.data.replay import describe as tables_describe
-from crowdjax.evaluate import StudyParams, condition_ids, evaluate, stack_weights
+from crowdjax.evaluate import StudyParams, chunk_size, condition_ids, evaluate, stack_weights
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
@@ -213,18 +213,21 @@ class Arm(NamedTuple):
     devices: int  # the devices its first chunks run on (fewer than all for fewer chunks)
 
 
-def arms(batch: Batch, name: str, settings: int, label: str | None = None) -> list[Arm]:
+def arms(
+    batch: Batch, name: str, predictor: Predictor, settings: int, label: str | None = None
+) -> list[Arm]:
     """The arms of :func:`evaluate_settings` of predictor ``name`` with ``settings`` weight
     settings (one per group of conditions)."""
-    chunks = -(-batch.num_trials // batch.chunk_trials)
+    config = batch.trial_config(name)
+    chunk = chunk_size(
+        predictor, config, batch.num_trials, settings, batch.memory_budget_bytes, batch.chunk_trials
+    )
     devices = jax.device_count()  # several processes run every device (crowdjax.evaluate)
-    devices = devices if jax.process_count() > 1 else min(chunks, devices)
+    devices = devices if jax.process_count() > 1 else min(-(-batch.num_trials // chunk), devices)
     found = []
     for checkpoint, conditions in _condition_groups(batch, name).items():
-        length = batch.trial_config(name).world.num_steps
-        cost = repr(
-            (batch.profile.name, name, conditions, length, batch.chunk_trials, devices, settings)
-        )
+        length = config.world.num_steps
+        cost = repr((batch.profile.name, name, conditions, length, chunk, devices, settings))
         trials = batch.num_trials * len(conditions) * settings
         found.append(Arm(_group_label(label or name, checkpoint), trials, cost, devices))
     return found
@@ -444,7 +447,7 @@ def run_study(
         memory_budget_bytes,
         chunk_trials,
     )
-    announce(batch, [arm for name, _ in prepared for arm in arms(batch, name, 1)])
+    announce(batch, [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
     hosts, weights = {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)

@@ -192,12 +192,12 @@ def run_sweep(
 def _sweep_arms(batch: Batch, prepared, grid: dict, confirm_seed, finalists_count: int):
     """The arms of :func:`run_sweep`: each predictor's grid, then its finalists' confirmation."""
     planned = []
-    for name, _ in prepared:
+    for name, predictor in prepared:
         settings = len(weight_grid(grid, batch.profile.wiring(name).weights))
-        planned += arms(batch, name, settings)
+        planned += arms(batch, name, predictor, settings)
         if confirm_seed is not None:
             finalists = min(finalists_count, settings)
-            planned += arms(batch, name, finalists, f"{name} (confirm)")
+            planned += arms(batch, name, predictor, finalists, f"{name} (confirm)")
     return planned
 
 
