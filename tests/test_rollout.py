@@ -60,9 +60,10 @@ def cv_trials(shared_predictor):
 
 @pytest.mark.slow  # compiles two closed loops of its own (the batch's records, one trial)
 def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
-    """The C x W x B trials of a batch run in lockstep (one tick loop): each one is the trial
-    run alone, with its own scene, key and weights: the same decisions at every step, and the
-    same path up to float rounding (XLA vectorises a batch differently). This caught XLA
+    """C x W x B trials run in lockstep in one batch (one tick loop; evaluate gives each
+    condition a loop of its own, run_trials takes any mix): each one is the trial run alone,
+    with its own scene, key and weights: the same decisions at every step, and the same path
+    up to float rounding (XLA vectorises a batch differently). This caught XLA
     miscomputing a gather fused into the MPC costs at batch sizes above 4 (see
     :func:`crowdjax.predict.resample.resample_future`)."""
     from crowdjax.evaluate import scene_and_key, trial_record
@@ -74,7 +75,7 @@ def test_lockstep_batch_runs_each_trial_as_if_alone(cvn):
     conditions, weight_index, trials = (jnp.asarray(column) for column in zip(*settings))
 
     @jax.jit
-    def lockstep(keys, conditions, trials, weights):  # the batch as evaluate builds it
+    def lockstep(keys, conditions, trials, weights):  # conditions and weights in one batch
         scenes, predictor_keys = jax.vmap(lambda c, t: scene_and_key(keys[t], c, study, CONFIG))(
             conditions, trials
         )
