@@ -19,7 +19,8 @@ def _run(tmp_path, devices: int):
     ]  # fmt: skip
     done = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert f"on {devices} cpu device" in done.stderr
+    chunks = 3  # 5 trials in chunks of 2: the progress names the devices they run on
+    assert f"on {min(chunks, devices)} cpu device" in done.stderr
     return (out / "trials.csv").read_bytes()
 
 
