@@ -841,7 +841,7 @@ def compilation_cache_folder(environ=os.environ) -> str | None:
 def use_compilation_cache() -> None:
     """JAX's persistent compilation cache in :func:`compilation_cache_folder`: a later command
     that runs the same programs (any seed, checkpoint or weight grid: they are arguments) reads
-    them back instead of compiling them (the default ``crowdjax run``: 69 s the first time, 32 s
+    them back instead of compiling them (the default ``crowdjax run``: 69-96 s the first time, 32 s
     the next, on the project's 2-core CPU). Left off where the folder cannot be made."""
     folder = compilation_cache_folder()
     if folder is None:
