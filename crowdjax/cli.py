@@ -241,7 +241,9 @@ class _StudyProgress:
     def __init__(self, book=None):
         from crowdjax import rates
 
-        self.book = book or rates.RateBook(rates.rates_path(), rates.machine(_devices()))
+        self.book = book or rates.RateBook(
+            rates.rates_path(), rates.machine(cpu_cores(), _devices())
+        )
         self.phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
         self.arms = {}  # label -> Arm, of the plan
 

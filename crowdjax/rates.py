@@ -39,15 +39,11 @@ def _cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
-def machine(devices: str) -> str:
-    """This machine as rates are kept under: CPU model, cores, JAX version, ``devices`` (e.g.
+def machine(cores: int, devices: str) -> str:
+    """This machine as rates are kept under: CPU model, ``cores``, JAX version, ``devices`` (e.g.
     ``"2 cpu devices"``)."""
     import jax
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
     return f"{_cpu_model()}, {cores} cores, jax {jax.__version__}, {devices}"
 
 
