@@ -93,10 +93,12 @@ def rank_settings(frame: pd.DataFrame, num_trials: int) -> pd.DataFrame:
     """The eligible settings, best first: the balanced choice over conditions.
 
     Pooled over conditions, a setting is eligible when its success rate is within one point of
-    the best and its collision rate within two standard errors of the lowest (``2 sqrt(p (1 -
-    p) / n)``, ``n`` the pooled trials; at least one point), so a rate difference the trials
-    cannot resolve does not decide; eligible settings are ordered by the rank of Safety (high)
-    plus the rank of Time to goal (low)."""
+    the best and its collision rate within two standard errors of the lowest among those
+    (``2 sqrt(p (1 - p) / n)``, ``n`` the pooled trials; at least one point), so a rate
+    difference the trials cannot resolve does not decide, and a setting that never reaches the
+    goal cannot set the collision bar (one that stands still never collides): at least one
+    setting is always eligible. Eligible settings are ordered by the rank of Safety (high) plus
+    the rank of Time to goal (low)."""
     pooled = frame.groupby("weights", sort=False).agg(
         safety=("safety", "mean"),
         time_to_goal=("time_to_goal", "mean"),
@@ -104,9 +106,9 @@ def rank_settings(frame: pd.DataFrame, num_trials: int) -> pd.DataFrame:
         success_rate=("success_rate", "mean"),
     )
     trials = num_trials * frame.condition.nunique()
+    pooled = pooled[pooled.success_rate >= pooled.success_rate.max() - 0.01]
     lowest = pooled.collision_rate.min()
     tolerance = max(0.01, 2 * np.sqrt(max(lowest * (1 - lowest), 1 / trials) / trials))
-    pooled = pooled[pooled.success_rate >= pooled.success_rate.max() - 0.01]
     pooled = pooled[pooled.collision_rate <= lowest + tolerance]
     score = pooled.safety.rank(ascending=False) + pooled.time_to_goal.rank(ascending=True)
     return pooled.assign(score=score).sort_values("score", kind="stable")

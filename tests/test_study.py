@@ -130,6 +130,30 @@ def test_sweep_writes_pareto_and_choice(tmp_path):
     assert (out / "pareto.png").stat().st_size > 10_000
 
 
+def test_a_setting_that_never_arrives_does_not_set_the_collision_bar():
+    """A setting that stands still (no success, no collision) must not make every moving
+    setting ineligible: the collision bar is the lowest among the successful settings."""
+    from crowdjax.sweep import choose_setting, rank_settings
+
+    rows = [
+        ("still", 0.0, 0.0, 2.0, 20.0),
+        ("bold", 0.95, 0.45, 0.2, 7.0),
+        ("careful", 0.95, 0.30, 0.3, 6.5),
+        ("reckless", 0.80, 0.10, 0.4, 9.0),
+    ]
+    frame = pd.DataFrame(
+        [
+            dict(condition=c, weights=w, success_rate=s, collision_rate=k, safety=v, time_to_goal=t)
+            for c in ("cooperative", "aggressive")
+            for w, s, k, v, t in rows
+        ]
+    )
+    assert list(rank_settings(frame, 20).index) == ["careful"]
+    # with more trials a 0.15 gap stays resolvable; with one trial per condition it is not
+    assert list(rank_settings(frame, 1).index) == ["careful", "bold"]
+    assert choose_setting(frame, 20).name == "careful"
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
