@@ -241,6 +241,8 @@ def _h3_line(correlations: pd.DataFrame) -> str:
         "- H3 (Spearman, per-trial ADE vs navigation, pooled over predictors): "
         + "; ".join(
             f"{r.condition} {r.target} rho = {r.spearman_rho:.2f} (p = {r.p:.2g}, n = {r.n})"
+            if np.isfinite(r.spearman_rho)
+            else f"{r.condition} {r.target} rho undefined (n = {r.n})"
             for _, r in pooled.iterrows()
         )
         + "."

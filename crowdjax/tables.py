@@ -470,16 +470,19 @@ def correlation_frame(trials: pd.DataFrame) -> pd.DataFrame:
 
 
 def interval_cells(summary: pd.DataFrame, metric: str, digits: int = 2) -> list[str]:
-    """``mean [low, high]`` strings of a summary column."""
+    """``mean [low, high]`` strings of a summary column; ``–`` where the mean is undefined (no
+    trial has a value: a Time to goal with no success)."""
     return [
-        f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+        f"{m:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]" if np.isfinite(m) else "–"
         for m, lo, hi in zip(summary[metric], summary[f"{metric}_low"], summary[f"{metric}_high"])
     ]
 
 
 def prediction_table(summary: pd.DataFrame) -> pd.DataFrame:
-    """The paper's Table I: online ADE/FDE per condition x predictor (95 % bootstrap CI)."""
-    return pd.DataFrame(
+    """The paper's Table I: online ADE/FDE per condition x predictor (95 % bootstrap CI). The
+    full-histories column only when some row has one (a replay condition's people: the
+    simulated conditions have no history length, :class:`crowdjax.metrics.TrialMetrics`)."""
+    table = pd.DataFrame(
         {
             "condition": summary["condition"],
             "predictor": summary["predictor"],
@@ -498,6 +501,9 @@ def prediction_table(summary: pd.DataFrame) -> pd.DataFrame:
             "ego ADE (m)": interval_cells(summary, "ego_ade"),
         }
     )
+    if not np.isfinite(summary["ade_full"]).any():
+        table = table.drop(columns="ADE/FDE min, full histories (m)")
+    return table
 
 
 def navigation_table(summary: pd.DataFrame) -> pd.DataFrame:

@@ -266,3 +266,25 @@ def test_safety_quantiles_in_summary():
     pd.testing.assert_frame_equal(
         summary[quantiles.columns[4:]], quantiles[quantiles.columns[4:]], check_dtype=False
     )
+
+
+def test_tables_show_a_dash_for_an_undefined_mean_and_drop_an_empty_column():
+    """A predictor with no success has no Time to goal ("–", not "nan [nan, nan]"); the
+    full-histories column of Table I appears only when some row has full histories."""
+    from crowdjax import tables
+
+    nan = dict(ade_full=[np.nan] * 3, fde_full=[np.nan] * 3)
+    never = dict(success=FALSE * 3, time_to_goal=[np.nan] * 3, **nan)
+    always = dict(success=TRUE * 3, time_to_goal=[5.0, 6.0, 7.0], **nan)
+    summary = tables.summary_frame(_trials({"never": never, "always": always}))
+    navigation = tables.navigation_table(summary).set_index("predictor")
+    assert navigation.loc["never", "Time to goal (s)"] == "–"
+    assert navigation.loc["always", "Time to goal (s)"].startswith("6.00 [")
+    assert "ADE/FDE min, full histories (m)" not in tables.prediction_table(summary).columns
+    always.update(ade_full=[0.5] * 3, fde_full=[0.75] * 3)
+    summary = tables.summary_frame(_trials({"never": never, "always": always}))
+    column = tables.prediction_table(summary).set_index("predictor")[
+        "ADE/FDE min, full histories (m)"
+    ]
+    assert column["always"] == "0.50 [0.50, 0.50] / 0.75 [0.75, 0.75]"
+    assert column["never"] == "– / –"
