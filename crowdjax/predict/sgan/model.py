@@ -38,6 +38,7 @@ reproduce it. Hidden layers keep their ReLU.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -301,16 +302,20 @@ def sample_noise(key: jax.Array, config: SGANConfig, num_agents: int) -> jax.Arr
     return jnp.broadcast_to(z, (num_agents, config.noise_dim))
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2))
 def init_generator(key: jax.Array, config: SGANConfig, num_agents: int = 2):
-    """Random generator params."""
+    """Random generator params (one compiled program: the same values as Flax's op-by-op
+    ``init``, which compiles each of its few hundred operations apart, 8 s of a training's
+    start on this project's CPU)."""
     obs = jnp.zeros((config.obs_len, num_agents, 2))
     valid = jnp.ones((num_agents,), bool)
     noise = jnp.zeros((num_agents, config.noise_dim))
     return Generator(config).init(key, obs, obs[-1], valid, noise)["params"]
 
 
+@functools.partial(jax.jit, static_argnums=(1, 2))
 def init_discriminator(key: jax.Array, config: SGANConfig, num_agents: int = 2):
-    """Random discriminator params."""
+    """Random discriminator params (compiled as :func:`init_generator`)."""
     traj = jnp.zeros((config.obs_len + config.pred_len, num_agents, 2))
     valid = jnp.ones((num_agents,), bool)
     return Discriminator(config).init(key, traj, traj, valid)["params"]

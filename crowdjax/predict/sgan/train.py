@@ -199,7 +199,9 @@ def optimizers(config: TrainConfig):
     )
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def init_state(key: jax.Array, config: TrainConfig) -> TrainState:
+    """Random networks and fresh optimiser states, as one compiled program."""
     g_key, d_key = jax.random.split(key)
     generator = init_generator(g_key, config.model)
     discriminator = init_discriminator(d_key, config.model)
