@@ -335,13 +335,19 @@ def test_folded_decoder_is_the_flax_decoder(config, pred_len):
     valid = jnp.asarray([True, True, False, True, True])
     noise = jax.random.normal(keys[2], (7, 5, config.noise_dim))
     model = Generator(dataclasses.replace(config, pred_len=pred_len))
-    variables = {"params": params}
-    context = model.apply(variables, displacements, last, valid, method=Generator.context)
-    expected = jax.vmap(
-        lambda z: model.apply(
-            variables, context, z, displacements[-1], last, valid, method=Generator.decode
-        )
-    )(noise)
-    folded = folded_decode(params["decoder"], context, noise, displacements[-1], pred_len)
+
+    @jax.jit  # both sides compiled, not run op by op (the comparison is of the algebra)
+    def decoders(params, displacements, last, noise):
+        variables = {"params": params}
+        context = model.apply(variables, displacements, last, valid, method=Generator.context)
+        expected = jax.vmap(
+            lambda z: model.apply(
+                variables, context, z, displacements[-1], last, valid, method=Generator.decode
+            )
+        )(noise)
+        folded = folded_decode(params["decoder"], context, noise, displacements[-1], pred_len)
+        return folded, expected
+
+    folded, expected = decoders(params, displacements, last, noise)
     assert folded.shape == expected.shape == (7, pred_len, 5, 2)
     np.testing.assert_allclose(folded, expected, atol=1e-6, rtol=1e-5)
