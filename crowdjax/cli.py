@@ -370,6 +370,11 @@ def run(args) -> None:
             "--weights a_g,a_d,a_p,a_c sets the crowdjax profile's MPC; "
             f"for --profile {args.profile} use --weights-file"
         )
+    if args.weights_file is not None:  # read now: a bad file is one line before any work
+        from crowdjax.profiles import get_profile
+        from crowdjax.study import load_weights_file
+
+        load_weights_file(args.weights_file, get_profile(args.profile))
     override = None if args.weights is None else {name: args.weights for name in args.predictors}
     run_study(
         out,

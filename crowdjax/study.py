@@ -100,9 +100,16 @@ def load_weights_file(path: Path, profile: Profile) -> dict:
     """Weight settings per predictor from a JSON file ``{"chosen": {name: {field: value}}}``
     (what ``crowdjax sweep`` writes), as the profile's weight pytrees."""
     try:
-        chosen = json.loads(Path(path).read_text())["chosen"]
-    except (OSError, ValueError, KeyError) as error:
+        document = json.loads(Path(path).read_text())
+        chosen = document["chosen"]
+    except (OSError, ValueError, KeyError, TypeError) as error:
         raise ValueError(f"cannot read weights file {path}: {error}") from None
+    chosen_for = document.get("profile", profile.name)
+    if chosen_for != profile.name:
+        raise ValueError(
+            f"weights file {path} holds weights of profile {chosen_for!r}, not {profile.name!r}: "
+            f"run with --profile {chosen_for}"
+        )
     settings = {}
     for name, values in chosen.items():
         kind = type(profile.wiring(name).weights)

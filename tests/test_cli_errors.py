@@ -21,7 +21,8 @@ GOOD_LINES = "0 1 1.0 2.0\n0 2 3.0 4.0\n10 1 1.1 2.0\n10 2 3.1 4.0\n"
 
 # (arguments, text the one stderr line must contain). In the arguments {out} is a fresh folder
 # that must not appear, {file} an existing file, {folder} an existing folder, {data} a folder
-# with a bad data file (see bad_data), {missing} a path that does not exist.
+# with a bad data file (see bad_data), {missing} a path that does not exist, {released_weights}
+# a weights file of the released profile.
 CASES = [
     # MPC weights and grid values: finite, >= 0
     (["run", "--weights", "nan,1,0,1", "--out", "{out}"], "--weights"),
@@ -82,6 +83,7 @@ CASES = [
     (["import-sgan", "{file}", "--out", "{file}"], "--out"),
     (["evaluate-sgan", "--json", "{folder}"], "--json"),
     (["run", "--weights-file", "{missing}.json", "--out", "{out}"], "--weights-file"),
+    (["run", "--weights-file", "{released_weights}", "--out", "{out}"], "--profile released"),
     # data: found by the library, before any step is compiled
     ([*TRAIN, "--data", "{missing}", "--out", "{out}"], "missing"),
     (["offline", "--data", "{missing}", "--out", "{out}"], "missing"),  # and no --out made
@@ -118,7 +120,10 @@ def paths(tmp_path) -> dict:
     _bad_split(data, "binary", GOOD_LINES.encode()[:12] + b"\x89PNG\x00\xff\n")
     _bad_split(data, "gap", (GOOD_LINES + "40 2 3.4 4.0\n").encode())
     _bad_split(data, "grid", b"0 1 1.0 2.0\n10 1 1.1 2.0\n15 1 1.2 2.0\n")
+    released = tmp_path / "chosen_weights.json"  # a sweep's choice under the released profile
+    released.write_text('{"profile": "released", "chosen": {"cv": {"q_obs": 1.0}}}')
     return {
+        "released_weights": str(released),
         "out": str(tmp_path / "out"),
         "file": str(tmp_path / "file.txt"),
         "folder": str(tmp_path / "folder"),
