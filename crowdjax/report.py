@@ -46,7 +46,7 @@ class StudySetup(NamedTuple):
     num_trials: int  # per condition and predictor
     seed: int
     timeout: float  # s, the trials' time limit
-    weights_file: Path | None  # where the weights came from, if not the profile
+    sources: dict  # predictor -> where its weights came from (a file, --weights, the profile)
     notes: tuple[str, ...] = ()  # what the reader must know of the conditions (replay, models)
 
 
@@ -75,7 +75,7 @@ REPORT = """# crowdjax study report
 
 Profile `{profile.name}`: {profile.summary}. {num_trials} trials per condition and
 predictor, seed {seed}, time limit {timeout:.0f} s, the same trial keys (scenes and noise) for
-every predictor. Weights per predictor ({source} setting):
+every predictor. Weights per predictor:
 
 {weight_lines}
 
@@ -149,17 +149,15 @@ def report_text(
     """``report.md``: the tables, the figures and the reading of H1-H3."""
     tests, rank = results.tests, results.tests[results.tests.test == "rank"]
     significant = rank[rank["mannwhitney_p_holm"] < 0.05]
-    source = "the profile's committed"
-    if setup.weights_file:
-        source = f"from `{Path(setup.weights_file).name}`"
     weights = setup.weights.items()
     return REPORT.format(
         profile=setup.profile,
         num_trials=setup.num_trials,
         seed=setup.seed,
         timeout=setup.timeout,
-        source=source,
-        weight_lines="\n".join(f"- `{name}`: {weights_label(w)}" for name, w in weights),
+        weight_lines="\n".join(
+            f"- `{name}`: {weights_label(w)} ({setup.sources[name]})" for name, w in weights
+        ),
         differences=differences_markdown(),
         notes="".join(f"\n{note}\n" for note in setup.notes),
         hypotheses="\n".join(_hypotheses(results.summary, rank, results.correlations)),

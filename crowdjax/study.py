@@ -455,13 +455,20 @@ def run_study(
         chunk_trials,
     )
     announce(batch, [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
-    hosts, weights = {}, {}
+    hosts, weights, sources = {}, {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)
+        sources[name] = (
+            "--weights"
+            if name in (weights_override or {})
+            else f"from `{Path(weights_file).name}`"
+            if name in from_file
+            else "the profile's committed setting"
+        )
         hosts[name] = _run_predictor(batch, name, predictor, weights[name], seed)
     timeout = profile.trial_config(name, smoke).world.timeout  # the last predictor's
     results = _study_results(batch, hosts, weights, seed, timeout)
-    setup = StudySetup(profile, weights, num_trials, seed, timeout, weights_file, notes)
+    setup = StudySetup(profile, weights, num_trials, seed, timeout, sources, notes)
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
     shutil.rmtree(chunks, ignore_errors=True)

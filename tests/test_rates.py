@@ -109,3 +109,11 @@ def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
     run_sweep(tmp_path / "sweep", grid=grid, smoke=True, progress=sweep, confirm_seed=1, **request)
     assert sweep.planned == [("cv", 4), ("cv (confirm)", 4)]
     assert sweep.reported == dict(sweep.planned)
+    # the sweep's choice run as a study: its report says where the weights came from
+    chosen = tmp_path / "sweep" / "chosen_weights.json"
+    run_study(tmp_path / "chosen", smoke=True, weights_file=chosen, **request)
+    report = (tmp_path / "chosen" / "report.md").read_text()
+    assert (
+        "- `cv`: goal=1 danger=4 personal_space=0.1 consistency=1 (from `chosen_weights.json`)"
+        in report
+    )

@@ -68,6 +68,7 @@ def test_run_writes_every_output(tmp_path):
     assert "H1" in report and "H2" in report and "H3" in report
     assert "![safety vs time](safety_vs_time.png)" in report
     assert "| `world.num_steps` | 300 | 490 |" in report  # the profile differences table
+    assert report.count(" (the profile's committed setting)\n") == 4  # each predictor's weights
     # What the study computes is what the stored run of this command computed (tests/data).
     stored = pd.read_csv(Path(__file__).parent / "data" / "smoke_run_trials.csv")
     pd.testing.assert_frame_equal(trials, stored, check_exact=False, rtol=1e-6, atol=1e-6)
