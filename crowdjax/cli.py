@@ -89,13 +89,16 @@ def bounded_float(low: float, high: float):
 
 
 def number_list(text: str) -> list[float]:
-    """Comma-separated finite numbers >= 0, at least one."""
+    """Comma-separated finite numbers >= 0, at least one, none twice (a repeated grid value or
+    dial level would run the same trials twice and count them as more)."""
     items = _csv_list(text)
     if not items:
         raise argparse.ArgumentTypeError(f"{text!r} holds no value")
     values = [_float(item) for item in items]
     if min(values) < 0:
         raise argparse.ArgumentTypeError(f"{text!r}: values must be >= 0")
+    if len(set(values)) != len(values):
+        raise argparse.ArgumentTypeError(f"{text!r} holds a value twice")
     return values
 
 

@@ -78,6 +78,8 @@ def check_levels(levels: Sequence[float]) -> tuple[float, ...]:
     bad = [v for v in levels if not (math.isfinite(v) and 0.0 <= v <= 1.0)]
     if bad:
         raise ValueError(f"dial levels are blends a in [0, 1] (1: the oracle), got {bad[0]!r}")
+    if len(set(map(float, levels))) != len(levels):
+        raise ValueError(f"a dial level is given twice: {', '.join(map(str, levels))}")
     return tuple(float(v) for v in levels)
 
 

@@ -56,6 +56,9 @@ def weight_grid(grid: dict, base) -> list:
             f"unknown weight {unknown[0]!r} for {type(base).__name__}; expected some of "
             f"{', '.join(weight_fields(base))}"
         )
+    repeated = [field for field, values in grid.items() if len(set(values)) != len(values)]
+    if repeated:
+        raise ValueError(f"grid values of {repeated[0]!r} repeat: {grid[repeated[0]]}")
     fields = list(grid)
     return [
         base.replace(**dict(zip(fields, map(float, combination))))

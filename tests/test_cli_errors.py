@@ -58,6 +58,9 @@ CASES = [
     (["sweep", "--confirm-seed", "-1", "--out", "{out}"], "--confirm-seed"),
     (["offline", "--seed", "x", "--out", "{out}"], "--seed"),
     (["evaluate-sgan", "--seed", "-1"], "--seed"),
+    (["sweep", "--danger", "16,16", "--out", "{out}"], "--danger"),
+    (["sweep", "--grid", "goal=1,1.0", "--out", "{out}"], "--grid"),
+    (["dial", "--levels", "0,0,1", "--out", "{out}"], "--levels"),
     (["run", "--trials", "0", "--out", "{out}"], "--trials"),
     (["sweep", "--trials", "-5", "--out", "{out}"], "--trials"),
     (["run", "--trials", "ten", "--out", "{out}"], "--trials"),
@@ -135,6 +138,7 @@ def paths(tmp_path) -> dict:
 @pytest.fixture
 def no_work(monkeypatch):
     """Every entry point that computes fails the test when reached."""
+    import crowdjax.dial
     import crowdjax.offline
     import crowdjax.predict.sgan.evaluate
     import crowdjax.predict.sgan.torch_import
@@ -148,6 +152,7 @@ def no_work(monkeypatch):
     for module, name in [
         (crowdjax.study, "run_study"),
         (crowdjax.sweep, "run_sweep"),
+        (crowdjax.dial, "run_dial"),
         (crowdjax.offline, "run_offline"),
         (crowdjax.predict.sgan.train, "make_steps"),  # train_and_evaluate reads the data first
         (crowdjax.predict.sgan.evaluate, "get_predictor"),  # evaluate_all reads the data first

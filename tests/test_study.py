@@ -304,3 +304,17 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     run_study(tmp_path / "whole", **request)
     for name in ("trials.csv", "summary.csv", "tests.csv"):
         assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+
+
+def test_a_repeated_grid_value_or_dial_level_is_refused():
+    """The same setting twice would run the same trials twice and pool them as more trials."""
+    from crowdjax.config import MpcWeights
+    from crowdjax.dial import check_levels
+    from crowdjax.sweep import weight_grid
+
+    assert len(weight_grid(dict(danger=(16.0, 64.0), goal=(1.0,)), MpcWeights())) == 2
+    with pytest.raises(ValueError, match="'danger' repeat"):
+        weight_grid(dict(danger=(16.0, 16.0)), MpcWeights())
+    assert check_levels([0, 0.5, 1]) == (0.0, 0.5, 1.0)
+    with pytest.raises(ValueError, match="twice"):
+        check_levels([0, 0.0, 1])
