@@ -22,8 +22,10 @@ def _crowd_trials(crowd, crowd_params):
     study = StudyParams()
     sim = study.sim.replace(crowd=crowd_params)
     keys = scenarios.trial_keys(jax.random.key(5), NUM_TRIALS)
-    make = jax.vmap(
-        lambda k: scenarios.make_scene(k, scenarios.MODEL_CROWD, study.scenario, config.world)
+    make = jax.jit(  # compiled, not op by op
+        jax.vmap(
+            lambda k: scenarios.make_scene(k, scenarios.MODEL_CROWD, study.scenario, config.world)
+        )
     )
     scenes = make(keys)
     weights = jax.tree.map(lambda x: jnp.full((NUM_TRIALS,), x), StraightToGoalWeights())

@@ -85,8 +85,9 @@ def test_known_future_is_the_worlds_trajectory_for_scripted_walkers(condition):
     config = world.WorldConfig(num_steps=100, freeze_when_done=False)
     keys = scenarios.trial_keys(jax.random.key(3), 3)
     condition_id = scenarios.CONDITIONS.index(condition)
+    make_scene = jax.jit(scenarios.make_scene, static_argnames="config")  # not op by op
     for key in keys:
-        scene = scenarios.make_scene(key, condition_id, scenarios.ScenarioParams(), config)
+        scene = make_scene(key, condition_id, scenarios.ScenarioParams(), config=config)
         known, phase = _check_against_world(scene, config, 100)
         assert known[:, :, 0].all() and not known[:, :, 1:].any()
         if condition == "distracted":  # the walker turns back inside the checked window

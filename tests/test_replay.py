@@ -37,7 +37,9 @@ def replayed(data_dir):
     scenario = study.scenario.replace(replay=data)
     condition = scenarios.CONDITIONS.index(f"replay-{SCENE}")
     keys = scenarios.trial_keys(jax.random.key(3), NUM_TRIALS)
-    scenes = jax.vmap(lambda k: scenarios.make_scene(k, condition, scenario, config.world))(keys)
+    scenes = jax.jit(  # compiled, not op by op
+        jax.vmap(lambda k: scenarios.make_scene(k, condition, scenario, config.world))
+    )(keys)
     weights = jax.tree.map(lambda x: jnp.full((NUM_TRIALS,), x), StraightToGoalWeights())
     run = jax.jit(run_trials, static_argnames=("predictor", "config"))
     records = run(keys, scenes, study.sim, weights, study.cost, {}, predictor=CV, config=config)
