@@ -496,7 +496,7 @@ def show(args) -> None:
 def import_sgan(args) -> None:
     from crowdjax.predict.sgan.torch_import import import_sgan as convert_and_save
 
-    checkpoint = convert_and_save(args.file, args.out)
+    checkpoint = convert_and_save(args.file, args.out, overwrite=args.overwrite)
     provenance = checkpoint.provenance
     print(
         f"converted {provenance['source_file']} (sha256 {provenance['source_sha256'][:12]}..., "
@@ -791,6 +791,12 @@ def build_parser() -> argparse.ArgumentParser:
         "file", type=existing_file, help="the .pt file (dict with args and g_state)"
     )
     command.add_argument("--out", required=True, type=out_dir, help="checkpoint directory to write")
+    command.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace what --out already holds (default: refuse, unless it is a conversion of "
+        "the same file)",
+    )
     command.set_defaults(run=import_sgan)
     return parser
 

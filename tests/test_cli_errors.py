@@ -22,7 +22,7 @@ GOOD_LINES = "0 1 1.0 2.0\n0 2 3.0 4.0\n10 1 1.1 2.0\n10 2 3.1 4.0\n"
 # (arguments, text the one stderr line must contain). In the arguments {out} is a fresh folder
 # that must not appear, {file} an existing file, {folder} an existing folder, {data} a folder
 # with a bad data file (see bad_data), {missing} a path that does not exist, {released_weights}
-# a weights file of the released profile.
+# a weights file of the released profile, {trained} a folder holding a model.
 CASES = [
     # MPC weights and grid values: finite, >= 0
     (["run", "--weights", "nan,1,0,1", "--out", "{out}"], "--weights"),
@@ -84,6 +84,7 @@ CASES = [
     ([*TRAIN, "--out", "{file}"], "--out"),
     (["import-sgan", "{missing}.pt", "--out", "{out}"], "missing.pt"),
     (["import-sgan", "{file}", "--out", "{file}"], "--out"),
+    (["import-sgan", "{file}", "--out", "{trained}"], "--overwrite"),  # a model of its own
     (["evaluate-sgan", "--json", "{folder}"], "--json"),
     (["run", "--weights-file", "{missing}.json", "--out", "{out}"], "--weights-file"),
     (["run", "--weights-file", "{released_weights}", "--out", "{out}"], "--profile released"),
@@ -125,7 +126,11 @@ def paths(tmp_path) -> dict:
     _bad_split(data, "grid", b"0 1 1.0 2.0\n10 1 1.1 2.0\n15 1 1.2 2.0\n")
     released = tmp_path / "chosen_weights.json"  # a sweep's choice under the released profile
     released.write_text('{"profile": "released", "chosen": {"cv": {"q_obs": 1.0}}}')
+    trained = tmp_path / "trained"
+    trained.mkdir()
+    (trained / "generator.msgpack").write_bytes(b"a model trained here")
     return {
+        "trained": str(trained),
         "released_weights": str(released),
         "out": str(tmp_path / "out"),
         "file": str(tmp_path / "file.txt"),

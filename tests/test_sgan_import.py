@@ -254,6 +254,25 @@ def test_import_save_load_round_trip_and_command(authors, tmp_path, capsys):
     assert futures.shape == (20, 8, 3, 2) and bool(jnp.all(jnp.isfinite(futures)))
 
 
+def test_import_never_writes_over_another_model(authors, tmp_path, capsys):
+    """A folder holding something else (a model trained there, its training state) is refused
+    and left as it was; a conversion of the same file is converted again; --overwrite replaces
+    the folder, training state included."""
+    out = tmp_path / "imported"
+    assert main(["import-sgan", str(AUTHORS_PT), "--out", str(out)]) == 0
+    assert main(["import-sgan", str(AUTHORS_PT), "--out", str(out)]) == 0  # the same file
+    trained = tmp_path / "trained"
+    trained.mkdir()
+    for name in ("generator.msgpack", "train_state.msgpack"):
+        (trained / name).write_bytes(b"a model of its own")
+    assert main(["import-sgan", str(AUTHORS_PT), "--out", str(trained)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert (trained / "generator.msgpack").read_bytes() == b"a model of its own"
+    assert main(["import-sgan", str(AUTHORS_PT), "--out", str(trained), "--overwrite"]) == 0
+    assert sorted(p.name for p in trained.iterdir()) == sorted(p.name for p in out.iterdir())
+    assert (trained / "generator.msgpack").read_bytes() == (out / "generator.msgpack").read_bytes()
+
+
 # --- clear errors ---------------------------------------------------------------------------------
 
 

@@ -34,6 +34,8 @@ from __future__ import annotations
 
 import datetime
 import hashlib
+import json
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -332,9 +334,39 @@ def convert_checkpoint(path) -> Checkpoint:
     return Checkpoint(config, params, provenance)
 
 
-def import_sgan(path, out_dir) -> Checkpoint:
+def import_sgan(path, out_dir, overwrite: bool = False) -> Checkpoint:
     """Convert ``path`` (a Social-GAN ``.pt``) and write it as a crowdjax checkpoint
-    directory ``out_dir`` (config.json, generator.msgpack, provenance.json)."""
+    directory ``out_dir`` (config.json, generator.msgpack, provenance.json).
+
+    A folder that already holds files is refused before any work (it may be a model trained
+    there, with its training state), unless it holds a conversion of this same file (the same
+    sha256: converted again) or ``overwrite``, which replaces the folder once the conversion
+    has succeeded."""
+    out_dir = Path(out_dir)
+    held = sorted(p.name for p in out_dir.iterdir()) if out_dir.is_dir() else []
+    if held and not overwrite and not _holds_conversion_of(out_dir, path):
+        shown = ", ".join(held[:3]) + (", ..." if len(held) > 3 else "")
+        raise ValueError(
+            f"--out {out_dir} already holds {shown} (not a conversion of {Path(path).name}): "
+            "choose another folder, or pass --overwrite to replace it"
+        )
     checkpoint = convert_checkpoint(path)
+    if held:
+        shutil.rmtree(out_dir)
     save_model(out_dir, checkpoint.config, checkpoint.params, checkpoint.provenance)
     return checkpoint
+
+
+def _holds_conversion_of(folder: Path, path) -> bool:
+    """Whether ``folder`` holds only a checkpoint converted from a file with ``path``'s
+    content."""
+    try:
+        provenance = json.loads((folder / "provenance.json").read_text())
+    except (OSError, ValueError):
+        return False
+    checkpoint_files = {"config.json", "generator.msgpack", "provenance.json"}
+    return (
+        {p.name for p in folder.iterdir()} <= checkpoint_files
+        and provenance.get("source") == "torch-import"
+        and provenance.get("source_sha256") == sha256(path)
+    )
