@@ -251,6 +251,8 @@ def chunk_size(
 
 
 def condition_ids(names: Sequence[str]) -> jnp.ndarray:
+    if not names:
+        raise ValueError(f"no condition given; expected some of {', '.join(CONDITIONS)}")
     unknown = [n for n in names if n not in CONDITIONS]
     if unknown:
         raise ValueError(
@@ -277,6 +279,14 @@ def stack_weights(settings: Sequence[MpcWeights]) -> MpcWeights:
     return jax.tree.map(lambda *v: jnp.asarray(v, jnp.float32), *settings)
 
 
+def as_settings(weights):
+    """``weights`` with a leading ``(W,)`` axis: stacked settings as they are, one setting of
+    scalars as ``W = 1``."""
+    if all(jnp.ndim(x) == 0 for x in jax.tree.leaves(weights)):
+        return stack_weights([weights])
+    return weights
+
+
 def evaluate(
     predictor: Predictor,
     params: Any,
@@ -293,7 +303,8 @@ def evaluate(
 ) -> TrialMetrics:
     """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
 
-    ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`). ``progress(done_trials)``
+    ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`); one setting of scalars is
+    taken as ``W = 1``. ``progress(done_trials)``
     is called after every chunk, and ``progress(0)`` once before, when the program of the first
     chunk to compute is compiled (or read from the compilation cache) and that chunk starts:
     what came before is compilation, what comes after runs trials. With a ``store``, every
@@ -315,6 +326,7 @@ def evaluate(
     config = TrialConfig() if config is None else config
     condition_array = condition_ids(conditions)
     _check_replay(conditions, study.scenario.replay)
+    weights = as_settings(weights)
     settings = jax.tree.leaves(weights)[0].shape[0]
     chunk = chunk_size(predictor, config, num_trials, settings, memory_budget_bytes, chunk_trials)
     devices = tuple(jax.devices())

@@ -272,6 +272,17 @@ def test_evaluate_rejects_empty_batches(num_trials):
 def test_unknown_condition_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown condition 'crowded'"):
         evaluate(get_predictor("cv"), {}, 2, ["crowded"], stack_weights([MpcWeights()]), CONFIG)
+    with pytest.raises(ValueError, match="no condition given"):
+        evaluate(get_predictor("cv"), {}, 2, [], stack_weights([MpcWeights()]), CONFIG)
+
+
+def test_one_setting_of_scalars_is_one_weight_setting():
+    from crowdjax.evaluate import as_settings
+
+    one = MpcWeights(danger=64.0)
+    for a, b in zip(jax.tree.leaves(as_settings(one)), jax.tree.leaves(stack_weights([one]))):
+        assert a.shape == (1,) and np.array_equal(a, b)
+    assert as_settings(WEIGHTS) is WEIGHTS
 
 
 def test_cv_online_error_on_the_straight_walker_is_near_zero(cv_trials):
