@@ -265,7 +265,8 @@ class _StudyProgress:
 
         self.arms = {arm.label: arm for arm in arms}
         estimate = rates.estimate(self.book, arms)
-        self._write(rates.describe_estimate(estimate, sum(arm.trials for arm in arms)))
+        trials = sum(arm.trials for arm in arms)
+        self._write(rates.describe_estimate(estimate, trials, kept=self.book.path is not None))
 
     def __call__(self, name, done, total):
         now = time.perf_counter()

@@ -120,12 +120,12 @@ def duration(seconds: float) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
-def describe_estimate(result: Estimate, trials: int) -> str:
-    """One line on an :class:`Estimate` of ``trials`` closed-loop trials."""
+def describe_estimate(result: Estimate, trials: int, kept: bool = True) -> str:
+    """One line on an :class:`Estimate` of ``trials`` closed-loop trials; ``kept``: whether
+    this run's rates are kept in a file for the next (not under ``CROWDJAX_RATES=off``)."""
     if not result.parts:
-        return (
-            f"{trials:,} trials: no time estimate yet (no earlier run of these arms on this "
-            "machine; this one's rates are kept for the next)"
+        return f"{trials:,} trials: no time estimate yet (no earlier run of these arms" + (
+            " on this machine; this one's rates are kept for the next)" if kept else ")"
         )
     each = ", ".join(f"{label} {duration(seconds)}" for label, seconds in result.parts)
     if result.unknown:

@@ -53,6 +53,8 @@ def test_the_estimate_adds_up_the_arms_it_has_rates_for_and_names_the_others():
         "1,500 trials: about 50 s to compile and run (cv 20 s, cvn"
     )
     assert "no time estimate yet" in describe_estimate(estimate(book, arms[2:]), 500)
+    unkept = describe_estimate(estimate(book, arms[2:]), 500, kept=False)
+    assert "no time estimate yet" in unkept and "kept" not in unkept  # CROWDJAX_RATES=off
 
 
 def test_the_progress_estimates_a_request_from_the_rates_its_last_run_kept(capsys):
