@@ -7,8 +7,10 @@ import pandas as pd
 import pytest
 
 from crowdjax.cli import main
+from stored import assert_matches_stored, differences
 
 CHECKPOINT = Path(__file__).resolve().parents[1] / "checkpoints" / "sgan_eth"
+STORED = Path(__file__).parent / "data" / "smoke_run_trials.csv"  # tests/data/README.md
 RUN_FILES = [
     "trials.csv",
     "summary.csv",
@@ -69,9 +71,45 @@ def test_run_writes_every_output(tmp_path):
     assert "![safety vs time](safety_vs_time.png)" in report
     assert "| `world.num_steps` | 300 | 490 |" in report  # the profile differences table
     assert report.count(" (the profile's committed setting)\n") == 4  # each predictor's weights
-    # What the study computes is what the stored run of this command computed (tests/data).
-    stored = pd.read_csv(Path(__file__).parent / "data" / "smoke_run_trials.csv")
-    pd.testing.assert_frame_equal(trials, stored, check_exact=False, rtol=1e-6, atol=1e-6)
+    # What the study computes is what the stored run of this command computed (tests/data):
+    # outcomes exactly, floats within cross-machine rounding (tests/stored.py).
+    assert_matches_stored(trials, pd.read_csv(STORED))
+
+
+def test_stored_comparison_tolerates_rounding_only():
+    """The comparison passes the cross-machine rounding measured (1.8e-6 relative) and fails
+    a change of one outcome or of one metric by 1e-3 relative."""
+    stored = pd.read_csv(STORED)
+    rounded = stored.copy()
+    floats = rounded.select_dtypes("float").columns
+    rounded[floats] = rounded[floats] * (1 + 1.8e-6)
+    assert differences(rounded, stored) == []
+    changed = stored.copy()
+    changed.loc[5, "safety"] *= 1 + 1e-3
+    assert [line.split(":")[0] for line in differences(changed, stored)] == ["safety"]
+    flipped = stored.copy()
+    flipped.loc[7, "success"] = not flipped.loc[7, "success"]
+    assert [line.split(":")[0] for line in differences(flipped, stored)] == ["success"]
+    undefined = stored.copy()
+    undefined.loc[0, "time_to_goal"] = 7.0  # a time to goal where the stored trial had none
+    assert [line.split(":")[0] for line in differences(undefined, stored)] == ["time_to_goal"]
+
+
+@pytest.mark.slow  # two cv runs of the command
+def test_a_changed_seed_or_weight_fails_the_stored_comparison(tmp_path):
+    """A real change of the study (another seed, another weight) is not taken for rounding:
+    the cv rows of the same smoke command, rerun with ``--seed 1`` or with a different danger
+    weight, fail the comparison with the stored run."""
+    stored = pd.read_csv(STORED)
+    stored = stored[stored.predictor == "cv"].reset_index(drop=True)
+    changes = {"seed": ["--seed", "1"], "weights": ["--weights", "1,512,0.1,0"]}
+    for name, change in changes.items():
+        out = tmp_path / name
+        command = ["run", "--smoke", "--trials", "3", "--predictors", "cv", "--out", str(out)]
+        assert main(command + change) == 0
+        trials = pd.read_csv(out / "trials.csv")
+        found = {line.split(":")[0] for line in differences(trials, stored)}
+        assert found & {"safety", "path_length", "ade"}, (name, found)
 
 
 @pytest.mark.slow  # two runs of the command
