@@ -2,8 +2,11 @@
 
 Reference: J. van den Berg, S. J. Guy, M. Lin, D. Manocha, "Reciprocal n-body collision
 avoidance", Robotics Research (ISRR 2009), Springer 2011; the RVO2 library 2.0
-(https://gamma.cs.unc.edu/RVO2/), ``Agent::computeNewVelocity`` without obstacles. This module
-is written from the algorithm, not from the RVO2 source.
+(https://gamma.cs.unc.edu/RVO2/), ``Agent::computeNewVelocity``. This module is written from the
+algorithm, not from the RVO2 source. Static obstacles (walls, pillars: their processed map, the
+obstacle neighbours and ORCA lines) are :mod:`crowdjax.sim.obstacles`; given a map, each agent's
+obstacle lines come first, before its agent lines, and the 3-D program keeps them as hard
+constraints (below).
 
 Notation (one agent ``i`` and a neighbour ``j``; vectors are 2-D, float32):
 
@@ -43,7 +46,11 @@ clips the line to the speed disc and to the earlier lines). If line ``k`` cannot
 program is infeasible, and the 3-D program (``linear_program_3``) minimises the largest violation
 ``max_k det(d_k, q_k - v)`` over the speed disc, by solving, for each line in turn that is violated
 by more than the current maximum, a 2-D program on the bisector lines of that line with every
-earlier one, optimising in the direction ``(-d_y, d_x)``. Then ``p <- p + v* dt``.
+earlier one, optimising in the direction ``(-d_y, d_x)``. Then ``p <- p + v* dt``. With
+obstacles the first ``O`` lines are the obstacle lines (``O = V`` slots of the map, inactive where
+an edge gives none): the 2-D program visits them first, and the 3-D program's projected programs
+take them as they are (never bisected, never relaxed; RVO2's ``numObstLines``), so only agent
+lines are traded against each other.
 
 Parity with RVO2 (``pyrvo`` 0.4.3 wraps RVO2 2.0.3, float, built without FMA): every expression
 is evaluated with RVO2's operand order in float32 (``a / s`` for vectors is ``a * (1 / s)`` as in
@@ -82,7 +89,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-RVO_EPSILON = 1e-5
+from crowdjax.sim.obstacles import RVO_EPSILON, Obstacles, obstacle_orca_lines
 
 
 @struct.dataclass
@@ -92,6 +99,8 @@ class OrcaParams:
 
     neighbor_dist: jax.Array | float = 10.0  # () or (N,) metres: neighbour search radius
     time_horizon: jax.Array | float = 5.0  # () or (N,) seconds: truncation of the obstacles
+    # () or (N,) seconds: truncation of the static obstacles' velocity obstacles (RVO2's name)
+    time_horizon_obst: jax.Array | float = 5.0
     radius: jax.Array | float = 0.3  # () or (N,) metres
     max_speed: jax.Array | float = 1.2  # () or (N,) m/s
     max_neighbors: int = struct.field(pytree_node=False, default=10)  # static: lines per agent
@@ -296,7 +305,11 @@ def linear_program_2(
 
 
 def linear_program_3(
-    lines: Lines, begin_line: jax.Array, radius: jax.Array, result: jax.Array
+    lines: Lines,
+    begin_line: jax.Array,
+    radius: jax.Array,
+    result: jax.Array,
+    num_obstacle_lines: int = 0,
 ) -> jax.Array:
     """3-D fallback: minimise the largest violation ``max_k det(d_k, q_k - v)`` in the disc.
 
@@ -305,7 +318,9 @@ def linear_program_3(
     line ``i`` (point ``q_i + det(d_j, q_i - q_j) / det(d_i, d_j) d_i``, or ``(q_i + q_j) / 2``
     when anti-parallel; skipped when parallel), direction ``normalise(d_j - d_i)``, optimising in
     the direction ``(-d_i_y, d_i_x)``; keep the previous result if that program fails (rounding),
-    then ``distance = det(d_i, q_i - v)``. Returns ``result (2,)``.
+    then ``distance = det(d_i, q_i - v)``. The first ``num_obstacle_lines`` (static) slots are
+    obstacle lines: every active one enters each projected program unchanged, whatever ``i``.
+    Returns ``result (2,)``.
     """
     num_lines = lines.active.shape[0]
     indices = jnp.arange(num_lines)
@@ -328,10 +343,16 @@ def linear_program_3(
         projected_point = jnp.where(parallel[:, None], midpoint, crossing)
         difference = lines.direction - direction_i
         projected_direction = _divide(difference, jnp.sqrt(_dot(difference, difference)))
+        projected_active = lines.active & (indices < i) & ~same_direction
+        if num_obstacle_lines:
+            obstacle = indices < num_obstacle_lines
+            projected_point = jnp.where(obstacle[:, None], lines.point, projected_point)
+            projected_direction = jnp.where(obstacle[:, None], lines.direction, projected_direction)
+            projected_active = jnp.where(obstacle, lines.active, projected_active)
         projected = Lines(
             point=projected_point,
             direction=projected_direction,
-            active=lines.active & (indices < i) & ~same_direction,
+            active=projected_active,
         )
         optimise = jnp.stack([-direction_i[1], direction_i[0]])
         candidate, failed, _ = linear_program_2(projected, radius, optimise, True)
@@ -394,42 +415,58 @@ def agent_velocity(
     max_speed: jax.Array,
     time_step: jax.Array,
     max_neighbors: int,
+    obstacles: Obstacles | None = None,
+    time_horizon_obst: jax.Array | float = 5.0,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """ORCA velocity of agent ``index`` among ``M`` agents (RVO2's ``computeNewVelocity``).
 
     ``positions, velocities (M, 2)``, ``radii (M,)``, ``valid (M,)``; the other arguments are the
-    agent's own scalars, ``preferred_velocity (2,)``. Returns ``(velocity (2,), num_lines (),
-    infeasible ())``.
+    agent's own scalars, ``preferred_velocity (2,)``; ``obstacles`` a static map (its ``V``
+    obstacle lines go first) or None. Returns ``(velocity (2,), num_lines (), infeasible ())``;
+    ``num_lines`` counts the agent lines.
     """
     num_agents = positions.shape[0]
     num_lines = min(max_neighbors, num_agents - 1)
     position = positions[index]
     velocity = velocities[index]
     radius = radii[index]
-    if num_lines <= 0:
-        empty = Lines(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,), bool))
+    empty = Lines(jnp.zeros((0, 2)), jnp.zeros((0, 2)), jnp.zeros((0,), bool))
+    if num_lines <= 0 and obstacles is None:
         result, _, _ = linear_program_2(empty, max_speed, preferred_velocity, False)
         return result, jnp.asarray(0, jnp.int32), jnp.asarray(False)
 
-    order, active = nearest_neighbors(index, positions, valid, neighbor_dist, num_lines)
-
-    tie_sign = jnp.where(order > index, 1.0, -1.0)
-    point, direction = orca_lines(
-        position,
-        velocity,
-        radius,
-        positions[order],
-        velocities[order],
-        radii[order],
-        1.0 / time_horizon,
-        1.0 / time_step,
-        tie_sign,
-    )
-    lines = Lines(point, direction, active)
+    if num_lines > 0:
+        order, active = nearest_neighbors(index, positions, valid, neighbor_dist, num_lines)
+        tie_sign = jnp.where(order > index, 1.0, -1.0)
+        point, direction = orca_lines(
+            position,
+            velocity,
+            radius,
+            positions[order],
+            velocities[order],
+            radii[order],
+            1.0 / time_horizon,
+            1.0 / time_step,
+            tie_sign,
+        )
+        lines = Lines(point, direction, active)
+    else:
+        lines = empty
+    num_obstacle_lines = 0
+    if obstacles is not None:
+        obstacle_lines = Lines(
+            *obstacle_orca_lines(
+                obstacles, position, velocity, radius, time_horizon_obst, max_speed
+            )
+        )
+        num_obstacle_lines = obstacle_lines.active.shape[0]
+        lines = jax.tree.map(
+            lambda first, then: jnp.concatenate([first, then]), obstacle_lines, lines
+        )
     result, failed, fail_index = linear_program_2(lines, max_speed, preferred_velocity, False)
     result = jax.lax.cond(
         failed,
-        lambda: linear_program_3(lines, fail_index, max_speed, result),
+        lambda: linear_program_3(lines, fail_index, max_speed, result, num_obstacle_lines),
         lambda: result,
     )
     # The programs land on the speed disc up to float32 rounding, which the 3-D program can
@@ -440,7 +477,7 @@ def agent_velocity(
     result = jnp.where(
         too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))), result
     )
-    return result, jnp.sum(active).astype(jnp.int32), failed
+    return result, jnp.sum(lines.active[num_obstacle_lines:]).astype(jnp.int32), failed
 
 
 def _per_agent(value, num_agents: int) -> jax.Array:
@@ -455,13 +492,16 @@ def orca_velocities(
     params: OrcaParams,
     dt: float | jax.Array,
     num_deciding: int | None = None,
+    obstacles: Obstacles | None = None,
 ) -> tuple[jax.Array, OrcaInfo]:
     """New ORCA velocities of the first ``num_deciding`` agents (default: all ``M``).
 
     Every valid agent is seen as a neighbour with its current velocity; agents past
     ``num_deciding`` (a robot, say) are seen but do not run ORCA. ``params`` fields are scalars
-    or ``(M,)``. Returns ``(velocities (num_deciding, 2), info)``; padded agents keep their
-    velocity.
+    or ``(M,)``. ``obstacles``: the static map every deciding agent avoids
+    (:func:`crowdjax.sim.obstacles.obstacles_from_polygons`, one map, ``V`` slots), or None (no
+    obstacles; the result is then bit for bit that of the agent-only program). Returns
+    ``(velocities (num_deciding, 2), info)``; padded agents keep their velocity.
     """
     num_agents = positions.shape[0]
     num_deciding = num_agents if num_deciding is None else num_deciding
@@ -473,9 +513,10 @@ def orca_velocities(
     neighbor_dist = _per_agent(params.neighbor_dist, num_agents)[:num_deciding]
     time_horizon = _per_agent(params.time_horizon, num_agents)[:num_deciding]
     max_speed = _per_agent(params.max_speed, num_agents)[:num_deciding]
+    time_horizon_obst = _per_agent(params.time_horizon_obst, num_agents)[:num_deciding]
     time_step = jnp.asarray(dt, jnp.float32)
 
-    def one(index, preferred, dist, horizon, speed):
+    def one(index, preferred, dist, horizon, speed, horizon_obst):
         return agent_velocity(
             index,
             positions,
@@ -488,6 +529,8 @@ def orca_velocities(
             speed,
             time_step,
             params.max_neighbors,
+            obstacles,
+            horizon_obst,
         )
 
     with jax.named_scope("orca_velocities"):
@@ -497,6 +540,7 @@ def orca_velocities(
             neighbor_dist,
             time_horizon,
             max_speed,
+            time_horizon_obst,
         )
     deciding_valid = valid[:num_deciding]
     new = jnp.where(deciding_valid[:, None], new, velocities[:num_deciding])
@@ -515,15 +559,17 @@ def orca_step(
     valid: jax.Array,
     params: OrcaParams,
     dt: float | jax.Array,
+    obstacles: Obstacles | None = None,
 ) -> tuple[jax.Array, jax.Array]:
     """One RVO2 ``doStep``: every valid agent solves ORCA, then moves ``p <- p + v dt``.
 
     ``positions, velocities, preferred_velocities (N, 2)`` float32 (m, m/s), ``valid (N,)``
-    bool, ``params`` an ``OrcaParams``, ``dt`` seconds. Returns ``(new_positions,
-    new_velocities)``, both ``(N, 2)``; padded agents are returned unchanged.
+    bool, ``params`` an ``OrcaParams``, ``dt`` seconds, ``obstacles`` a static map or None.
+    Returns ``(new_positions, new_velocities)``, both ``(N, 2)``; padded agents are returned
+    unchanged.
     """
     new_velocities, _ = orca_velocities(
-        positions, velocities, preferred_velocities, valid, params, dt
+        positions, velocities, preferred_velocities, valid, params, dt, obstacles=obstacles
     )
     positions = jnp.asarray(positions, jnp.float32)
     moved = positions + new_velocities * jnp.asarray(dt, jnp.float32)

@@ -1,0 +1,590 @@
+"""Static polygonal obstacles for ORCA, processed and used as the RVO2 library does, in pure JAX.
+
+Reference: the RVO2 library 2.0 (https://gamma.cs.unc.edu/RVO2/): ``RVOSimulator::addObstacle``,
+``processObstacles`` (the obstacle k-d tree, ``KdTree::buildObstacleTree``), the obstacle
+neighbour query (``KdTree::queryObstacleTreeRecursive``, ``Agent::insertObstacleNeighbor``) and
+the obstacle half of ``Agent::computeNewVelocity``; J. van den Berg, S. J. Guy, M. Lin,
+D. Manocha, "Reciprocal n-body collision avoidance", ISRR 2009, section 5 (static obstacles).
+
+Notation (one agent at ``p`` with velocity ``v`` and radius ``r``; float32 as in RVO2):
+
+* A polygon is a list of vertices counter-clockwise (the free space is on the right of every
+  edge as it is walked; a two-vertex polygon is a wall segment, walked both ways). Each vertex
+  ``o`` starts the edge ``o -> next(o)``; ``d_o = normalise(next(o) - o)`` (RVO2's ``unitDir``);
+  ``o`` is convex when ``leftOf(previous(o), o, next(o)) >= 0`` (always for a segment), with
+  ``leftOf(a, b, c) = det(a - c, b - a)``, positive when ``c`` is left of ``a -> b``.
+* The k-d tree (built once, on the host, by :func:`obstacles_from_polygons`): each node is an
+  edge whose line splits the remaining edges into those left and right of it, the node chosen
+  to minimise ``(max(#left, #right), min(#left, #right))`` (first such edge on a tie); an edge
+  that crosses the line is split there into two (the new vertex is convex, keeps ``d``, and is
+  appended after every polygon vertex, in the order RVO2 creates them). Splitting changes the
+  edges every agent sees, so it is reproduced bit for bit.
+* ``tau_o``: the obstacle time horizon (``time_horizon_obst``); ``range^2 = (tau_o v_max + r)^2``.
+
+Neighbours (``obstacle_neighbors``). An edge ``a -> b`` is a neighbour when the agent is on its
+right (``leftOf(a, b, p) < 0``: it sees the outside), its squared distance to the segment is
+below ``range^2``, and the tree query reaches it: the query visits the subtree on the agent's
+side of a node first, then the node, then the other subtree only when the node's line is nearer
+than ``range`` (``leftOf^2 / |b - a|^2 < range^2``). Neighbours are processed in increasing
+squared distance, ties in the query's visiting order (RVO2's stable insertion); the visiting
+order is a lexicographic order over the nodes' paths from the root (near subtree, node, far
+subtree), computed per agent without recursion.
+
+ORCA lines of an edge (``obstacle_orca_lines``, in neighbour order, each before every agent
+line). An edge whose two cut-off centres ``(a - p) / tau_o`` and ``(b - p) / tau_o`` are both at
+least ``r / tau_o - eps`` inside an earlier obstacle line's forbidden side is skipped (already
+covered). Otherwise, with ``s`` the projection of ``p`` on the edge's line:
+
+* in collision with the first vertex (``s < 0``, ``|a - p| <= r``, convex), the second vertex
+  (``s > 1``, ``|b - p| <= r``, convex, and the next edge will not handle it) or the segment:
+  the line through the origin away from the contact;
+* otherwise the velocity obstacle is bounded by two legs (tangents from ``p`` to the discs of
+  radius ``r`` around the vertices, one vertex when the edge is seen obliquely; a non-convex
+  vertex extends the cut-off line instead; a leg pointing into the neighbouring edge is replaced
+  by that edge, "foreign") and the cut-off segment between the centres, rounded by circles of
+  radius ``r / tau_o``; ``v`` is projected on the nearest of the cut-off circles, the cut-off line
+  and the legs, and the line is tangent there (no line for a foreign leg). Obstacles take the
+  whole responsibility (no factor 1/2 as between agents).
+
+Padding. ``V`` vertex slots (edges) and a tree of depth at most ``D``: padded slots have
+``valid`` false and are never neighbours, so maps of different sizes stack into one batch
+(``stack_obstacles``) and ``vmap`` over scenes. ``V`` fixes the number of obstacle lines of
+every agent (inactive lines are skipped by the programs).
+
+Departures from RVO2, where it returns NaN: a zero-length vector normalised (an agent's
+velocity exactly on a cut-off centre) gives a zero direction here (a line that never binds).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+RVO_EPSILON = 1e-5  # RVO2's RVO_EPSILON (crowdjax.sim.orca uses this one)
+
+
+@struct.dataclass
+class Obstacles:
+    """A processed static map: RVO2's obstacle vertices after ``processObstacles``, padded.
+
+    Build with :func:`obstacles_from_polygons`; batch maps with :func:`stack_obstacles`.
+    """
+
+    point: jax.Array  # (V, 2) float32 metres: vertex o, the start of edge o -> next(o)
+    unit_direction: jax.Array  # (V, 2) float32: normalise(next(o) - o), RVO2's unitDir
+    is_convex: jax.Array  # (V,) bool: RVO2's isConvex
+    next_vertex: jax.Array  # (V,) int32: next(o) (itself for padded slots)
+    previous_vertex: jax.Array  # (V,) int32: previous(o) (itself for padded slots)
+    valid: jax.Array  # (V,) bool: a real edge (false: padding)
+    ancestor: jax.Array  # (V, D) int32: the k-d tree's nodes above o, root first (0 padded)
+    in_left: jax.Array  # (V, D) bool: o lies in the left subtree of ancestor k
+    depth: jax.Array  # (V,) int32: number of ancestors (0 for the root and padded slots)
+
+    @property
+    def num_vertices(self) -> int:
+        return self.point.shape[-2]
+
+
+# --- building the map (host side, numpy float32 with RVO2's operand order) ---------------------
+
+_F = np.float32
+
+
+def _det_np(a: np.ndarray, b: np.ndarray) -> np.float32:
+    return _F(a[0] * b[1]) - _F(a[1] * b[0])
+
+
+def _left_of_np(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.float32:
+    return _det_np(a - c, b - a)
+
+
+def _check_polygon(index: int, polygon) -> np.ndarray:
+    vertices = np.asarray(polygon, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[-1] != 2:
+        raise ValueError(f"polygon {index}: expected (n, 2) vertices, got shape {vertices.shape}")
+    if len(vertices) < 2:
+        raise ValueError(f"polygon {index}: fewer than two vertices ({len(vertices)})")
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError(f"polygon {index}: a vertex is not finite")
+    if len(vertices) >= 3:
+        x, y = vertices[:, 0], vertices[:, 1]
+        area = 0.5 * np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)
+        if area < 0:
+            raise ValueError(
+                f"polygon {index}: vertices are clockwise (RVO2 takes them counter-"
+                "clockwise; reverse them)"
+            )
+    return vertices.astype(np.float32)
+
+
+class _Map:
+    """RVO2's obstacle list while it is built: one record per vertex, splits appended."""
+
+    def __init__(self):
+        self.point: list[np.ndarray] = []
+        self.unit_direction: list[np.ndarray] = []
+        self.is_convex: list[bool] = []
+        self.next_vertex: list[int] = []
+        self.previous_vertex: list[int] = []
+        self.left: dict[int, int] = {}
+        self.right: dict[int, int] = {}
+
+    def add_polygon(self, vertices: np.ndarray) -> None:
+        """``RVOSimulator::addObstacle``."""
+        first, count = len(self.point), len(vertices)
+        for i in range(count):
+            following = vertices[(i + 1) % count]
+            offset = following - vertices[i]
+            length = np.sqrt(_F(offset[0] * offset[0]) + _F(offset[1] * offset[1]))
+            inverse = _F(1.0) / length
+            self.point.append(vertices[i].copy())
+            self.unit_direction.append(np.array([offset[0] * inverse, offset[1] * inverse], _F))
+            if count == 2:
+                self.is_convex.append(True)
+            else:
+                convex = _left_of_np(vertices[i - 1], vertices[i], following) >= 0
+                self.is_convex.append(bool(convex))
+            self.next_vertex.append(first + (i + 1) % count)
+            self.previous_vertex.append(first + (i - 1) % count)
+
+    def build_tree(self, edges: list[int]) -> int:
+        """``KdTree::buildObstacleTreeRecursive``: returns the node (a vertex id), -1 if none."""
+        if not edges:
+            return -1
+        best, best_key = 0, (len(edges), len(edges))
+        for i, vertex_i in enumerate(edges):
+            left_size = right_size = 0
+            for j, vertex_j in enumerate(edges):
+                if i == j:
+                    continue
+                side = self._side(vertex_i, vertex_j)
+                left_size += side in ("left", "split")
+                right_size += side in ("right", "split")
+            key = (max(left_size, right_size), min(left_size, right_size))
+            if key < best_key:
+                best, best_key = i, key
+        node = edges[best]
+        left, right = [], []
+        for j, vertex_j in enumerate(edges):
+            if j == best:
+                continue
+            side = self._side(node, vertex_j)
+            if side == "left":
+                left.append(vertex_j)
+            elif side == "right":
+                right.append(vertex_j)
+            else:
+                new = self._split(node, vertex_j)
+                start_left = _left_of_np(*self._edge(node), self.point[vertex_j]) > 0
+                (left if start_left else right).append(vertex_j)
+                (right if start_left else left).append(new)
+        self.left[node] = self.build_tree(left)
+        self.right[node] = self.build_tree(right)
+        return node
+
+    def _edge(self, vertex: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.point[vertex], self.point[self.next_vertex[vertex]]
+
+    def _side(self, vertex_i: int, vertex_j: int) -> str:
+        a, b = self._edge(vertex_i)
+        c, d = self._edge(vertex_j)
+        first, second = _left_of_np(a, b, c), _left_of_np(a, b, d)
+        if first >= -RVO_EPSILON and second >= -RVO_EPSILON:
+            return "left"
+        if first <= RVO_EPSILON and second <= RVO_EPSILON:
+            return "right"
+        return "split"
+
+    def _split(self, vertex_i: int, vertex_j: int) -> int:
+        """Split edge ``j`` where the line of edge ``i`` crosses it; returns the new vertex."""
+        a, b = self._edge(vertex_i)
+        c, d = self._edge(vertex_j)
+        t = _det_np(b - a, c - a) / _det_np(b - a, c - d)
+        split_point = (c + t * (d - c)).astype(_F)
+        new, following = len(self.point), self.next_vertex[vertex_j]
+        self.point.append(split_point)
+        self.unit_direction.append(self.unit_direction[vertex_j].copy())
+        self.is_convex.append(True)
+        self.previous_vertex.append(vertex_j)
+        self.next_vertex.append(following)
+        self.next_vertex[vertex_j] = new
+        self.previous_vertex[following] = new
+        return new
+
+
+def obstacles_from_polygons(
+    polygons: Sequence,
+    max_vertices: int | None = None,
+    max_depth: int | None = None,
+) -> Obstacles:
+    """The processed map of ``polygons`` (each ``(n, 2)`` metres, counter-clockwise, ``n >= 2``;
+    two vertices: a wall segment), as RVO2's ``addObstacle`` for each then ``processObstacles``.
+
+    ``max_vertices`` / ``max_depth`` pad the vertex slots ``V`` (polygon vertices plus the tree's
+    splits) and the tree depth ``D`` (default: what this map needs, at least 1); a map that needs
+    more raises ``ValueError``. Raises ``ValueError`` on a bad polygon (fewer than two vertices,
+    clockwise, not finite). Host side (numpy); the result is a pytree of device arrays.
+    """
+    world = _Map()
+    for index, polygon in enumerate(polygons):
+        world.add_polygon(_check_polygon(index, polygon))
+    root = world.build_tree(list(range(len(world.point))))
+
+    count = len(world.point)
+    ancestors: list[list[tuple[int, bool]]] = [[] for _ in range(count)]
+    stack = [(root, [])] if root >= 0 else []
+    while stack:
+        node, path = stack.pop()
+        ancestors[node] = path
+        for child, is_left in ((world.left[node], True), (world.right[node], False)):
+            if child >= 0:
+                stack.append((child, path + [(node, is_left)]))
+    depth_needed = max([len(path) for path in ancestors], default=0)
+
+    num_vertices = max(count, 1) if max_vertices is None else max_vertices
+    num_levels = max(depth_needed, 1) if max_depth is None else max_depth
+    if count > num_vertices:
+        raise ValueError(
+            f"the map needs {count} vertex slots (with splits), max_vertices is {num_vertices}"
+        )
+    if depth_needed > num_levels:
+        raise ValueError(f"the map's tree is {depth_needed} deep, max_depth is {num_levels}")
+
+    point = np.zeros((num_vertices, 2), np.float32)
+    unit_direction = np.zeros((num_vertices, 2), np.float32)
+    is_convex = np.zeros(num_vertices, bool)
+    next_vertex = np.arange(num_vertices, dtype=np.int32)
+    previous_vertex = np.arange(num_vertices, dtype=np.int32)
+    ancestor = np.zeros((num_vertices, num_levels), np.int32)
+    in_left = np.zeros((num_vertices, num_levels), bool)
+    depth = np.zeros(num_vertices, np.int32)
+    for vertex in range(count):
+        point[vertex] = world.point[vertex]
+        unit_direction[vertex] = world.unit_direction[vertex]
+        is_convex[vertex] = world.is_convex[vertex]
+        next_vertex[vertex] = world.next_vertex[vertex]
+        previous_vertex[vertex] = world.previous_vertex[vertex]
+        depth[vertex] = len(ancestors[vertex])
+        for level, (node, is_left) in enumerate(ancestors[vertex]):
+            ancestor[vertex, level] = node
+            in_left[vertex, level] = is_left
+    return Obstacles(
+        point=jnp.asarray(point),
+        unit_direction=jnp.asarray(unit_direction),
+        is_convex=jnp.asarray(is_convex),
+        next_vertex=jnp.asarray(next_vertex),
+        previous_vertex=jnp.asarray(previous_vertex),
+        valid=jnp.asarray(np.arange(num_vertices) < count),
+        ancestor=jnp.asarray(ancestor),
+        in_left=jnp.asarray(in_left),
+        depth=jnp.asarray(depth),
+    )
+
+
+def pad_obstacles(obstacles: Obstacles, max_vertices: int, max_depth: int) -> Obstacles:
+    """``obstacles`` with ``max_vertices`` slots and tree depth ``max_depth`` (padding only)."""
+    num_vertices, num_levels = obstacles.ancestor.shape
+    if max_vertices < num_vertices or max_depth < num_levels:
+        raise ValueError(
+            f"cannot pad a ({num_vertices}, {num_levels}) map to ({max_vertices}, {max_depth})"
+        )
+    extra, deeper = max_vertices - num_vertices, max_depth - num_levels
+    own = jnp.arange(num_vertices, max_vertices, dtype=jnp.int32)
+
+    def rows(value, fill=0):
+        return jnp.pad(value, [(0, extra)] + [(0, 0)] * (value.ndim - 1), constant_values=fill)
+
+    return Obstacles(
+        point=rows(obstacles.point),
+        unit_direction=rows(obstacles.unit_direction),
+        is_convex=rows(obstacles.is_convex, False),
+        next_vertex=jnp.concatenate([obstacles.next_vertex, own]),
+        previous_vertex=jnp.concatenate([obstacles.previous_vertex, own]),
+        valid=rows(obstacles.valid, False),
+        ancestor=jnp.pad(obstacles.ancestor, [(0, extra), (0, deeper)]),
+        in_left=jnp.pad(obstacles.in_left, [(0, extra), (0, deeper)], constant_values=False),
+        depth=rows(obstacles.depth),
+    )
+
+
+def stack_obstacles(maps: Sequence[Obstacles]) -> Obstacles:
+    """Maps padded to the largest ``V`` and ``D`` among them, stacked on a leading axis."""
+    max_vertices = max(m.ancestor.shape[0] for m in maps)
+    max_depth = max(m.ancestor.shape[1] for m in maps)
+    padded = [pad_obstacles(m, max_vertices, max_depth) for m in maps]
+    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *padded)
+
+
+# --- float helpers with RVO2's operand order ---------------------------------------------------
+
+
+def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
+
+
+def _det(a: jax.Array, b: jax.Array) -> jax.Array:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _scale(scalar: jax.Array, vector: jax.Array) -> jax.Array:
+    """``scalar * vector`` (componentwise products, as RVO2's ``operator*``)."""
+    return jnp.asarray(scalar)[..., None] * vector
+
+
+def _divide(vector: jax.Array, scalar: jax.Array) -> jax.Array:
+    """``vector / scalar`` as RVO2's ``Vector2`` (times the reciprocal); finite at 0."""
+    scalar = jnp.asarray(scalar)
+    return _scale(1.0 / jnp.where(scalar != 0, scalar, 1.0), vector)
+
+
+def _normalize(vector: jax.Array) -> jax.Array:
+    return _divide(vector, jnp.sqrt(_dot(vector, vector)))
+
+
+def _perpendicular(vector: jax.Array) -> jax.Array:
+    """``(-y, x)``: the left normal."""
+    return jnp.stack([-vector[..., 1], vector[..., 0]], axis=-1)
+
+
+def _left_of(a: jax.Array, b: jax.Array, c: jax.Array) -> jax.Array:
+    return _det(a - c, b - a)
+
+
+def segment_distance_sq(start: jax.Array, end: jax.Array, point: jax.Array) -> jax.Array:
+    """Squared distance from ``point (2,)`` to the segments ``start -> end (..., 2)``, as RVO2's
+    ``distSqPointLineSegment`` (``r`` the projection parameter, clipped to the end points)."""
+    edge = end - start
+    r = _dot(point - start, edge) / _dot(edge, edge)
+    closest = start + _scale(r, edge)
+    return jnp.where(
+        r < 0.0,
+        _dot(point - start, point - start),
+        jnp.where(r > 1.0, _dot(point - end, point - end), _dot(point - closest, point - closest)),
+    )
+
+
+def clearance(obstacles: Obstacles, position: jax.Array) -> jax.Array:
+    """Distance from ``position (2,)`` to the nearest edge of the map, ``inf`` if none. () m."""
+    start = obstacles.point
+    end = obstacles.point[obstacles.next_vertex]
+    degenerate = ~obstacles.valid
+    end = jnp.where(degenerate[:, None], start + 1.0, end)  # finite for padded slots
+    distance_sq = segment_distance_sq(start, end, position)
+    return jnp.sqrt(jnp.min(jnp.where(obstacles.valid, distance_sq, jnp.inf)))
+
+
+# --- neighbours ----------------------------------------------------------------------------------
+
+
+def obstacle_neighbors(
+    obstacles: Obstacles, position: jax.Array, range_sq: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """RVO2's obstacle neighbours of an agent at ``position (2,)`` within ``range_sq`` (m^2).
+
+    Returns ``order (V,)`` int32, the vertices (edges) by increasing squared distance, ties in
+    the tree query's visiting order (module docstring), and ``active (V,)`` bool, false past the
+    last neighbour (those slots come last).
+    """
+    num_vertices = obstacles.num_vertices
+    index = jnp.arange(num_vertices)
+    start = obstacles.point
+    end = obstacles.point[obstacles.next_vertex]
+    edge = end - start
+    edge_sq = _dot(edge, edge)
+    safe_edge_sq = jnp.where(obstacles.valid, edge_sq, 1.0)
+    agent_left_of = _left_of(start, end, position)  # (V,) this node's line
+    line_sq = agent_left_of * agent_left_of / safe_edge_sq
+    near_left = agent_left_of >= 0.0  # the query goes left first
+
+    # The path of each node from the root: near (0) or far (2) at each ancestor, 1 below.
+    levels = jnp.arange(obstacles.ancestor.shape[1])
+    above = levels[None, :] < obstacles.depth[:, None]  # (V, D)
+    far = above & (obstacles.in_left != near_left[obstacles.ancestor])
+    reachable = ~jnp.any(far & ~(line_sq[obstacles.ancestor] < range_sq), axis=1)
+    digits = jnp.where(above, jnp.where(far, 2, 0), 1)
+
+    safe_end = jnp.where(obstacles.valid[:, None], end, start + 1.0)
+    distance_sq = segment_distance_sq(start, safe_end, position)
+    inserted = (
+        obstacles.valid
+        & reachable
+        & (line_sq < range_sq)
+        & (agent_left_of < 0.0)
+        & (distance_sq < range_sq)
+    )
+
+    # Visiting order: lexicographic on the digits; then the stable order by distance.
+    differ = digits[:, None, :] != digits[None, :, :]  # (V, V, D)
+    first = jnp.argmax(differ, axis=-1)
+    digit_i = jnp.take_along_axis(digits[:, None, :], first[..., None], axis=-1)[..., 0]
+    digit_j = jnp.take_along_axis(digits[None, :, :], first[..., None], axis=-1)[..., 0]
+    visited_before = jnp.any(differ, axis=-1) & (digit_i < digit_j)  # [i, j]
+    before = inserted[:, None] & (
+        (distance_sq[:, None] < distance_sq[None, :])
+        | ((distance_sq[:, None] == distance_sq[None, :]) & visited_before)
+    )
+    count = jnp.sum(inserted)
+    rest = count + jnp.cumsum(~inserted) - 1  # the others after, by index
+    rank = jnp.where(inserted, jnp.sum(before, axis=0), rest)
+    order = jnp.zeros(num_vertices, jnp.int32).at[rank].set(index.astype(jnp.int32))
+    return order, index < count
+
+
+# --- the obstacle ORCA lines --------------------------------------------------------------------
+
+
+def obstacle_orca_lines(
+    obstacles: Obstacles,
+    position: jax.Array,
+    velocity: jax.Array,
+    radius: jax.Array,
+    time_horizon_obst: jax.Array,
+    max_speed: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """The obstacle ORCA lines of one agent, in RVO2's order (module docstring).
+
+    ``position, velocity (2,)`` m, m/s; ``radius, time_horizon_obst, max_speed ()``. Returns
+    ``point (V, 2)``, ``direction (V, 2)``, ``active (V,)``: slot ``k`` is the line of the
+    ``k``-th neighbour edge, inactive when that edge has none (skipped, covered, or no neighbour).
+    """
+    range_value = time_horizon_obst * max_speed + radius
+    order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    inv_time_horizon = 1.0 / time_horizon_obst
+    radius_sq = radius * radius
+    cutoff_radius = radius * inv_time_horizon
+
+    unit = obstacles.unit_direction
+    convex = obstacles.is_convex
+    first = order  # (V,) obstacle1
+    second = obstacles.next_vertex[first]  # obstacle2
+    relative_1 = obstacles.point[first] - position
+    relative_2 = obstacles.point[second] - position
+    dist_sq_1 = _dot(relative_1, relative_1)
+    dist_sq_2 = _dot(relative_2, relative_2)
+    obstacle_vector = obstacles.point[second] - obstacles.point[first]
+    obstacle_sq = _dot(obstacle_vector, obstacle_vector)
+    s = _dot(-relative_1, obstacle_vector) / jnp.where(neighbor, obstacle_sq, 1.0)
+    from_line = -relative_1 - _scale(s, obstacle_vector)
+    dist_sq_line = _dot(from_line, from_line)
+
+    # Collisions: a line through the origin.
+    hit_first = (s < 0.0) & (dist_sq_1 <= radius_sq)
+    hit_second = ~hit_first & (s > 1.0) & (dist_sq_2 <= radius_sq)
+    hit_segment = ~hit_first & ~hit_second & (s >= 0.0) & (s <= 1.0) & (dist_sq_line <= radius_sq)
+    collision = hit_first | hit_second | hit_segment
+    collision_line = (
+        hit_first & convex[first]
+        | hit_second & convex[second] & (_det(relative_2, unit[second]) >= 0.0)
+        | hit_segment
+    )
+    collision_direction = jnp.where(
+        hit_first[:, None],
+        _normalize(_perpendicular(relative_1)),
+        jnp.where(hit_second[:, None], _normalize(_perpendicular(relative_2)), -unit[first]),
+    )
+
+    # No collision: the legs.
+    oblique_first = (s < 0.0) & (dist_sq_line <= radius_sq)
+    oblique_second = ~oblique_first & (s > 1.0) & (dist_sq_line <= radius_sq)
+    ignored = oblique_first & ~convex[first] | oblique_second & ~convex[second]
+    same = oblique_first | oblique_second
+    obstacle_1 = jnp.where(oblique_second, second, first)
+    obstacle_2 = jnp.where(oblique_first, first, second)
+
+    def legs(relative, dist_sq):
+        leg = jnp.sqrt(jnp.maximum(dist_sq - radius_sq, 0.0))
+        x, y = relative[:, 0], relative[:, 1]
+        left = jnp.stack([x * leg - y * radius, x * radius + y * leg], axis=-1)
+        right = jnp.stack([x * leg + y * radius, -x * radius + y * leg], axis=-1)
+        return _divide(left, dist_sq), _divide(right, dist_sq)
+
+    left_1, right_1 = legs(relative_1, dist_sq_1)
+    left_2, right_2 = legs(relative_2, dist_sq_2)
+    usual_left = jnp.where(convex[first][:, None], left_1, -unit[first])
+    usual_right = jnp.where(convex[second][:, None], right_2, unit[first])
+    left_leg = jnp.where(
+        oblique_first[:, None], left_1, jnp.where(oblique_second[:, None], left_2, usual_left)
+    )
+    right_leg = jnp.where(
+        oblique_first[:, None], right_1, jnp.where(oblique_second[:, None], right_2, usual_right)
+    )
+
+    left_neighbor = obstacles.previous_vertex[obstacle_1]
+    left_foreign = convex[obstacle_1] & (_det(left_leg, -unit[left_neighbor]) >= 0.0)
+    left_leg = jnp.where(left_foreign[:, None], -unit[left_neighbor], left_leg)
+    right_foreign = convex[obstacle_2] & (_det(right_leg, unit[obstacle_2]) <= 0.0)
+    right_leg = jnp.where(right_foreign[:, None], unit[obstacle_2], right_leg)
+
+    left_cutoff = _scale(inv_time_horizon, obstacles.point[obstacle_1] - position)
+    right_cutoff = _scale(inv_time_horizon, obstacles.point[obstacle_2] - position)
+    cutoff_vector = right_cutoff - left_cutoff
+    cutoff_sq = _dot(cutoff_vector, cutoff_vector)
+    from_left = velocity - left_cutoff
+    from_right = velocity - right_cutoff
+    t = jnp.where(same, 0.5, _dot(from_left, cutoff_vector) / jnp.where(same, 1.0, cutoff_sq))
+    t_left = _dot(from_left, left_leg)
+    t_right = _dot(from_right, right_leg)
+
+    on_left_circle = (t < 0.0) & (t_left < 0.0) | same & (t_left < 0.0) & (t_right < 0.0)
+    on_right_circle = ~on_left_circle & (t > 1.0) & (t_right < 0.0)
+    unit_w = _normalize(jnp.where(on_left_circle[:, None], from_left, from_right))
+    circle_direction = jnp.stack([unit_w[:, 1], -unit_w[:, 0]], axis=-1)
+    circle_point = jnp.where(on_left_circle[:, None], left_cutoff, right_cutoff) + _scale(
+        cutoff_radius, unit_w
+    )
+
+    def squared(vector):
+        return _dot(vector, vector)
+
+    inf = jnp.inf
+    dist_sq_cutoff = jnp.where(
+        (t < 0.0) | (t > 1.0) | same,
+        inf,
+        squared(velocity - (left_cutoff + _scale(t, cutoff_vector))),
+    )
+    dist_sq_left = jnp.where(
+        t_left < 0.0, inf, squared(velocity - (left_cutoff + _scale(t_left, left_leg)))
+    )
+    dist_sq_right = jnp.where(
+        t_right < 0.0, inf, squared(velocity - (right_cutoff + _scale(t_right, right_leg)))
+    )
+    on_cutoff = (dist_sq_cutoff <= dist_sq_left) & (dist_sq_cutoff <= dist_sq_right)
+    on_left = ~on_cutoff & (dist_sq_left <= dist_sq_right)
+    on_right = ~on_cutoff & ~on_left
+    leg_direction = jnp.where(
+        on_cutoff[:, None], -unit[obstacle_1], jnp.where(on_left[:, None], left_leg, -right_leg)
+    )
+    leg_point = jnp.where(on_right[:, None], right_cutoff, left_cutoff) + _scale(
+        cutoff_radius, _perpendicular(leg_direction)
+    )
+    leg_line = ~(on_left & left_foreign) & ~(on_right & right_foreign)
+
+    on_circle = (on_left_circle | on_right_circle)[:, None]
+    free_direction = jnp.where(on_circle, circle_direction, leg_direction)
+    free_point = jnp.where(on_circle, circle_point, leg_point)
+    free_line = ~ignored & (on_left_circle | on_right_circle | leg_line)
+
+    direction = jnp.where(collision[:, None], collision_direction, free_direction)
+    point = jnp.where(collision[:, None], 0.0, free_point)
+    has_line = neighbor & jnp.where(collision, collision_line, free_line)
+
+    # Already covered: both cut-off centres beyond an earlier line by r / tau_o (less eps).
+    centre_1 = _scale(inv_time_horizon, relative_1)  # (V, 2), slot k
+    centre_2 = _scale(inv_time_horizon, relative_2)
+    margin_1 = _det(centre_1[:, None, :] - point[None, :, :], direction[None, :, :])
+    margin_2 = _det(centre_2[:, None, :] - point[None, :, :], direction[None, :, :])
+    covered_by = (margin_1 - inv_time_horizon * radius >= -RVO_EPSILON) & (
+        margin_2 - inv_time_horizon * radius >= -RVO_EPSILON
+    )  # [k, j]: line j covers edge k
+    slots = jnp.arange(obstacles.num_vertices)
+
+    def visit(k, pushed):
+        covered = jnp.any(covered_by[k] & pushed & (slots < k))
+        return pushed.at[k].set(has_line[k] & ~covered)
+
+    active = jax.lax.fori_loop(0, obstacles.num_vertices, visit, jnp.zeros_like(has_line))
+    return point, direction, active
