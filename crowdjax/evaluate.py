@@ -23,18 +23,20 @@ from flax import struct
 from jax.experimental import multihost_utils
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.metrics import TrialMetrics, snapshot, trial_metrics
+from crowdjax.metrics import TrialMetrics, snapshot, social_metrics, trial_metrics
 from crowdjax.mpc.controller import ControllerInput
 from crowdjax.predict import Predictor
+from crowdjax.predict.host import host_errors
 from crowdjax.rollout import TrialConfig, run_trial, run_trials
 from crowdjax.sim.scenarios import (
-    CONDITIONS,
     REPLAY_SCENES,
     ScenarioParams,
+    condition_names,
+    get_condition,
     is_replay,
     make_scene,
 )
-from crowdjax.sim.world import SimParams
+from crowdjax.sim.world import SimParams, humans_without_robot
 
 
 @struct.dataclass
@@ -46,13 +48,23 @@ class StudyParams:
     cost: CostParams = struct.field(default_factory=CostParams)
 
 
-def scene_and_key(key: jax.Array, condition: jax.Array, study: StudyParams, config: TrialConfig):
-    """Trial key -> (scene, predictor key): the key splits into a scene key and a predictor key."""
+def scene_and_key(
+    key: jax.Array,
+    condition: jax.Array,
+    study: StudyParams,
+    config: TrialConfig,
+    trial: jax.Array | int = 0,
+):
+    """Trial key -> (scene, predictor key): the key splits into a scene key and a predictor key
+    (``trial``: the trial's index, which picks a scene file's episode)."""
     scene_key, predictor_key = jax.random.split(key)
-    return make_scene(scene_key, condition, study.scenario, config.world), predictor_key
+    scene = make_scene(scene_key, condition, study.scenario, config.world, trial)
+    return scene, predictor_key
 
 
-def _metrics(record, scene, study: StudyParams, config: TrialConfig) -> TrialMetrics:
+def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone=None) -> TrialMetrics:
+    """The trial's :class:`TrialMetrics`, its social ones against ``alone`` (the scene's
+    :func:`humans_without_robot`, run here for the trial's length where None)."""
     metrics = trial_metrics(
         record,
         scene,
@@ -64,7 +76,20 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig) -> TrialMet
         config.score_window,
         config.history_length,
     )
-    return metrics._replace(snapshot=_snapshot(record, scene, study, config))
+    if alone is None:
+        alone = humans_without_robot(
+            scene, study.sim, config.world, record.control.world.active.sum()
+        )
+    social = social_metrics(
+        record,
+        scene,
+        study.sim.robot_radius,
+        study.sim.human_radius,
+        config.world.dt,
+        metrics.path_length,
+        alone,
+    )
+    return metrics._replace(snapshot=_snapshot(record, scene, study, config), **social)
 
 
 def trial_record(
@@ -153,7 +178,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
             lane_params = jax.tree.map(lambda p: flat(p, 1), params)
 
         def one_condition(condition):  # its W · B trials in lockstep, until they all end
-            scenes, predictor_keys = jax.vmap(setup, in_axes=(0, None))(keys, condition)
+            scenes, predictor_keys = jax.vmap(setup, in_axes=(0, None, 0))(
+                keys, condition, trial_indices
+            )
             scenes = jax.tree.map(lambda x: flat(x, 0), scenes)
             records = run_trials(
                 flat(predictor_keys, 0),
@@ -165,8 +192,19 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
                 predictor=predictor,
                 config=config,
             )
+            with jax.named_scope("robot_free"):  # each scene once, as long as its longest trial
+                longest = records.control.world.active.sum(axis=1).reshape(shape).max(axis=0)
+                alone = jax.vmap(humans_without_robot, in_axes=(0, None, None, 0))(
+                    jax.tree.map(lambda x: x.reshape(shape + x.shape[1:])[0], scenes),
+                    study.sim,
+                    config.world,
+                    longest,
+                )
+                alone = jax.tree.map(lambda x: flat(x, 0), alone)
             with jax.named_scope("metrics"):
-                metrics = jax.vmap(lambda r, s: _metrics(r, s, study, config))(records, scenes)
+                metrics = jax.vmap(lambda r, s, a: _metrics(r, s, study, config, a))(
+                    records, scenes, alone
+                )
             return jax.tree.map(lambda x: x.reshape(shape + x.shape[1:]), metrics)
 
         with jax.named_scope(f"evaluate_{predictor.name}"):
@@ -251,14 +289,14 @@ def chunk_size(
 
 
 def condition_ids(names: Sequence[str]) -> jnp.ndarray:
+    """The ids of registered conditions (:func:`crowdjax.sim.scenarios.condition_names`)."""
+    known = condition_names()
     if not names:
-        raise ValueError(f"no condition given; expected some of {', '.join(CONDITIONS)}")
-    unknown = [n for n in names if n not in CONDITIONS]
+        raise ValueError(f"no condition given; expected some of {', '.join(known)}")
+    unknown = [n for n in names if n not in known]
     if unknown:
-        raise ValueError(
-            f"unknown condition {unknown[0]!r}; expected some of {', '.join(CONDITIONS)}"
-        )
-    return jnp.asarray([CONDITIONS.index(n) for n in names], jnp.int32)
+        raise ValueError(f"unknown condition {unknown[0]!r}; expected some of {', '.join(known)}")
+    return jnp.asarray([get_condition(n).id for n in names], jnp.int32)
 
 
 def _check_replay(conditions: Sequence[str], data) -> None:
@@ -401,10 +439,11 @@ def _group(batch, store, starts, chunk, arguments, start: Callable[[], None]):
     if any(result is None for result in stored):
         batch.lower(*arguments).compile()  # the call below reuses it: compiled once
         start()
-        computed = batch(*arguments)
-        if jax.process_count() > 1:  # every process gets every chunk (jax.distributed)
-            computed = multihost_utils.process_allgather(computed, tiled=True)
-        computed = jax.device_get(computed)
+        with host_errors():  # a host predictor's error as its one line, not JAX's report
+            computed = batch(*arguments)
+            if jax.process_count() > 1:  # every process gets every chunk (jax.distributed)
+                computed = multihost_utils.process_allgather(computed, tiled=True)
+            computed = jax.device_get(computed)
         for d, begin in enumerate(starts):
             if stored[d] is None:
                 stored[d] = jax.tree.map(lambda x, d=d: x[d], computed)

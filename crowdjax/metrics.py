@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 from crowdjax.geometry import safe_norm
+from crowdjax.sim.behaviours import MODEL_WALKER
 
 
 class DisplacementErrors(NamedTuple):
@@ -134,6 +135,16 @@ class TrialMetrics(NamedTuple):
     prediction_ade: jax.Array
     prediction_valid: jax.Array
     finite: jax.Array
+    # Social navigation (:func:`social_metrics`, set by the batch; None from trial_metrics alone)
+    spl: Any = None
+    path_irregularity: Any = None
+    intimate_space_fraction: Any = None
+    personal_space_fraction: Any = None
+    min_ttc: Any = None
+    freeze_fraction: Any = None
+    robot_at_fault: Any = None
+    human_delay: Any = None
+    human_detour: Any = None
     snapshot: Any = None  # a :class:`Snapshot` (set by the batch, for the scene figure)
 
 
@@ -337,4 +348,217 @@ def trial_metrics(
         prediction_ade=human_summary["prediction_ade"][:, 1:],
         prediction_valid=human_summary["prediction_valid"][:, 1:],
         finite=jnp.all(world.finite),
+    )
+
+
+# --- social navigation ----------------------------------------------------------------------------
+#
+# Notation of this section (one trial, ``T`` control steps of ``dt`` seconds, ``N`` human slots):
+# ``r(t)`` the robot's position after ``t`` steps (``r(0)`` its start), ``v(t)`` its velocity
+# applied during step ``t`` (``t = 0..T-1``), ``h_i(t)`` human ``i``'s position, ``u_i(t) =
+# (h_i(t+1) - h_i(t)) / dt`` its velocity during step ``t``; ``ρ_r``, ``ρ_i`` body radii (m);
+# the edge-to-edge distance ``d_i(t) = |h_i(t) - r(t)| - ρ_r - ρ_i``; the trial's active steps
+# are its first ``E`` (``E`` = ``end_step``, to its goal, collision end or time limit).
+
+INTIMATE_DISTANCE = 0.45  # metres, edge to edge: Hall's intimate zone (Hall 1966)
+PERSONAL_DISTANCE = 1.2  # metres, edge to edge: Hall's personal zone
+FREEZE_SPEED = 0.05  # m/s: below it the robot counts as frozen
+MOVING_SPEED = 1e-3  # m/s: above it the robot counts as moving (its heading is defined)
+HUMAN_ARRIVAL_DISTANCE = 0.1  # metres: a human within it of its goal has arrived
+
+
+def spl(success: jax.Array, start: jax.Array, goal: jax.Array, path_length: jax.Array):
+    """Success weighted by path length (Anderson et al. 2018, "On Evaluation of Embodied
+    Navigation Agents"): ``S · ℓ / max(ℓ, p)`` with ``S`` the success flag, ``ℓ = |goal -
+    start|`` the straight start-to-goal distance (m) and ``p`` the path driven (m); in
+    ``[0, 1]``, 0 without success. ``start, goal (2,)``; the rest scalars."""
+    shortest = safe_norm(goal - start)
+    longest = jnp.maximum(jnp.maximum(shortest, path_length), 1e-12)
+    return jnp.where(success, shortest / longest, 0.0)
+
+
+def path_irregularity(positions: jax.Array, velocity: jax.Array, goal: jax.Array, active):
+    """Mean absolute angle (radians, ``[0, π]``) between the robot's velocity ``v(t)`` and the
+    direction to its goal from where it is, ``goal - r(t)``, over the active steps in which it
+    moves (``|v(t)| > MOVING_SPEED``); NaN if it never moves (SocNavBench's path
+    irregularity; Biswas et al. 2022). ``positions (T, 2)`` = ``r(0..T-1)``, ``velocity (T, 2)``
+    m/s, ``goal (2,)``, ``active (T,)`` bool."""
+    to_goal = goal - positions
+    cross = velocity[:, 0] * to_goal[:, 1] - velocity[:, 1] * to_goal[:, 0]
+    angle = jnp.arctan2(jnp.abs(cross), jnp.sum(velocity * to_goal, axis=-1))
+    moving = active & (safe_norm(velocity) > MOVING_SPEED)
+    return _mean_over(angle, moving)
+
+
+def space_fraction(edge_distance: jax.Array, present: jax.Array, active, threshold: float):
+    """Fraction of the active steps in which some present human is closer than ``threshold``
+    (m, edge to edge) to the robot: ``#{t < E : min_i d_i(t+1) < threshold} / E`` (Hall's
+    proxemic zones; Francis et al. 2023). ``edge_distance, present (T, N)`` after each step,
+    ``active (T,)``."""
+    near = jnp.any(present & (edge_distance < threshold), axis=1)
+    return _safe_divide(jnp.sum(near & active), jnp.sum(active))
+
+
+def time_to_collision(offset: jax.Array, relative_velocity: jax.Array, contact: jax.Array):
+    """Time (s) until two discs collide at constant velocities: the smallest ``τ >= 0`` with
+    ``|Δp + Δv τ| = R`` (``Δp = offset``, m; ``Δv = relative_velocity``, m/s; ``R = contact``,
+    the sum of radii, m): ``τ = (-b - sqrt(b² - 4ac)) / 2a`` with ``a = |Δv|²``, ``b = 2 Δp·Δv``,
+    ``c = |Δp|² - R²``; 0 when already in contact (``c <= 0``); ``inf`` when not on a collision
+    course (parting, parallel or passing wide: ``b >= 0`` or ``b² < 4ac``). ``offset,
+    relative_velocity (..., 2)``, ``contact (...)`` -> ``(...)``."""
+    a = jnp.sum(relative_velocity * relative_velocity, axis=-1)
+    b = 2.0 * jnp.sum(offset * relative_velocity, axis=-1)
+    c = jnp.sum(offset * offset, axis=-1) - contact * contact
+    discriminant = b * b - 4.0 * a * c
+    course = (b < 0) & (discriminant >= 0) & (a > 0)
+    root = (-b - jnp.sqrt(jnp.where(course, discriminant, 0.0))) / jnp.where(course, 2.0 * a, 1.0)
+    return jnp.where(c <= 0, 0.0, jnp.where(course, jnp.maximum(root, 0.0), jnp.inf))
+
+
+def min_time_to_collision(
+    robot, robot_velocity, humans, human_velocity, present, contact, active, limit: float
+):
+    """Smallest :func:`time_to_collision` over the active steps and present humans, each step
+    extrapolating the velocities of that step from its start (``r(t), v(t), h_i(t),
+    u_i(t)``), capped at ``limit`` (s, the trial's time limit), also its value without a
+    collision course. ``robot, robot_velocity (T, 2)``, ``humans, human_velocity (T, N, 2)``,
+    ``present (T, N)`` (present during the step), ``contact (N,)`` m, ``active (T,)``."""
+    ttc = time_to_collision(
+        humans - robot[:, None], human_velocity - robot_velocity[:, None], contact
+    )
+    ttc = jnp.where(present & active[:, None], ttc, jnp.inf)
+    return jnp.minimum(jnp.min(ttc), limit)
+
+
+def freeze_fraction(speed: jax.Array, active: jax.Array):
+    """Fraction of the active steps (before the goal) with the robot slower than
+    ``FREEZE_SPEED``: ``#{t < E : |v(t)| < 0.05 m/s} / E`` (the freezing robot problem; Trautman
+    and Krause 2010). ``speed, active (T,)``."""
+    return _safe_divide(jnp.sum(active & (speed < FREEZE_SPEED)), jnp.sum(active))
+
+
+def robot_at_fault(robot, robot_velocity, humans, human_velocity, touching, collided: jax.Array):
+    """Whether the robot moved into the human at first contact: at the first step ``t*`` that
+    ends in contact, with the human ``i`` of smallest edge distance then and ``e`` the unit
+    vector from ``r(t*)`` to ``h_i(t*)`` (the step's start), ``v(t*)·e > -u_i(t*)·e`` (the
+    robot's speed toward the human exceeds the human's toward the robot). False without
+    collision. ``robot, robot_velocity (T, 2)`` at the steps' start, ``humans, human_velocity
+    (T, N, 2)``, ``touching (T, N)`` edge distance after the step (negative: contact, present
+    humans and active steps only, else ``inf``), ``collided ()``."""
+    contact = jnp.any(touching < 0, axis=1)
+    first = jnp.argmax(contact)
+    human = jnp.argmin(touching[first])
+    offset = humans[first, human] - robot[first]
+    direction = offset / jnp.maximum(safe_norm(offset), 1e-9)
+    robot_toward = jnp.sum(robot_velocity[first] * direction)
+    human_toward = -jnp.sum(human_velocity[first, human] * direction)
+    return collided & jnp.any(contact) & (robot_toward > human_toward)
+
+
+def _arrival(positions, start, goal, present, end_step):
+    """Step of first arrival (``|h_i(t) - g_i| < HUMAN_ARRIVAL_DISTANCE``, present, ``t <= E``)
+    or ``E`` without one, and the path walked by then plus the straight distance still to the
+    goal there (m). ``positions (T, N, 2)`` after steps ``1..T``, ``start, goal (N, 2)``,
+    ``present (T, N)``. Returns ``(N,)`` int32 and ``(N,)`` metres."""
+    num_steps = positions.shape[0]
+    steps = jnp.arange(1, num_steps + 1)
+    inside = steps[:, None] <= end_step
+    arrived = present & inside & (safe_norm(positions - goal[None]) < HUMAN_ARRIVAL_DISTANCE)
+    arrival = jnp.where(jnp.any(arrived, axis=0), jnp.argmax(arrived, axis=0) + 1, end_step)
+    previous = jnp.concatenate([start[None], positions[:-1]])
+    moved_present = present & jnp.concatenate([jnp.ones_like(present[:1]), present[:-1]])
+    step_length = jnp.where(moved_present, safe_norm(positions - previous), 0.0)
+    walked = jnp.sum(jnp.where(steps[:, None] <= arrival[None], step_length, 0.0), axis=0)
+    there = jnp.take_along_axis(positions, (arrival - 1)[None, :, None], axis=0)[0]
+    return arrival, walked + safe_norm(goal - there)
+
+
+def human_delay_and_detour(
+    with_robot, present, without_robot, present_alone, start, goal, counted, end_step, dt
+):
+    """The robot's effect on the people, against the same scene without it (the robot-free
+    counterfactual, :func:`crowdjax.sim.world.humans_without_robot`); Francis et al. 2023,
+    SocNavBench. For each counted human, its arrival step ``a`` (first ``t <= E`` within
+    ``HUMAN_ARRIVAL_DISTANCE`` of its goal, else ``E``) and its way ``w`` (path walked up to
+    ``a`` plus the straight distance from there to its goal), with and without the robot:
+
+    * ``human_delay = mean_i (a_i - a'_i) · dt`` seconds (positive: later because of the
+      robot);
+    * ``human_detour = mean_i (w_i - w'_i)`` metres (positive: a longer way).
+
+    People who do not react to the robot move the same with and without it: exactly 0.
+    ``with_robot, without_robot (T, N, 2)`` positions after steps ``1..T``, ``present,
+    present_alone (T, N)``, ``start, goal (N, 2)``, ``counted (N,)`` the humans to average
+    (NaN if none), ``end_step ()`` int, ``dt`` s."""
+    arrival, way = _arrival(with_robot, start, goal, present, end_step)
+    arrival_alone, way_alone = _arrival(without_robot, start, goal, present_alone, end_step)
+    delay = _mean_over((arrival - arrival_alone) * dt, counted)
+    return delay, _mean_over(way - way_alone, counted)
+
+
+def social_metrics(
+    record, scene, robot_radius, human_radius, dt: float, path_length, alone=None
+) -> dict:
+    """The social-navigation fields of :class:`TrialMetrics` of one trial (this section's
+    functions; their docstrings give formulas, units and sources), as a dict.
+
+    ``alone``: ``(positions (T, N, 2), present (T, N))`` of the robot-free counterfactual
+    (:func:`crowdjax.sim.world.humans_without_robot`), or None (``human_delay`` and
+    ``human_detour`` NaN). Model walkers (the crowd model) are left out of both: the
+    counterfactual runs no crowd model."""
+    world = record.control.world
+    active = world.active  # (T,)
+    end_step = active.sum()
+    num_steps = active.shape[0]
+    robot_after = world.robot_position  # r(1..T)
+    robot = jnp.concatenate([scene.robot_position[None], robot_after[:-1]])  # r(0..T-1)
+    humans_after = world.human_positions  # (T, N, 2): h(1..T)
+    humans = jnp.concatenate([scene.human_position[None], humans_after[:-1]])  # h(0..T-1)
+    present_after = world.human_present  # (T, N)
+    present_before = jnp.concatenate([record.ticks.observed[:1, 1:] > 0, present_after[:-1]])
+    human_velocity = (humans_after - humans) / dt
+    radius = jnp.broadcast_to(jnp.asarray(human_radius, jnp.float32), present_after.shape[1:])
+    contact = robot_radius + radius  # (N,)
+    edge = safe_norm(humans_after - robot_after[:, None]) - contact  # (T, N) after each step
+    speed = safe_norm(world.robot_velocity)
+    touching = jnp.where(present_after & active[:, None], edge, jnp.inf)
+    kind = scene.behaviour.kind
+    counted = (
+        scene.human_valid & (kind != MODEL_WALKER) & jnp.any(present_after & active[:, None], 0)
+    )
+    if alone is None:
+        delay = detour = jnp.asarray(jnp.nan)
+    else:
+        delay, detour = human_delay_and_detour(
+            humans_after,
+            present_after,
+            alone[0],
+            alone[1],
+            scene.human_position,
+            scene.behaviour.goal,
+            counted,
+            end_step,
+            dt,
+        )
+    return dict(
+        spl=spl(record.success, scene.robot_position, scene.robot_goal, path_length),
+        path_irregularity=path_irregularity(robot, world.robot_velocity, scene.robot_goal, active),
+        intimate_space_fraction=space_fraction(edge, present_after, active, INTIMATE_DISTANCE),
+        personal_space_fraction=space_fraction(edge, present_after, active, PERSONAL_DISTANCE),
+        min_ttc=min_time_to_collision(
+            robot,
+            world.robot_velocity,
+            humans,
+            human_velocity,
+            present_before & present_after,
+            contact,
+            active,
+            num_steps * dt,
+        ),
+        freeze_fraction=freeze_fraction(speed, active),
+        robot_at_fault=robot_at_fault(
+            robot, world.robot_velocity, humans, human_velocity, touching, record.collided
+        ),
+        human_delay=delay,
+        human_detour=detour,
     )

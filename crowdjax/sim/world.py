@@ -54,6 +54,9 @@ class WorldConfig:
     # Some scene may hold ORCA goal seekers. False (a batch of non-reactive people only, e.g.
     # replays): ORCA is not run; its result would decide nobody's velocity.
     reactive_humans: bool = True
+    # The robot is out of the world: invisible to the ORCA humans, never in contact, its command
+    # ignored (the robot-free counterfactual of the metrics, :func:`humans_without_robot`).
+    robot_absent: bool = False
 
     def __post_init__(self):
         if self.robot_seen_velocity not in ("command", "current"):
@@ -80,6 +83,9 @@ class SimParams:
     orca_margin: jax.Array | float = 0.0  # () metres
     # A goal seeker's preferred speed near its goal is ``distance / arrival_time``.
     arrival_time: jax.Array | float = 0.1  # () s: 0.1 = dt lands on the goal in one step
+    # The goal seekers' preferred speed fed to ORCA (``behaviours.desired_velocities``); None:
+    # each human's own. CrowdNav's ORCA humans: 1 (a unit vector; ORCA caps them at v_pref).
+    seeker_speed: jax.Array | float | None = None  # () m/s
     robot_max_speed: jax.Array | float = 0.8  # () m/s: commands are clipped to this speed
     goal_tolerance: jax.Array | float = 0.3  # () metres: success radius around the goal
     crowd: Any = None  # the crowd model's parameters (model walkers; ``TrialConfig.crowd``)
@@ -157,6 +163,8 @@ def world_step(
         dt = config.dt
         num_humans = scene.human_valid.shape[0]
         command = clip_speed(jnp.asarray(robot_command, jnp.float32), params.robot_max_speed)
+        if config.robot_absent:
+            command = jnp.zeros_like(command)
 
         phase = behaviours.update_phase(scene.behaviour, state.behaviour, state.human_position)
         desired = behaviours.desired_velocities(
@@ -169,13 +177,14 @@ def world_step(
             params.arrival_time,
             config.replay_stride,
             config.past_frames,
+            params.seeker_speed,
         )
         here = humans_present(scene, state.step, config)
         positions = jnp.concatenate([state.human_position, state.robot_position[None]])
         seen = command if config.robot_seen_velocity == "command" else state.robot_velocity
         velocities = jnp.concatenate([state.human_velocity, seen[None]])
         preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
-        valid = jnp.concatenate([here, jnp.ones((1,), bool)])
+        valid = jnp.concatenate([here, jnp.full((1,), not config.robot_absent)])
         if config.reactive_humans:
             orca, info = orca_velocities(
                 positions,
@@ -219,6 +228,7 @@ def world_step(
         distances = robot_human_distances(scene, new, config)
         human_radius = jnp.broadcast_to(jnp.asarray(params.human_radius), (num_humans,))
         touching = jnp.any(distances < params.robot_radius + human_radius)
+        touching = touching & (not config.robot_absent)
         collided = state.collided | touching
         stopped = (collided & ~success) if config.end_on_collision else jnp.asarray(False)
         new = new.replace(collided=collided, stopped=stopped, timeout=new.timeout & ~stopped)
@@ -240,3 +250,37 @@ def world_step(
             human_present=humans_present(scene, new.step, config),
         )
     return new, output
+
+
+def humans_without_robot(
+    scene: Scene, params: SimParams, config: WorldConfig, num_steps: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """The scene's humans with the robot absent (``WorldConfig.robot_absent``): the robot-free
+    counterfactual of a trial, from the same scene, so the pairing with the trial is exact.
+
+    Runs ``num_steps`` control steps (a traced bound, at most ``config.num_steps``: the trial's
+    own length; under ``vmap`` the batch's longest) and never freezes. Model walkers keep their
+    initial velocity here (no crowd model runs). Returns ``positions (T, N, 2)`` metres after
+    each step and ``present (T, N)`` bool, ``T = config.num_steps``; entries past
+    ``num_steps`` are zeros (positions) and false (present)."""
+    alone = dataclasses.replace(
+        config, robot_absent=True, freeze_when_done=False, end_on_collision=False
+    )
+    num_humans = scene.human_valid.shape[0]
+    positions = jnp.zeros((config.num_steps, num_humans, 2), scene.human_position.dtype)
+    present = jnp.zeros((config.num_steps, num_humans), bool)
+    command = jnp.zeros_like(scene.robot_position)
+
+    def body(carry):
+        step, state, positions, present = carry
+        state, output = world_step(scene, state, command, params, alone)
+        positions = positions.at[step].set(output.human_positions)
+        present = present.at[step].set(output.human_present)
+        return step + 1, state, positions, present
+
+    with jax.named_scope("humans_without_robot"):
+        carry = (jnp.asarray(0, jnp.int32), initial_state(scene), positions, present)
+        _, _, positions, present = jax.lax.while_loop(
+            lambda carry: carry[0] < jnp.minimum(num_steps, config.num_steps), body, carry
+        )
+    return positions, present
