@@ -303,8 +303,9 @@ def safety_vs_time(trials, path, time_limit: float) -> None:
 
 def error_vs_distance(frame, path, bin_width: float = 0.25) -> None:
     """Fig. 4: mean min-over-samples ADE of each prediction against the robot-human distance
-    at prediction time (binned; 95 % t-bands), one panel per condition."""
-    from crowdjax.stats import mean_confidence_interval
+    at prediction time (binned; 95 % percentile-bootstrap bands, which stay inside the errors'
+    range, never below 0), one panel per condition."""
+    from crowdjax.stats import bootstrap_confidence_interval
 
     conditions = list(dict.fromkeys(frame["condition"]))
     predictors = list(dict.fromkeys(frame["predictor"]))
@@ -318,7 +319,7 @@ def error_vs_distance(frame, path, bin_width: float = 0.25) -> None:
                 errors = rows["ade"].to_numpy()[bins == value]
                 if errors.size < 5:
                     continue
-                mean, low, high = mean_confidence_interval(errors)
+                mean, low, high = bootstrap_confidence_interval(errors, resamples=1000)
                 centres.append((value + 0.5) * bin_width)
                 means.append(mean), lows.append(low), highs.append(high)
             colour = _colour(name, index)
@@ -403,6 +404,77 @@ def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
         path,
         "Histories (robot dotted), predictions (faded), rollouts (grey) and the chosen one (black)",
     )
+
+
+DISTRIBUTION_METRICS = (
+    ("safety", "Safety (m)"),
+    ("time_to_goal", "Time to goal (s), successes"),
+    ("spl", "SPL"),
+)
+
+
+def navigation_distributions(trials, path, metrics=DISTRIBUTION_METRICS) -> None:
+    """Box plots of Safety, Time to goal (successful trials) and SPL: one row per metric, one
+    panel per condition, one box per predictor (median, quartiles, whiskers at 1.5 IQR, points
+    beyond). A metric the frame lacks is left out; an empty box is a predictor without a
+    value (no success)."""
+    metrics = [(name, label) for name, label in metrics if name in trials.columns]
+    conditions = list(dict.fromkeys(trials["condition"]))
+    predictors = list(dict.fromkeys(trials["predictor"]))
+    figure, axes = _panels(len(conditions), rows=len(metrics), size=(3.0, 2.6))
+    for row, (metric, label) in enumerate(metrics):
+        for column, condition in enumerate(conditions):
+            axis = axes[row, column]
+            values = []
+            for name in predictors:
+                part = trials[(trials.condition == condition) & (trials.predictor == name)]
+                part = part[metric].to_numpy(float)
+                values.append(part[np.isfinite(part)])
+            boxes = axis.boxplot(values, patch_artist=True, widths=0.6, flierprops={"ms": 2})
+            for index, patch in enumerate(boxes["boxes"]):
+                patch.set_facecolor(_colour(predictors[index], index))
+                patch.set_alpha(0.6)
+            axis.set_xticks(range(1, len(predictors) + 1), predictors, rotation=30, fontsize=7)
+            axis.grid(alpha=0.3, axis="y")
+            if row == 0:
+                axis.set_title(condition)
+            if column == 0:
+                axis.set_ylabel(label)
+    _finish(figure, path, "Per-trial distributions per condition and predictor")
+
+
+def outcome_rates(rates, path) -> None:
+    """Bars of the success, collision and timeout rates per condition (panels) and predictor
+    (colours) with their 95 % Wilson intervals (inside ``[0, 1]``). ``rates`` columns:
+    ``condition, predictor, outcome, rate, low, high``."""
+    conditions = list(dict.fromkeys(rates["condition"]))
+    predictors = list(dict.fromkeys(rates["predictor"]))
+    outcomes = list(dict.fromkeys(rates["outcome"]))
+    width = 0.8 / max(len(predictors), 1)
+    figure, axes = _panels(len(conditions), size=(3.4, 3.0), sharey=True)
+    for axis, condition in zip(axes[0], conditions):
+        for index, name in enumerate(predictors):
+            part = rates[(rates.condition == condition) & (rates.predictor == name)]
+            part = part.set_index("outcome").reindex(outcomes)
+            centres = np.arange(len(outcomes)) - 0.4 + width * (index + 0.5)
+            error = np.stack([part["rate"] - part["low"], part["high"] - part["rate"]])
+            axis.bar(
+                centres,
+                part["rate"],
+                width,
+                yerr=error,
+                color=_colour(name, index),
+                alpha=0.8,
+                capsize=2,
+                label=name,
+            )
+        axis.set_xticks(range(len(outcomes)), outcomes)
+        axis.set_ylim(0, 1.05)
+        axis.set_title(condition)
+        axis.grid(alpha=0.3, axis="y")
+    axes[0, 0].set_ylabel("rate of trials")
+    axes[0, 0].legend(fontsize=7)
+    _finish(figure, path, "Outcome rates with 95 % Wilson intervals")
 
 
 def pareto_front(sweep, path) -> None:

@@ -232,3 +232,57 @@ def fraction_below(values, threshold: float) -> float:
     if values.size == 0:
         return np.nan
     return float(np.mean(values < threshold))
+
+
+class PairedDifference(NamedTuple):
+    """Mean paired difference with its bootstrap interval (see :func:`paired_difference`)."""
+
+    difference: float  # mean of first - second over the pairs
+    low: float
+    high: float
+    n: int  # pairs with both values finite
+
+
+def paired_difference(
+    first, second, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+) -> PairedDifference:
+    """Mean of the paired differences ``d_j = first_j - second_j`` (pairs with a NaN dropped)
+    and its percentile-bootstrap ``confidence`` interval (:func:`bootstrap_confidence_interval`,
+    resampling pairs, so the pairing is kept). NaN with no pair."""
+    first = np.asarray(first, dtype=np.float64)
+    second = np.asarray(second, dtype=np.float64)
+    keep = np.isfinite(first) & np.isfinite(second)
+    difference = first[keep] - second[keep]
+    mean, low, high = bootstrap_confidence_interval(difference, confidence, resamples, seed)
+    return PairedDifference(float(mean), float(low), float(high), int(difference.size))
+
+
+def wilson_interval(successes, trials, confidence: float = 0.95):
+    """Wilson score interval of a binomial proportion ``k / n`` (Wilson 1927): with ``z`` the
+    normal quantile of ``(1 + confidence) / 2``, ``(p + z²/2n ± z sqrt(p(1-p)/n + z²/4n²)) /
+    (1 + z²/n)``; always inside ``[0, 1]``. ``successes``, ``trials`` scalars or arrays.
+    Returns ``(low, high)``; NaN where ``trials == 0``."""
+    k = np.asarray(successes, dtype=np.float64)
+    n = np.asarray(trials, dtype=np.float64)
+    z = scipy_stats.norm.ppf((1 + confidence) / 2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        p = k / n
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    low = np.where(n > 0, np.clip(centre - half, 0.0, 1.0), np.nan)
+    high = np.where(n > 0, np.clip(centre + half, 0.0, 1.0), np.nan)
+    return low, high
+
+
+def bootstrap_mean_bands(values, confidence: float = 0.95, resamples: int = 1000, seed: int = 0):
+    """Column means of ``values (n, S)`` (NaNs dropped per column) with percentile-bootstrap
+    intervals: a resampled mean lies between the column's smallest and largest value, so each
+    band stays inside the range the values can take (a displacement error's band never goes
+    below zero, where a t-interval can). Returns ``(mean, low, high)``, each ``(S,)``."""
+    values = np.asarray(values, dtype=np.float64)
+    columns = [
+        bootstrap_confidence_interval(values[:, s], confidence, resamples, seed)
+        for s in range(values.shape[1])
+    ]
+    mean, low, high = (np.asarray(part, dtype=np.float64) for part in zip(*columns))
+    return mean, low, high

@@ -5,13 +5,13 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import numpy as np
 import pandas as pd
 
 from crowdjax import stats
-from crowdjax.stats import mean_confidence_interval
 
 OFFLINE_COLUMNS = ["scene", "predictor", "protocol", "ade", "fde", "n_trajectories"]
 
@@ -52,11 +52,13 @@ def offline_table(results: Sequence) -> pd.DataFrame:
 
 
 def offline_multistep_table(results: Sequence, confidence: float = 0.95) -> pd.DataFrame:
-    """Per future step: mean over trajectories of the min-over-samples error, with its CI."""
+    """Per future step: mean over trajectories of the min-over-samples error, with its
+    percentile-bootstrap interval (inside the errors' range, never below 0:
+    :func:`crowdjax.stats.bootstrap_mean_bands`)."""
     rows = []
     for result in results:
         steps = np.asarray(jax.device_get(result.errors.steps_min))  # (n, T)
-        mean, low, high = mean_confidence_interval(steps, confidence, axis=0)
+        mean, low, high = stats.bootstrap_mean_bands(steps, confidence)
         for step in range(steps.shape[1]):
             rows.append(
                 dict(
@@ -111,7 +113,7 @@ def write_csv_and_markdown(
     path_without_suffix.with_suffix(".md").write_text(f"# {title}\n\n{to_markdown(shown)}")
 
 
-# --- the closed-loop study -------------------------------------------------------------------------
+# --- the closed-loop study ------------------------------------------------------------------------
 
 FLAGS = ["success", "collision", "timeout"]
 NAVIGATION_METRICS = ["safety", "time_to_goal", "path_length", "mean_speed", "mean_jerk"]
@@ -127,6 +129,18 @@ PREDICTION_METRICS = [
     "ego_ade",
     "ego_fde",
 ]
+# The social-navigation metrics (crowdjax.metrics, its last section; README "Metrics")
+SOCIAL_METRICS = [
+    "spl",
+    "path_irregularity",
+    "intimate_space_fraction",
+    "personal_space_fraction",
+    "min_ttc",
+    "freeze_fraction",
+    "human_delay",
+    "human_detour",
+]
+SOCIAL_FLAGS = ["robot_at_fault"]
 TRIAL_COLUMNS = [
     *FLAGS,
     "safety",
@@ -137,6 +151,8 @@ TRIAL_COLUMNS = [
     "mean_jerk",
     *PREDICTION_METRICS,
     "finite",
+    *SOCIAL_METRICS,
+    *SOCIAL_FLAGS,
 ]
 
 
@@ -172,7 +188,8 @@ def trials_frame(
         }
     )
     for column in TRIAL_COLUMNS:
-        frame[column] = host[column].ravel()
+        if column in host:  # the social metrics are the batch's (None from trial_metrics alone)
+            frame[column] = host[column].ravel()
     return frame
 
 
@@ -180,7 +197,8 @@ def online_multistep_frame(
     host: dict, predictor: str, conditions: Sequence[str], confidence: float = 0.95
 ) -> pd.DataFrame:
     """Per condition and future step: mean over trials of the trial's mean min-over-samples
-    error at that step (trials without that step excluded), with a t-interval."""
+    error at that step (trials without that step excluded), with a percentile-bootstrap
+    interval (inside the errors' range, never below 0)."""
     rows = []
     per_trial = host["steps_min"] / np.where(host["steps_count"] > 0, host["steps_count"], np.nan)
     for c, condition in enumerate(conditions):
@@ -190,7 +208,7 @@ def online_multistep_frame(
             column = column[np.isfinite(column)]
             if column.size == 0:
                 continue
-            mean, low, high = mean_confidence_interval(column, confidence)
+            mean, low, high = stats.bootstrap_confidence_interval(column, confidence, 1000)
             rows.append(
                 dict(
                     condition=condition,
@@ -235,10 +253,11 @@ def summary_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     keys = ["condition", "predictor", "weights"]
     for group, frame in trials.groupby(keys, sort=False):
         row = dict(zip(keys, group), n_trials=len(frame))
-        for flag in FLAGS:
+        for flag in FLAGS + [f for f in SOCIAL_FLAGS if f in frame]:
             row[f"{flag}_rate"] = frame[flag].mean()
-        for metric in NAVIGATION_METRICS + PREDICTION_METRICS:
-            values = frame[metric].to_numpy()
+        social = [metric for metric in SOCIAL_METRICS if metric in frame]
+        for metric in NAVIGATION_METRICS + PREDICTION_METRICS + social:
+            values = frame[metric].to_numpy(float)
             mean, low, high = stats.bootstrap_confidence_interval(values, seed=seed)
             row[metric], row[f"{metric}_low"], row[f"{metric}_high"] = mean, low, high
         rows.append(row)
@@ -556,3 +575,298 @@ def condition_trials(scenes, final, outputs, sim_params, conditions, trial: int 
             }
         )
     return rows
+
+
+def social_table(summary: pd.DataFrame) -> pd.DataFrame:
+    """Social navigation per condition x predictor (95 % bootstrap CI; README "Metrics")."""
+    return pd.DataFrame(
+        {
+            "condition": summary["condition"],
+            "predictor": summary["predictor"],
+            "SPL": interval_cells(summary, "spl"),
+            "irregularity (rad)": interval_cells(summary, "path_irregularity"),
+            "intimate (frac.)": interval_cells(summary, "intimate_space_fraction"),
+            "personal (frac.)": interval_cells(summary, "personal_space_fraction"),
+            "min TTC (s)": interval_cells(summary, "min_ttc"),
+            "frozen (frac.)": interval_cells(summary, "freeze_fraction"),
+            "at fault": [f"{v:.1%}" for v in summary["robot_at_fault_rate"]],
+            "human delay (s)": interval_cells(summary, "human_delay"),
+            "human detour (m)": interval_cells(summary, "human_detour", 3),
+        }
+    )
+
+
+# --- the comparisons with a baseline predictor ----------------------------------------------------
+
+
+class MetricSpec(NamedTuple):
+    """How a metric reads: its label, unit and which direction is better (+1 higher)."""
+
+    label: str
+    unit: str
+    better: int
+    flag: bool = False  # a per-trial flag: McNemar, its difference a rate
+
+
+METRIC_SPECS = {
+    "success": MetricSpec("success rate", "", +1, True),
+    "collision": MetricSpec("collision rate", "", -1, True),
+    "timeout": MetricSpec("timeout rate", "", -1, True),
+    "robot_at_fault": MetricSpec("at-fault collision rate", "", -1, True),
+    "safety": MetricSpec("Safety", "m", +1),
+    "time_to_goal": MetricSpec("Time to goal", "s", -1),
+    "spl": MetricSpec("SPL", "", +1),
+    "path_length": MetricSpec("path length", "m", -1),
+    "path_irregularity": MetricSpec("path irregularity", "rad", -1),
+    "intimate_space_fraction": MetricSpec("time in intimate space", "", -1),
+    "personal_space_fraction": MetricSpec("time in personal space", "", -1),
+    "min_ttc": MetricSpec("minimum time to collision", "s", +1),
+    "freeze_fraction": MetricSpec("time frozen", "", -1),
+    "human_delay": MetricSpec("people's delay", "s", -1),
+    "human_detour": MetricSpec("people's detour", "m", -1),
+    "mean_jerk": MetricSpec("jerk", "m/s³", -1),
+    "ade": MetricSpec("online ADE", "m", -1),
+    "fde": MetricSpec("online FDE", "m", -1),
+}
+COMPARISON_COLUMNS = [
+    "condition",
+    "metric",
+    "predictor",
+    "baseline",
+    "test",
+    "n",
+    "mean_predictor",
+    "mean_baseline",
+    "difference",
+    "difference_low",
+    "difference_high",
+    "effect",
+    "effect_size",
+    "statistic",
+    "p",
+    "p_holm",
+    "better",
+]
+
+
+def _paired_column(frame: pd.DataFrame, name: str, metric: str) -> pd.Series:
+    part = frame[frame.predictor == name]
+    if part["trial"].duplicated().any():
+        raise ValueError(
+            f"{name}: repeated trial indices in one condition; the comparison with the baseline "
+            "pairs trials by index and needs one weight setting per predictor"
+        )
+    return part.set_index("trial")[metric].astype(float)
+
+
+def _compare(frame: pd.DataFrame, name: str, baseline: str, metric: str, seed: int) -> dict:
+    """One predictor against the baseline on one metric of one condition (paired by trial)."""
+    first, second = (_paired_column(frame, n, metric) for n in (name, baseline))
+    index = first.index.intersection(second.index)
+    a, b = first.reindex(index).to_numpy(float), second.reindex(index).to_numpy(float)
+    if metric == "time_to_goal":  # defined where both reached the goal: those pairs
+        both = np.isfinite(a) & np.isfinite(b)
+        a, b = a[both], b[both]
+    difference = stats.paired_difference(a, b, seed=seed)
+    row = dict(
+        n=difference.n,
+        mean_predictor=_finite_mean(a),
+        mean_baseline=_finite_mean(b),
+        difference=difference.difference,
+        difference_low=difference.low,
+        difference_high=difference.high,
+    )
+    if METRIC_SPECS[metric].flag:
+        result = stats.mcnemar_exact(a, b)
+        row.update(
+            test="McNemar exact",
+            effect="rate difference",
+            effect_size=result.difference,
+            statistic=float(result.b - result.c),
+            p=result.p,
+        )
+    else:
+        w, p, r = stats.wilcoxon_paired(a, b) if difference.n else (np.nan, np.nan, np.nan)
+        row.update(
+            test="Wilcoxon signed-rank",
+            effect="matched-pairs rank-biserial r",
+            effect_size=r,
+            statistic=w,
+            p=p,
+        )
+    return row
+
+
+def baseline_comparisons_frame(
+    trials: pd.DataFrame,
+    baseline: str = "cv",
+    metrics: Sequence[str] | None = None,
+    alpha: float = 0.05,
+    seed: int = 0,
+) -> pd.DataFrame:
+    """Every predictor against ``baseline`` per condition and metric, paired by trial (the same
+    scenes and noise): one row per condition x metric x predictor.
+
+    ``difference`` = mean over the pairs of predictor - baseline, with its 95 % percentile
+    bootstrap interval (``difference_low``, ``difference_high``; pairs resampled); flags
+    (success, collision, timeout, robot_at_fault) take the exact McNemar test and the rate
+    difference as effect size, every other metric the Wilcoxon signed-rank test and the
+    matched-pairs rank-biserial ``r`` (positive: the predictor's values tend to be larger).
+    ``time_to_goal`` is compared over the pairs where both reached the goal. ``p_holm``:
+    Holm-corrected within each metric (one family per metric, over its conditions and
+    predictors). ``better``: the predictor or the baseline, whichever the metric's direction
+    favours where ``p_holm < alpha``, else empty. Metrics a trial frame lacks are skipped;
+    no rows when the baseline did not run."""
+    metrics = [m for m in (metrics or METRIC_SPECS) if m in trials.columns]
+    rows = []
+    for condition, frame in trials.groupby("condition", sort=False):
+        names = [n for n in dict.fromkeys(frame["predictor"]) if n != baseline]
+        if baseline not in set(frame["predictor"]):
+            continue
+        for metric, name in itertools.product(metrics, names):
+            key = dict(condition=condition, metric=metric, predictor=name, baseline=baseline)
+            rows.append({**key, **_compare(frame, name, baseline, metric, seed)})
+    table = pd.DataFrame(rows, columns=COMPARISON_COLUMNS[:-2])
+    table["p_holm"] = np.nan
+    for _, index in table.groupby("metric", sort=False).groups.items():
+        table.loc[index, "p_holm"] = stats.holm(table.loc[index, "p"])
+    direction = np.asarray([METRIC_SPECS[m].better for m in table["metric"]], float)
+    signed = np.sign(table["difference"].to_numpy(float)) * direction
+    significant = table["p_holm"].to_numpy(float) < alpha
+    table["better"] = np.where(
+        significant & (signed > 0),
+        table["predictor"],
+        np.where(significant & (signed < 0), table["baseline"], ""),
+    )
+    return table[COMPARISON_COLUMNS]
+
+
+def pareto_frame(summary: pd.DataFrame) -> pd.DataFrame:
+    """Per condition, whether each predictor's mean Safety / mean Time to goal is on the Pareto
+    front (no other predictor with Safety at least as high and Time at least as low, one of them
+    strictly); a predictor that never reached the goal is dominated by any that did. Columns
+    ``condition, predictor, safety, time_to_goal, pareto``."""
+    rows = []
+    for condition, part in summary.groupby("condition", sort=False):
+        safety = part["safety"].to_numpy(float)
+        time = np.where(np.isfinite(part["time_to_goal"]), part["time_to_goal"], np.inf)
+        for i, name in enumerate(part["predictor"]):
+            dominated = (safety >= safety[i]) & (time <= time[i])
+            dominated &= (safety > safety[i]) | (time < time[i])
+            rows.append(
+                dict(
+                    condition=condition,
+                    predictor=name,
+                    safety=safety[i],
+                    time_to_goal=part["time_to_goal"].iloc[i],
+                    pareto=not dominated.any(),
+                )
+            )
+    return pd.DataFrame(rows)
+
+
+# --- LaTeX ----------------------------------------------------------------------------------------
+
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    "–": "--",
+    "²": r"\textsuperscript{2}",
+    "³": r"\textsuperscript{3}",
+}
+
+
+def latex_escape(text: str) -> str:
+    """``text`` with LaTeX's special characters escaped (and ², ³, – spelled for LaTeX)."""
+    return "".join(_LATEX_SPECIAL.get(character, character) for character in str(text))
+
+
+def to_latex(frame: pd.DataFrame, caption: str, label: str, float_format: str = "{:.3f}") -> str:
+    """A ``table`` with a booktabs ``tabular`` (``\\toprule``, ``\\midrule``, ``\\bottomrule``)
+    of ``frame``: text columns left, the rest right; a rule between conditions."""
+
+    def cell(value):
+        if isinstance(value, (float, np.floating)):
+            return float_format.format(value) if np.isfinite(value) else "--"
+        return latex_escape(value)
+
+    numeric = [pd.api.types.is_numeric_dtype(frame[c]) for c in frame.columns]
+    spec = "".join("r" if n else "l" for n in numeric)
+    lines = [
+        r"\begin{table}[t]",
+        r"\centering",
+        r"\small",
+        rf"\caption{{{latex_escape(caption)}}}",
+        rf"\label{{{label}}}",
+        rf"\begin{{tabular}}{{{spec}}}",
+        r"\toprule",
+        " & ".join(latex_escape(c) for c in frame.columns) + r" \\",
+        r"\midrule",
+    ]
+    previous = None
+    for row in frame.itertuples(index=False):
+        if "condition" in frame.columns and previous is not None:
+            if row[frame.columns.get_loc("condition")] != previous:
+                lines.append(r"\midrule")
+        if "condition" in frame.columns:
+            previous = row[frame.columns.get_loc("condition")]
+        lines.append(" & ".join(cell(v) for v in row) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}", r"\end{table}"]
+    return "\n".join(lines) + "\n"
+
+
+def latex_tables(summary: pd.DataFrame) -> str:
+    """``tables.tex``: the navigation, social-navigation and online-prediction tables as
+    booktabs tables (``\\usepackage{booktabs}``), ready to ``\\input`` into a paper."""
+    parts = [
+        "% crowdjax study tables; needs \\usepackage{booktabs}\n",
+        to_latex(
+            navigation_table(summary),
+            "Navigation per condition and predictor: means with 95 % bootstrap intervals.",
+            "tab:navigation",
+        ),
+        to_latex(
+            social_table(summary),
+            "Social navigation per condition and predictor: means with 95 % bootstrap intervals.",
+            "tab:social",
+        ),
+        to_latex(
+            prediction_table(summary),
+            "Online prediction error per condition and predictor (m): means with 95 % bootstrap "
+            "intervals.",
+            "tab:prediction",
+        ),
+    ]
+    return "\n".join(parts)
+
+
+def rates_frame(trials: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
+    """Success, collision and timeout rates per condition x predictor with Wilson intervals
+    (:func:`crowdjax.stats.wilson_interval`, inside ``[0, 1]``). Columns ``condition,
+    predictor, outcome, rate, low, high, n_trials``."""
+    rows = []
+    for (condition, predictor), frame in trials.groupby(["condition", "predictor"], sort=False):
+        for outcome in FLAGS:
+            flags = frame[outcome].to_numpy(float)
+            flags = flags[np.isfinite(flags)]
+            low, high = stats.wilson_interval(flags.sum(), flags.size, confidence)
+            rows.append(
+                dict(
+                    condition=condition,
+                    predictor=predictor,
+                    outcome=outcome,
+                    rate=float(flags.mean()) if flags.size else np.nan,
+                    low=float(low),
+                    high=float(high),
+                    n_trials=int(flags.size),
+                )
+            )
+    return pd.DataFrame(rows)
