@@ -416,6 +416,7 @@ def run_study(
     memory_budget_bytes: int = 2 * 2**30,
     chunk_trials: int = 512,
     data_dir: str | None = None,
+    baseline: str = "cv",
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
@@ -431,7 +432,8 @@ def run_study(
     ``table_navigation.md``, the figures and ``report.md``); they appear together when the run
     ends (:func:`results_folder`). Finished chunks are kept beside ``out``
     (:func:`chunks_folder`) until then, so an interrupted run, rerun with the same arguments,
-    resumes where it stopped with the same tables.
+    resumes where it stopped with the same tables. ``baseline``: the predictor the report
+    compares every other with (:func:`crowdjax.tables.baseline_comparisons_frame`).
     """
     profile = get_profile(profile) if isinstance(profile, str) else profile
     final = Path(out)
@@ -467,8 +469,8 @@ def run_study(
         )
         hosts[name] = _run_predictor(batch, name, predictor, weights[name], seed)
     timeout = profile.trial_config(name, smoke).world.timeout  # the last predictor's
-    results = _study_results(batch, hosts, weights, seed, timeout)
-    setup = StudySetup(profile, weights, num_trials, seed, timeout, sources, notes)
+    results = _study_results(batch, hosts, weights, seed, timeout, baseline)
+    setup = StudySetup(profile, weights, num_trials, seed, timeout, sources, notes, baseline)
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
     shutil.rmtree(chunks, ignore_errors=True)
@@ -598,10 +600,11 @@ def _run_predictor(batch: Batch, name: str, predictor: Predictor, weights, seed:
 
 
 def _study_results(
-    batch: Batch, hosts: dict, weights: dict, seed: int, timeout: float
+    batch: Batch, hosts: dict, weights: dict, seed: int, timeout: float, baseline: str = "cv"
 ) -> StudyResults:
     """The study's tables from every predictor's host arrays (``hosts``, in run order);
-    ``timeout`` (s) is the time a failed trial enters the Time-to-goal tests with."""
+    ``timeout`` (s) is the time a failed trial enters the Time-to-goal tests with; each
+    predictor is compared with ``baseline`` (:func:`tables.baseline_comparisons_frame`)."""
     conditions = batch.conditions
     trials = pd.concat(
         [
@@ -634,4 +637,5 @@ def _study_results(
             name: _snapshot(host, batch.profile.trial_config(name, batch.smoke).world.dt)
             for name, host in hosts.items()
         },
+        comparisons=tables.baseline_comparisons_frame(trials, baseline, seed=seed),
     )
