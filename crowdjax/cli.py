@@ -138,6 +138,49 @@ def _predictor_names() -> list[str]:
     return available()
 
 
+def _condition_names() -> list[str]:
+    from crowdjax.sim.scenarios import condition_names
+
+    return condition_names()
+
+
+def _profile_names() -> list[str]:
+    from crowdjax.profiles import profiles
+
+    return profiles()
+
+
+def _controller_names() -> list[str]:
+    from crowdjax.mpc.controller import controllers
+
+    return controllers()
+
+
+def one_name(choices, what: str):
+    """One name from ``choices`` (a function giving them: the registry, read when the argument
+    is checked, after the plugins have loaded)."""
+
+    def parse(text: str) -> str:
+        known = list(choices())
+        name = text.strip()
+        if name not in known:
+            raise argparse.ArgumentTypeError(
+                f"unknown {what} {name!r}; choose from {', '.join(known)}"
+            )
+        return name
+
+    return parse
+
+
+def scene_file(text: str) -> str:
+    """A scene file (CSV, :mod:`crowdjax.episodes`): it must exist; its content is checked
+    before any work."""
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
+    return text
+
+
 def _offline_predictor_names() -> list[str]:
     """The predictors that predict from histories alone (the oracles need a closed loop)."""
     return [name for name in _predictor_names() if not name.startswith("oracle")]
@@ -364,21 +407,43 @@ def check_replay_data(conditions, data: str | None, option: str = "--conditions"
                 raise DataError(f"{option} {condition}: {error}") from None
 
 
+def study_profile(args):
+    """The profile a command runs: ``--profile``, every predictor driving ``--controller``
+    where one is named."""
+    from crowdjax.mpc.controller import get_controller
+    from crowdjax.profiles import get_profile
+
+    profile = get_profile(args.profile)
+    if getattr(args, "controller", None):
+        profile = profile.with_controller(get_controller(args.controller))
+    return profile
+
+
 def run(args) -> None:
+    from crowdjax.config import MpcWeights
     from crowdjax.study import run_study
 
     out = Path(args.out)
     check_replay_data(args.conditions, args.data)
-    if args.weights is not None and args.profile != "crowdjax":
+    profile = study_profile(args)
+    for name in args.predictors:  # a bad name is one line before any work
+        profile.wiring(name)
+    if args.baseline not in args.predictors:
         raise ValueError(
-            "--weights a_g,a_d,a_p,a_c sets the crowdjax profile's MPC; "
-            f"for --profile {args.profile} use --weights-file"
+            f"--baseline {args.baseline} is not one of --predictors {','.join(args.predictors)}"
         )
+    if args.weights is not None:
+        other = [n for n in args.predictors if not isinstance(profile.wiring(n).weights, MpcWeights)]
+        if other:
+            raise ValueError(
+                "--weights a_g,a_d,a_p,a_c sets the sampling MPC's weights; "
+                f"{other[0]} drives {profile.wiring(other[0]).controller.name} here: use "
+                "--weights-file"
+            )
     if args.weights_file is not None:  # read now: a bad file is one line before any work
-        from crowdjax.profiles import get_profile
         from crowdjax.study import load_weights_file
 
-        load_weights_file(args.weights_file, get_profile(args.profile))
+        load_weights_file(args.weights_file, profile)
     override = None if args.weights is None else {name: args.weights for name in args.predictors}
     run_study(
         out,
@@ -390,11 +455,15 @@ def run(args) -> None:
         smoke=args.smoke,
         weights_override=override,
         progress=_StudyProgress(),
-        profile=args.profile,
+        profile=profile,
         weights_file=args.weights_file,
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
         data_dir=args.data,
+        scenes=args.scenes,
+        repeats=args.repeats,
+        save_trajectories=args.save_trajectories,
+        baseline=args.baseline,
     )
     if _written_elsewhere(out):
         return
@@ -427,11 +496,13 @@ def sweep(args) -> None:
         checkpoint=args.checkpoint,
         smoke=args.smoke,
         progress=_StudyProgress(),
-        profile=args.profile,
+        profile=study_profile(args),
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
         data_dir=args.data,
+        scenes=args.scenes,
+        repeats=args.repeats,
     )
     if _written_elsewhere(out):
         return
@@ -450,7 +521,7 @@ def dial(args) -> None:
         args.levels,
         args.trials,
         seed=args.seed,
-        profile=args.profile,
+        profile=study_profile(args),
         smoke=args.smoke,
         predictors=args.predictors,
         checkpoint=args.checkpoint,
@@ -458,6 +529,8 @@ def dial(args) -> None:
         progress=_StudyProgress(),
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
+        scenes=args.scenes,
+        repeats=args.repeats,
     )
     if _written_elsewhere(out):
         return
@@ -468,26 +541,53 @@ def dial(args) -> None:
 def show(args) -> None:
     from crowdjax.show import show_trial
 
-    if len(args.condition) != 1 or len(args.predictor) != 1:
-        raise ValueError("--condition and --predictor take one name each")
-    (condition,), (predictor,) = args.condition, args.predictor
-    check_replay_data(args.condition, args.data, "--condition")
-    out = Path(args.out or f"out/show/{condition}_{predictor}_trial{args.trial}.gif")
+    from crowdjax.study import scene_file as read_scene_file
+
+    if len(args.predictor) != 1:
+        raise ValueError("--predictor takes one name")
+    (predictor,), profile = args.predictor, study_profile(args)
+    episodes, trial = None, args.trial
+    if args.scenes is not None:
+        if args.condition is not None:
+            raise ValueError("--scenes FILE is the condition: leave --condition out")
+        episodes, (condition,), _ = read_scene_file(args.scenes, args.repeats, profile)
+        if args.episode is not None:
+            if args.episode not in episodes.ids:
+                raise ValueError(
+                    f"--episode {args.episode!r} is not in {episodes.source} (episodes: "
+                    f"{', '.join(episodes.ids[:8])}{', ...' if len(episodes.ids) > 8 else ''})"
+                )
+            if args.trial >= args.repeats:
+                raise ValueError(f"--trial {args.trial} with --episode: one of its --repeats")
+            trial = episodes.ids.index(args.episode) * args.repeats + args.trial
+        elif trial >= len(episodes.ids) * args.repeats:
+            raise ValueError(f"--trial {trial}: {episodes.source} has {len(episodes.ids)} episodes")
+    elif args.condition is None or len(args.condition) != 1:
+        raise ValueError("--condition takes one name (or give --scenes FILE)")
+    else:
+        (condition,) = args.condition
+        if args.episode is not None:
+            raise ValueError("--episode needs --scenes FILE")
+    check_replay_data([condition], args.data, "--condition")
+    out = Path(args.out or f"out/show/{condition}_{predictor}_trial{trial}.gif")
     frames = show_trial(
         out,
         fps=args.fps,
         condition=condition,
         predictor=predictor,
-        trial=args.trial,
-        profile=args.profile,
+        trial=trial,
+        profile=profile,
         seed=args.seed,
         checkpoint=args.checkpoint,
         every=args.every,
         smoke=args.smoke,
         data_dir=args.data,
+        episodes=episodes,
+        repeats=args.repeats,
     )
+    episode = "" if episodes is None else f" (episode {episodes.ids[trial // args.repeats]})"
     print(
-        f"trial {args.trial} of {condition}, {predictor} (profile {args.profile}, seed "
+        f"trial {trial}{episode} of {condition}, {predictor} (profile {args.profile}, seed "
         f"{args.seed}): {frames.outcome} at {frames.time[-1]:.1f} s, Safety "
         f"{frames.safety[-1]:.3f} m"
     )
@@ -517,16 +617,53 @@ def evaluate_sgan(args) -> None:
     run_evaluate(args)
 
 
+def _add_profile_arguments(command) -> None:
+    command.add_argument(
+        "--profile",
+        default="crowdjax",
+        type=one_name(_profile_names, "profile"),
+        help="the study's definition (crowdjax.profiles): crowdjax (default), released "
+        "(the authors' released MPC, rules and S-GAN checkpoint) or a plugin's",
+    )
+    command.add_argument(
+        "--controller",
+        default=None,
+        type=one_name(_controller_names, "controller"),
+        help="drive every predictor with this registered controller (sampling-mpc, "
+        "released-mpc, straight-to-goal or a plugin's), its weights from --weights-file or "
+        "the controller's defaults (default: each predictor's wiring in the profile)",
+    )
+
+
+def _add_scene_arguments(command) -> None:
+    command.add_argument(
+        "--scenes",
+        type=scene_file,
+        default=None,
+        metavar="FILE.csv",
+        help="given episodes instead of --conditions and --trials: one row per agent, columns "
+        "episode,agent,start_x,start_y,goal_x,goal_y,preferred_speed[,radius][,behaviour] "
+        "(README, 'Episodes from a file'); one condition named after the file",
+    )
+    command.add_argument(
+        "--repeats",
+        type=positive_int,
+        default=1,
+        help="trials per episode of --scenes (stochastic predictors; default: 1)",
+    )
+
+
 def _add_study_arguments(command, trials: int, out: str) -> None:
-    from crowdjax.sim.scenarios import CONDITIONS, SIMULATED
+    from crowdjax.sim.scenarios import SIMULATED
     from crowdjax.study import DEFAULT_PREDICTORS
 
     command.add_argument(
         "--conditions",
-        type=names(CONDITIONS, "condition"),
+        type=names(_condition_names, "condition"),
         default=list(SIMULATED),
         help=f"comma-separated conditions (default: the simulated {','.join(SIMULATED)}; "
-        "replay-<scene> replays an ETH/UCY test recording)",
+        "replay-<scene> replays an ETH/UCY test recording; circle-crossing-5, "
+        "square-crossing-10, ...: CrowdNav's scenarios; `crowdjax plugins` lists them all)",
     )
     command.add_argument(
         "--predictors",
@@ -557,13 +694,8 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     command.add_argument(
         "--smoke", action="store_true", help="short trials: a CI-sized run of the whole pipeline"
     )
-    command.add_argument(
-        "--profile",
-        default="crowdjax",
-        choices=["crowdjax", "released"],
-        help="the study's definition (crowdjax.profiles): crowdjax (default) or released "
-        "(the authors' released MPC, rules and S-GAN checkpoint)",
-    )
+    _add_profile_arguments(command)
+    _add_scene_arguments(command)
     command.add_argument(
         "--overwrite",
         action="store_true",
@@ -650,6 +782,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="weights per predictor from a JSON file, e.g. a sweep's chosen_weights.json "
         "(default: the profile's committed setting)",
     )
+    command.add_argument(
+        "--baseline",
+        default="cv",
+        help="the predictor every other is compared with in the report (H1-H3, the pairwise "
+        "tests; default: cv, one of --predictors)",
+    )
+    command.add_argument(
+        "--save-trajectories",
+        action="store_true",
+        help="also write trajectories.npz: every trial's per-step robot and human positions, "
+        "commands and presence masks (README, 'Trajectories')",
+    )
     command.set_defaults(run=run)
 
     command = commands.add_parser(
@@ -681,8 +825,6 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=sweep)
 
-    from crowdjax.sim.scenarios import CONDITIONS
-
     command = commands.add_parser(
         "dial",
         help="how good must prediction be: an oracle blended with CV (every level in one "
@@ -690,7 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--conditions",
-        type=names(CONDITIONS, "condition"),
+        type=names(_condition_names, "condition"),
         default=["aggressive", "distracted"],
         help="comma-separated conditions whose humans do not react: aggressive, distracted, "
         "replay-<scene> (default: aggressive,distracted)",
@@ -715,9 +857,8 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument("--data", type=data_folder, default=None, help="as for run")
     command.add_argument("--seed", type=seed, default=0)
     command.add_argument("--smoke", action="store_true", help="short trials, as for run")
-    command.add_argument(
-        "--profile", default="crowdjax", choices=["crowdjax", "released"], help="as for run"
-    )
+    _add_profile_arguments(command)
+    _add_scene_arguments(command)
     command.add_argument("--overwrite", action="store_true", help="as for run")
     command.add_argument("--chunk-trials", type=positive_int, default=512, help="as for run")
     command.set_defaults(run=dial)
@@ -726,7 +867,10 @@ def build_parser() -> argparse.ArgumentParser:
         "show", help="an animation (GIF or MP4) of one closed-loop trial of crowdjax run"
     )
     command.add_argument(
-        "--condition", required=True, type=names(CONDITIONS, "condition"), help="one condition"
+        "--condition",
+        default=None,
+        type=names(_condition_names, "condition"),
+        help="one condition (or --scenes FILE)",
     )
     command.add_argument(
         "--predictor",
@@ -746,8 +890,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="FILE.gif, or FILE.mp4 with ffmpeg (default: out/show/CONDITION_PREDICTOR_trialN.gif)",
     )
+    _add_profile_arguments(command)
+    _add_scene_arguments(command)
     command.add_argument(
-        "--profile", default="crowdjax", choices=["crowdjax", "released"], help="as for run"
+        "--episode",
+        default=None,
+        help="with --scenes: the episode id to draw (its first trial; --trial picks among "
+        "its --repeats)",
     )
     command.add_argument("--seed", type=seed, default=0, help="as for run (default: 0)")
     command.add_argument(
@@ -799,6 +948,21 @@ def build_parser() -> argparse.ArgumentParser:
         "the same file)",
     )
     command.set_defaults(run=import_sgan)
+
+    command = commands.add_parser(
+        "plugins",
+        help="list every registered predictor, controller, profile and condition, and the "
+        "module each came from",
+    )
+    command.set_defaults(run=plugins)
+    for command in commands.choices.values():  # loaded before parsing (plugin_arguments)
+        command.add_argument(
+            "--plugin",
+            action="append",
+            metavar="MODULE",
+            help="import MODULE (a module name or a .py file) first, so that the names it "
+            "registers can be used (repeatable; installed packages' plugins load by themselves)",
+        )
     return parser
 
 
@@ -873,7 +1037,43 @@ def use_compilation_cache() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+def plugin_arguments(argv: list[str]) -> list[str]:
+    """The ``--plugin MODULE`` (or ``--plugin=MODULE``) values of a command line, read before
+    the parser is built: a plugin's names are known when the arguments are checked."""
+    found = []
+    for index, item in enumerate(argv):
+        if item == "--plugin" and index + 1 < len(argv):
+            found.append(argv[index + 1])
+        elif item.startswith("--plugin="):
+            found.append(item.partition("=")[2])
+    return found
+
+
+def plugins(args) -> None:
+    """``crowdjax plugins``: every registered name, its kind and the module it came from."""
+    from crowdjax.plugins import entry_point_plugins, registered
+
+    rows = registered()
+    width = max(len(name) for _, name, _ in rows)
+    for kind in ("predictor", "controller", "profile", "condition"):
+        print(f"{kind}s:")
+        for _, name, module in (row for row in rows if row[0] == kind):
+            print(f"  {name:<{width}}  {module}")
+    points = entry_point_plugins()
+    installed = ", ".join(f"{p.name} ({p.value})" for p in points) or "none"
+    print(f"installed plugins (entry points crowdjax.plugins): {installed}")
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        from crowdjax.plugins import load_plugins
+
+        load_plugins(plugin_arguments(argv))
+    except (ValueError, FileNotFoundError) as error:  # a plugin that cannot load: one line
+        message = " ".join(str(error).split())
+        print(f"crowdjax: error: {message}", file=sys.stderr)
+        return 2
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exit:  # a bad option (one line, 2) or --help (0): a status, no raise

@@ -42,6 +42,7 @@ from crowdjax.study import (
     evaluate_settings,
     prepare,
     request_batch,
+    scene_file,
     results_folder,
 )
 
@@ -108,6 +109,8 @@ def run_dial(
     overwrite: bool = False,
     memory_budget_bytes: int = 2 * 2**30,
     chunk_trials: int = 512,
+    scenes: str | Path | None = None,
+    repeats: int = 1,
 ) -> pd.DataFrame:
     """Run the dial (every level in one batched call) and ``predictors`` on the same
     ``num_trials`` trials of every condition; write ``out``; return the dial frame.
@@ -118,9 +121,18 @@ def run_dial(
     (:func:`crowdjax.plots.dial_curves`). Replay conditions read ETH/UCY windows from
     ``data_dir`` (:mod:`crowdjax.replay`); S-GAN runs them with its leave-one-out models unless
     ``checkpoint`` names one."""
-    check_conditions(conditions)
     levels = check_levels(levels)
     profile = dial_profile(get_profile(profile) if isinstance(profile, str) else profile)
+    episodes = None
+    if scenes is not None:  # given episodes: their people must ignore the robot
+        episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
+        if episodes.reactive:
+            raise ValueError(
+                f"{episodes.source}: the dial needs people whose future is known without the "
+                "robot: give every human the behaviour 'straight' (ORCA humans react)"
+            )
+    else:
+        check_conditions(conditions)
     final = Path(out)
     check_output_folder(final, overwrite)
     prepared = prepare(profile, list(predictors), conditions, num_trials, checkpoint)
@@ -137,6 +149,8 @@ def run_dial(
         progress,
         memory_budget_bytes,
         chunk_trials,
+        episodes,
+        repeats,
     )
     planned = arms(batch, DIAL, _dial_predictor(batch), len(levels), label="dial")
     announce(batch, planned + [arm for name, p in prepared for arm in arms(batch, name, p, 1)])

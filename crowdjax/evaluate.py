@@ -100,9 +100,11 @@ def trial_record(
     condition: jax.Array,
     weights: MpcWeights,
     study: StudyParams,
+    trial: jax.Array | int = 0,
 ):
-    """The scene and the closed-loop record of the trial with key ``key`` (run alone)."""
-    scene, predictor_key = scene_and_key(key, condition, study, config)
+    """The scene and the closed-loop record of the trial with key ``key`` (run alone;
+    ``trial``: its index, which picks a scene file's episode)."""
+    scene, predictor_key = scene_and_key(key, condition, study, config, trial)
     record = run_trial(
         predictor_key,
         scene,
@@ -178,9 +180,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
             lane_params = jax.tree.map(lambda p: flat(p, 1), params)
 
         def one_condition(condition):  # its W · B trials in lockstep, until they all end
-            scenes, predictor_keys = jax.vmap(setup, in_axes=(0, None, 0))(
-                keys, condition, trial_indices
-            )
+            scenes, predictor_keys = jax.vmap(
+                lambda k, c, t: setup(k, c, trial=t), in_axes=(0, None, 0)
+            )(keys, condition, trial_indices)
             scenes = jax.tree.map(lambda x: flat(x, 0), scenes)
             records = run_trials(
                 flat(predictor_keys, 0),

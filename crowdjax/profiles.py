@@ -29,12 +29,15 @@ run that changes one of them is ``dataclasses.replace`` of a profile (see ``expe
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from pathlib import Path
 from typing import Any
 
 from crowdjax.config import CostParams, MpcConfig, MpcWeights
 from crowdjax.mpc.controller import Controller, sampling_mpc
+from crowdjax.predict import PREDICTORS
+from crowdjax.registry import Registry
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.orca import OrcaParams
 from crowdjax.sim.scenarios import ScenarioParams
@@ -50,6 +53,8 @@ RELEASED_CHECKPOINT_SOURCE = (
     "GitHub sriyash421/Pred2Nav, crowd_nav/policy/vecMPC/predictors/checkpoints/sgan.pt"
 )
 RELEASED_CHECKPOINT_PLACES = ("../shared/models/pred2nav_sgan_eth/sgan.pt",)
+# How close the released profile is to the authors' code, episode by episode (the parity test).
+RELEASED_PARITY = "PARITY-PLACEHOLDER"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,15 +82,44 @@ class Profile:
     history_length: int = 9  # positions fed to the predictor
     checkpoint: str = "crowdjax"  # "crowdjax" (checkpoints/sgan_eth) or "released" (authors')
     smoke_seconds: float = 8.8  # trial length of --smoke runs
+    # What a reader of a report must know of the profile (e.g. how close it is to a reference);
+    # printed in every report, not a setting (left out of :func:`differences`).
+    notes: tuple[str, ...] = ()
+    # The wiring of a registered predictor the profile does not list (a plugin's, an oracle):
+    # its controller and weights, and the factory options the profile's cadence needs (passed
+    # where the factory takes them, :func:`factory_options`). None: only listed ones run.
+    default_wiring: Wiring | None = None
 
     def wiring(self, predictor: str) -> Wiring:
+        """How ``predictor`` runs here: as listed, else the default wiring (a registered
+        predictor the profile does not list)."""
         table = dict(self.predictors)
-        if predictor not in table:
-            raise ValueError(
-                f"unknown predictor {predictor!r} in profile {self.name!r}; "
-                f"available: {', '.join(table)}"
-            )
-        return table[predictor]
+        if predictor in table:
+            return table[predictor]
+        if predictor in PREDICTORS and self.default_wiring is not None:
+            options = factory_options(PREDICTORS.get(predictor), self.default_wiring.options)
+            return dataclasses.replace(self.default_wiring, options=options)
+        raise ValueError(
+            f"unknown predictor {predictor!r} in profile {self.name!r}; available: "
+            f"{', '.join(table)}" + (", or any registered predictor" if self.default_wiring else "")
+        )
+
+    def listed(self, predictor: str) -> bool:
+        """Whether the profile wires ``predictor`` itself (not by its default wiring)."""
+        return predictor in dict(self.predictors)
+
+    def with_controller(self, controller: Controller, weights: Any = None) -> Profile:
+        """The profile with every predictor (listed or not) driving ``controller`` with
+        ``weights`` (default: the controller's own, ``controller.weights_type()``); the
+        predictors' factory options stay the profile's."""
+        weights = controller.weights_type() if weights is None else weights
+        predictors = tuple(
+            (name, dataclasses.replace(w, controller=controller, weights=weights))
+            for name, w in self.predictors
+        )
+        default = self.default_wiring or Wiring()
+        default = dataclasses.replace(default, controller=controller, weights=weights)
+        return dataclasses.replace(self, predictors=predictors, default_wiring=default)
 
     def score_window(self) -> float:
         """The fastest possible trial (s): straight to the goal at the robot's top speed."""
@@ -107,6 +141,19 @@ class Profile:
             history_length=self.history_length,
             score_window=self.score_window(),
         )
+
+
+def factory_options(factory, options: tuple[tuple[str, Any], ...]) -> tuple[tuple[str, Any], ...]:
+    """The ``options`` a predictor factory takes (all of them where it takes ``**options``): a
+    profile's default options (e.g. ``pred_len``) reach the factories that have them."""
+    try:
+        parameters = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):
+        return options
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters):
+        return options
+    names = {p.name for p in parameters}
+    return tuple((key, value) for key, value in options if key in names)
 
 
 def _crowdjax_weights() -> dict[str, MpcWeights]:
@@ -132,6 +179,8 @@ def crowdjax_profile() -> Profile:
             ("sgan-1", Wiring((), mpc, weights["sgan-1"])),
             ("sgan-20", Wiring((), mpc, weights["sgan-20"])),
         ),
+        # Another predictor: the same MPC with the weights swept for CV (the baseline).
+        default_wiring=Wiring((), mpc, weights["cv"]),
     )
 
 
@@ -139,10 +188,19 @@ def released_profile() -> Profile:
     from crowdjax.mpc.controller import released_mpc
     from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights
 
-    few = released_mpc(ReleasedMpcConfig(num_headings=10, use_deviation=False))
-    many = released_mpc(ReleasedMpcConfig(num_headings=20, use_deviation=True))
+    # The first fan of headings is centred on heading 0 (a robot at rest, arctan2(0, 0)).
+    few = released_mpc(
+        ReleasedMpcConfig(num_headings=10, use_deviation=False, heading_at_rest="zero")
+    )
+    many = released_mpc(
+        ReleasedMpcConfig(num_headings=20, use_deviation=True, heading_at_rest="zero")
+    )
     weights = ReleasedWeights()
     pred_len = math.ceil(1.2 / 0.4) + 1  # the authors' closed-loop S-GAN horizon (steps)
+    # CV and CVN extrapolate the simulator's current velocities; CVN rotates about (0, 0).
+    current = (("pred_len", pred_len), ("velocity", "current"))
+    # S-GAN's growing history: true displacements, a zero position before a single one.
+    sgan = (("pred_len", pred_len), ("first_step", "origin"))
     return Profile(
         name="released",
         summary="the authors' released MPC (Pred2Nav) and CrowdNav simulation rules",
@@ -155,33 +213,55 @@ def released_profile() -> Profile:
             human_radius=0.2,
             orca_margin=0.16,
             arrival_time=1.0,
+            seeker_speed=1.0,  # CrowdNav's unit preferred velocity, capped at v_pref by ORCA
         ),
         cost=CostParams(),  # unused: the released cost's scales are in its weights
         predictors=(
-            ("cv", Wiring((("pred_len", pred_len),), few, weights)),
+            ("cv", Wiring(current, few, weights)),
             (
                 "cvn",
                 Wiring(
-                    (("pred_len", pred_len), ("angle_std_degrees", 0.1), ("angle_per", "sample")),
+                    (
+                        *current,
+                        ("angle_std_degrees", 0.1),
+                        ("angle_per", "sample"),
+                        ("rotate_about", "origin"),
+                    ),
                     few,
                     weights,
                 ),
             ),
-            ("sgan-1", Wiring((("pred_len", pred_len), ("noise", "ones")), many, weights)),
-            ("sgan-20", Wiring((("pred_len", pred_len),), many, weights)),
+            ("sgan-1", Wiring((*sgan, ("noise", "ones")), many, weights)),
+            ("sgan-20", Wiring(sgan, many, weights)),
         ),
         steps_per_prediction=1,
         checkpoint="released",
+        notes=(RELEASED_PARITY,),
+        # Another predictor: CV's MPC (10 headings, no deviation cost) and 4 prediction steps.
+        default_wiring=Wiring((("pred_len", pred_len),), few, weights),
     )
 
 
-PROFILES = {"crowdjax": crowdjax_profile, "released": released_profile}
+PROFILES = Registry("profile")  # name -> factory() -> Profile
+
+
+def register_profile(name: str):
+    """Decorator: register a factory ``factory() -> Profile`` under ``name`` (the profile's
+    own ``name`` should be the same)."""
+    return PROFILES.decorator(name)
+
+
+register_profile("crowdjax")(crowdjax_profile)
+register_profile("released")(released_profile)
+
+
+def profiles() -> list[str]:
+    """Names of the registered profiles."""
+    return PROFILES.names()
 
 
 def get_profile(name: str) -> Profile:
-    if name not in PROFILES:
-        raise ValueError(f"unknown profile {name!r}; available: {', '.join(PROFILES)}")
-    return PROFILES[name]()
+    return PROFILES.get(name)()
 
 
 def released_checkpoint() -> str:
@@ -200,8 +280,11 @@ def released_checkpoint() -> str:
 # --- the differences between profiles -----------------------------------------------------------
 
 
-def _compact(value) -> str:
-    """``name=value ...`` of a config or pytree dataclass, on one line."""
+def compact(value) -> str:
+    """``name=value ...`` of a config or pytree dataclass, on one line (``str`` of anything
+    else, e.g. a plugin controller's own config)."""
+    if not dataclasses.is_dataclass(value) or isinstance(value, type):
+        return " ".join(str(value).split())
     parts = []
     for field in dataclasses.fields(value):
         item = getattr(value, field.name)
@@ -217,9 +300,9 @@ def _flatten(value, prefix: str, out: dict) -> None:
     if isinstance(value, Wiring):
         out[f"{prefix}.options"] = " ".join(f"{k}={v}" for k, v in value.options) or "defaults"
         out[f"{prefix}.controller"] = (
-            f"{value.controller.name}: {_compact(value.controller.config)}"
+            f"{value.controller.name}: {compact(value.controller.config)}"
         )
-        out[f"{prefix}.weights"] = _compact(value.weights)
+        out[f"{prefix}.weights"] = compact(value.weights)
     elif dataclasses.is_dataclass(value) and not isinstance(value, type):
         for field in dataclasses.fields(value):
             _flatten(getattr(value, field.name), f"{prefix}.{field.name}", out)
@@ -245,7 +328,7 @@ def describe(profile: Profile) -> dict[str, str]:
     """Every value of a profile as ``dotted.name -> text`` (name and summary left out)."""
     out: dict[str, str] = {}
     for field in dataclasses.fields(profile):
-        if field.name in ("name", "summary"):
+        if field.name in ("name", "summary", "notes"):
             continue
         _flatten(getattr(profile, field.name), field.name, out)
     out["score_window"] = f"{profile.score_window():.4g}"
@@ -267,7 +350,7 @@ def differences(profiles: list[Profile]) -> list[dict[str, str]]:
 
 def differences_markdown(profiles: list[Profile] | None = None) -> str:
     """:func:`differences` as a Markdown table (every profile by default)."""
-    profiles = profiles or [get_profile(name) for name in PROFILES]
+    profiles = profiles or [get_profile(name) for name in PROFILES.names()]
     rows = differences(profiles)
     header = "| setting | " + " | ".join(p.name for p in profiles) + " |"
     rule = "|---" * (len(profiles) + 1) + "|"

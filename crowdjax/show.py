@@ -118,8 +118,10 @@ def step_inputs(record, scene, study) -> ControllerInput:
 
 @functools.lru_cache(maxsize=8)
 def _jitted_trial(predictor: Predictor, config: TrialConfig):
-    def run(params, key, condition, weights, study) -> TrialData:
-        scene, record = trial_record(predictor, config, params, key, condition, weights, study)
+    def run(params, key, condition, weights, study, trial) -> TrialData:
+        scene, record = trial_record(
+            predictor, config, params, key, condition, weights, study, trial
+        )
         inputs = step_inputs(record, scene, study)
         rollouts = jax.vmap(config.controller.rollouts)(inputs)
         return TrialData(scene, record, rollouts, initial_presence(scene, config))
@@ -135,12 +137,13 @@ def trial_data(
     condition: jax.Array,
     weights: Any,
     study,
+    trial: int = 0,
 ) -> TrialData:
     """Scene, record and every step's candidate rollouts of one trial, in one jitted call
-    (compiled once per predictor shape and config)."""
+    (compiled once per predictor shape and config; ``trial`` picks a scene file's episode)."""
     with jax.named_scope("show_trial"):
         return _jitted_trial(predictor._replace(init=None), config)(
-            params, key, condition, weights, study
+            params, key, condition, weights, study, jnp.asarray(trial, jnp.int32)
         )
 
 
@@ -288,17 +291,29 @@ def trial_setup(
     checkpoint: str | None = None,
     smoke: bool = False,
     data_dir: str | None = None,
+    episodes=None,
+    repeats: int = 1,
 ) -> tuple[Predictor, Any, TrialConfig, Any]:
     """The predictor, its parameters, the trial config and the study parameters of
     ``crowdjax run --conditions condition --predictors predictor`` (:mod:`crowdjax.study`: the
     replay windows from ``data_dir``, the leave-one-out S-GAN checkpoint of a replayed scene,
-    the sgan-crowd crowd model)."""
+    the sgan-crowd crowd model, a scene file's ``episodes``)."""
     profile = get_profile(profile) if isinstance(profile, str) else profile
     conditions, predictors = [condition], [predictor]
     condition_ids(conditions)
     model = build_predictor(predictor, profile, checkpoint)
     batch, _ = request_batch(
-        profile, conditions, predictors, 1, checkpoint, smoke, seed, data_dir, Path("unused")
+        profile,
+        conditions,
+        predictors,
+        1,
+        checkpoint,
+        smoke,
+        seed,
+        data_dir,
+        Path("unused"),
+        episodes=episodes,
+        repeats=repeats,
     )
     own = batch.checkpoint_for(predictor, condition)  # as crowdjax.study.evaluate_settings
     if own is not None:
@@ -316,6 +331,8 @@ def trial_host_data(
     checkpoint: str | None = None,
     smoke: bool = False,
     data_dir: str | None = None,
+    episodes=None,
+    repeats: int = 1,
 ) -> tuple[TrialData, TrialConfig, Any]:
     """Trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (the profile's
     committed weights, key ``fold_in(key(seed), trial)``; :func:`trial_setup`) as host arrays
@@ -325,11 +342,11 @@ def trial_host_data(
     profile = get_profile(profile) if isinstance(profile, str) else profile
     weights = profile.wiring(predictor).weights
     model, params, config, study = trial_setup(
-        condition, predictor, profile, seed, checkpoint, smoke, data_dir
+        condition, predictor, profile, seed, checkpoint, smoke, data_dir, episodes, repeats
     )
     condition_id = condition_ids([condition])[0]
     key = jax.random.fold_in(jax.random.key(seed), trial)
-    data = trial_data(model, config, params, key, condition_id, weights, study)
+    data = trial_data(model, config, params, key, condition_id, weights, study, trial)
     return jax.device_get(data), config, study
 
 
@@ -343,14 +360,18 @@ def trial_frames(
     every: int = 1,
     smoke: bool = False,
     data_dir: str | None = None,
+    episodes=None,
+    repeats: int = 1,
 ) -> TrialFrames:
     """The frames of trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (with
     the profile's committed weights): the trial runs on the device, then one ``device_get``; a
-    replayed scene is drawn around the robot's route (``REPLAY_MARGIN``)."""
+    replayed scene is drawn around the robot's route (``REPLAY_MARGIN``). With a scene file's
+    ``episodes`` (:mod:`crowdjax.episodes`), ``condition`` is the file's and ``trial`` runs
+    episode ``trial // repeats``."""
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
     data, config, study = trial_host_data(
-        condition, predictor, trial, profile, seed, checkpoint, smoke, data_dir
+        condition, predictor, trial, profile, seed, checkpoint, smoke, data_dir, episodes, repeats
     )
     margin = REPLAY_MARGIN if is_replay(condition) else None
     return frames_of(

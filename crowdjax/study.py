@@ -29,12 +29,14 @@ import pandas as pd
 
 from crowdjax import replay, tables
 from crowdjax.data.replay import describe as tables_describe
+from crowdjax.episodes import Episodes, read_episodes, scene_condition
 from crowdjax.evaluate import StudyParams, chunk_size, condition_ids, evaluate, stack_weights
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
+from crowdjax.profiles import compact as describe_config
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
-from crowdjax.sim.scenarios import REACTIVE, SIMULATED, ReplayData, is_replay
+from crowdjax.sim.scenarios import SIMULATED, ReplayData, get_condition, is_replay
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
@@ -144,14 +146,20 @@ class Batch:
     checkpoints: tuple[tuple[str, str], ...] = ()
     crowd: Predictor | None = None  # the sgan-crowd condition's crowd model (no ``init``)
     crowd_params: Any = None  # its parameters
+    episodes: Episodes | None = None  # a scene file's episodes (its condition is in conditions)
+    repeats: int = 1  # trials per episode of the scene file
 
     def trial_config(self, name: str):
-        """Predictor ``name``'s trial shape, its world widened to the replay windows and the
-        crowd model."""
+        """Predictor ``name``'s trial shape, its world widened to the replay windows, the
+        crowd model and the largest crowd of the conditions (registered ones, a scene file)."""
         config = replay.trial_config(
             self.profile.trial_config(name, self.smoke), self.replay, self.crowd
         )
-        if any(condition in REACTIVE for condition in self.conditions):
+        largest = max(get_condition(c).max_humans for c in self.conditions)
+        if largest > config.world.max_humans:
+            world = dataclasses.replace(config.world, max_humans=largest)
+            config = dataclasses.replace(config, world=world)
+        if any(get_condition(c).reactive for c in self.conditions):
             return config
         world = dataclasses.replace(config.world, reactive_humans=False)  # no ORCA to run
         return dataclasses.replace(config, world=world)
@@ -163,7 +171,18 @@ class Batch:
 
     def study_params(self) -> StudyParams:
         params = study_params(self.profile, self.replay)
-        return params.replace(sim=params.sim.replace(crowd=self.crowd_params))
+        sim = params.sim.replace(crowd=self.crowd_params)
+        scenario = params.scenario
+        if self.episodes is not None:
+            condition = get_condition(self.episodes.name).id
+            scenario = scenario.replace(episodes=self.episodes.data(condition, self.repeats))
+            if self.episodes.human_radius is not None:  # the file's people
+                sim = sim.replace(human_radius=self.episodes.human_radius)
+        return params.replace(sim=sim, scenario=scenario)
+
+    def episode_ids(self, trials: np.ndarray) -> list[str]:
+        """The scene file's episode id of each trial index."""
+        return [self.episodes.ids[int(t) // self.repeats] for t in trials]
 
 
 def evaluate_settings(
@@ -416,9 +435,17 @@ def run_study(
     memory_budget_bytes: int = 2 * 2**30,
     chunk_trials: int = 512,
     data_dir: str | None = None,
+    scenes: str | Path | None = None,
+    repeats: int = 1,
+    save_trajectories: bool = False,
     baseline: str = "cv",
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
+
+    ``scenes``: a scene file (:mod:`crowdjax.episodes`) instead of ``conditions`` and
+    ``num_trials``: its episodes, ``repeats`` trials each, as one condition named after the
+    file. ``save_trajectories``: also write ``trajectories.npz`` (:mod:`crowdjax.trajectories`).
+    ``baseline``: the predictor the report compares every other with (one of ``predictors``).
 
     ``replay-<scene>`` conditions replay ETH/UCY test windows from ``data_dir``
     (:mod:`crowdjax.replay`); S-GAN runs each of them with the model trained without that
@@ -432,8 +459,7 @@ def run_study(
     ``table_navigation.md``, the figures and ``report.md``); they appear together when the run
     ends (:func:`results_folder`). Finished chunks are kept beside ``out``
     (:func:`chunks_folder`) until then, so an interrupted run, rerun with the same arguments,
-    resumes where it stopped with the same tables. ``baseline``: the predictor the report
-    compares every other with (:func:`crowdjax.tables.baseline_comparisons_frame`).
+    resumes where it stopped with the same tables.
     """
     profile = get_profile(profile) if isinstance(profile, str) else profile
     final = Path(out)
@@ -441,6 +467,11 @@ def run_study(
     from_file = load_weights_file(weights_file, profile) if weights_file else {}
     chosen = {**from_file, **(weights_override or {})}
     chunks = chunks_folder(final)
+    if baseline not in predictors:
+        raise ValueError(f"baseline {baseline!r} is not one of the predictors {list(predictors)}")
+    episodes = None
+    if scenes is not None:
+        episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
     batch, notes = request_batch(
         profile,
@@ -455,6 +486,8 @@ def run_study(
         progress,
         memory_budget_bytes,
         chunk_trials,
+        episodes,
+        repeats,
     )
     announce(batch, [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
     hosts, weights, sources = {}, {}, {}
@@ -466,10 +499,15 @@ def run_study(
             else f"from `{Path(weights_file).name}`"
             if name in from_file
             else "the profile's committed setting"
+            if profile.listed(name)
+            else "the profile's default wiring"
         )
         hosts[name] = _run_predictor(batch, name, predictor, weights[name], seed)
     timeout = profile.trial_config(name, smoke).world.timeout  # the last predictor's
     results = _study_results(batch, hosts, weights, seed, timeout, baseline)
+    if episodes is not None:  # the scene file's episode of every trial
+        where = results.trials.columns.get_loc("trial") + 1
+        results.trials.insert(where, "episode", batch.episode_ids(results.trials.trial))
     setup = StudySetup(profile, weights, num_trials, seed, timeout, sources, notes, baseline)
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
@@ -496,6 +534,8 @@ def request_batch(
     progress: Callable[[str, int, int], None] | None = None,
     memory_budget_bytes: int = 2 * 2**30,
     chunk_trials: int = 512,
+    episodes: Episodes | None = None,
+    repeats: int = 1,
 ) -> tuple[Batch, tuple[str, ...]]:
     """The :class:`Batch` of a request (``run``, ``sweep``, ``dial``, ``show``) and the
     report's notes on its conditions: the replay windows (:func:`replay_setup`), the
@@ -516,8 +556,55 @@ def request_batch(
         leave_one_out_checkpoints(profile, conditions, predictors, checkpoint),
         crowd,
         crowd_params,
+        episodes,
+        repeats,
     )
-    return batch, notes + crowd_notes
+    notes = notes + crowd_notes + scene_file_notes(episodes, repeats)
+    return batch, notes + wiring_notes(profile, predictors)
+
+
+def wiring_notes(profile: Profile, predictors: Sequence[str]) -> tuple[str, ...]:
+    """What the report says of each predictor the profile does not list: the default wiring
+    it got (:attr:`crowdjax.profiles.Profile.default_wiring`)."""
+    notes = []
+    for name in predictors:
+        if profile.listed(name):
+            continue
+        wiring = profile.wiring(name)
+        options = " ".join(f"{k}={v}" for k, v in wiring.options) or "its defaults"
+        notes.append(
+            f"{name} is not listed by profile {profile.name!r}: it ran with the profile's "
+            f"default wiring, controller {wiring.controller.name} "
+            f"({describe_config(wiring.controller.config)}), weights "
+            f"{weights_label(wiring.weights)}, factory options {options}."
+        )
+    return tuple(notes)
+
+
+def scene_file(path: str | Path, repeats: int, profile: Profile) -> tuple[Episodes, tuple, int]:
+    """A scene file's episodes (read and checked: :mod:`crowdjax.episodes`), its one condition
+    and the number of trials (``repeats`` per episode)."""
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    episodes = read_episodes(path)
+    episodes.check_overlaps(float(profile.sim.robot_radius), float(profile.sim.human_radius))
+    scene_condition(episodes)
+    return episodes, (episodes.name,), len(episodes.ids) * repeats
+
+
+def scene_file_notes(episodes: Episodes | None, repeats: int) -> tuple[str, ...]:
+    if episodes is None:
+        return ()
+    radius = (
+        f"the file's human radius {episodes.human_radius:g} m"
+        if episodes.human_radius is not None
+        else "the profile's human radius"
+    )
+    return (
+        f"Condition {episodes.name}: the {len(episodes.ids)} episodes of `{episodes.source}` "
+        f"(up to {episodes.max_humans} humans), {repeats} trial(s) each, in file order "
+        f"(`trials.csv` names each trial's episode), with {radius}.",
+    )
 
 
 def leave_one_out_checkpoints(

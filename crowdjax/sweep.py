@@ -32,6 +32,7 @@ from crowdjax.study import (
     prepare,
     request_batch,
     results_folder,
+    scene_file,
 )
 
 DEFAULT_GRID = dict(
@@ -148,6 +149,8 @@ def run_sweep(
     overwrite: bool = False,
     chunk_trials: int = 512,
     data_dir: str | None = None,
+    scenes: str | Path | None = None,
+    repeats: int = 1,
 ) -> pd.DataFrame:
     """Every weight setting of ``grid`` for every predictor and condition, one batched call per
     predictor. With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run again
@@ -159,6 +162,9 @@ def run_sweep(
     grid = grid or (DEFAULT_GRID if profile.name == "crowdjax" else RELEASED_GRID)
     final = Path(out)
     check_output_folder(final, overwrite)
+    episodes = None
+    if scenes is not None:  # given episodes (a scene file) instead of conditions
+        episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
     batch, _ = request_batch(
         profile,
@@ -172,6 +178,8 @@ def run_sweep(
         chunks_folder(final),
         progress,
         chunk_trials=chunk_trials,
+        episodes=episodes,
+        repeats=repeats,
     )
     announce(batch, _sweep_arms(batch, prepared, grid, confirm_seed, finalists_count))
     choices = {

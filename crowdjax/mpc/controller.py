@@ -31,6 +31,7 @@ from flax import struct
 from crowdjax.config import MpcConfig, MpcWeights
 from crowdjax.mpc.candidates import candidate_rollouts
 from crowdjax.mpc.plan import plan
+from crowdjax.registry import Registry
 from crowdjax.types import ControllerInput, Decision
 
 
@@ -192,3 +193,45 @@ def straight_to_goal(config: StraightToGoalConfig | None = None) -> Controller:
         config,
         times[-1],
     )
+
+
+# --- the registry ---------------------------------------------------------------------------
+
+CONTROLLERS = Registry("controller")  # name -> factory(**options) -> Controller
+
+
+def register_controller(name: str):
+    """Decorator: register a factory ``factory(**options) -> Controller`` under ``name``.
+
+    The factory must return equal (hashable) controllers for equal options, e.g. by building
+    them from a frozen config behind ``functools.lru_cache``, so that a compiled batch is
+    reused; its ``weights_type()`` is the controller's default weight setting."""
+    return CONTROLLERS.decorator(name)
+
+
+def get_controller(name: str, **options) -> Controller:
+    """Build the controller registered as ``name`` (``sampling-mpc``, ``released-mpc``,
+    ``straight-to-goal``, or a plugin's)."""
+    return CONTROLLERS.get(name)(**options)
+
+
+def controllers() -> list[str]:
+    """Names of the registered controllers."""
+    return CONTROLLERS.names()
+
+
+@register_controller("sampling-mpc")
+def _sampling_mpc_factory(**options) -> Controller:
+    return sampling_mpc(MpcConfig(**options))
+
+
+@register_controller("released-mpc")
+def _released_mpc_factory(**options) -> Controller:
+    from crowdjax.mpc.released import ReleasedMpcConfig
+
+    return released_mpc(ReleasedMpcConfig(**options))
+
+
+@register_controller("straight-to-goal")
+def _straight_to_goal_factory(**options) -> Controller:
+    return straight_to_goal(StraightToGoalConfig(**options))

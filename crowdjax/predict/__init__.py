@@ -4,7 +4,7 @@ from crowdjax.predict import (
     constant_velocity,  # noqa: F401  (registers cv, cvn)
     oracle,  # noqa: F401  (registers oracle, oracle-blend, oracle-noise)
 )
-from crowdjax.predict.base import Predictor, available, get_predictor, register
+from crowdjax.predict.base import PREDICTORS, Predictor, available, get_predictor, register
 from crowdjax.predict.sgan import predictor as _sgan_predictor  # noqa: F401  (registers sgan-1, sgan-20)
 
-__all__ = ["Predictor", "available", "get_predictor", "register"]
+__all__ = ["PREDICTORS", "Predictor", "available", "get_predictor", "register"]

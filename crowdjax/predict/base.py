@@ -36,6 +36,15 @@ Two static flags (``NamedTuple`` defaults, so a predictor built without them has
   ``params[w]``, so a sweep over a predictor's parameters (an oracle's error dial) is one
   batched call like a weight sweep, and a new value never recompiles. Set it on a built
   predictor with ``predictor._replace(per_setting_params=True)``.
+* ``needs_velocity``: the predictor is also given every agent's current velocity, as the
+  simulator holds it (not a displacement of the history; the authors' released CV and CVN
+  extrapolate it, :mod:`crowdjax.predict.constant_velocity`)::
+
+      futures = predictor.predict(params, key, history, valid, velocity=velocity)
+
+  with ``velocity (N, 2)`` in metres per step of the predictor's grid (the velocity in m/s
+  times the grid's step, so that it adds to positions like a history displacement); after
+  ``future, known`` where ``needs_future`` too.
 """
 
 from __future__ import annotations
@@ -45,6 +54,8 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+
+from crowdjax.registry import Registry
 
 
 def step_mask(valid: jax.Array, obs_len: int) -> jax.Array:
@@ -65,28 +76,23 @@ class Predictor(NamedTuple):
     predict: Callable[..., jax.Array]
     per_setting_params: bool = False  # params carry a leading (W,) axis, one per setting
     needs_future: bool = False  # predict also takes (future, known)
+    needs_velocity: bool = False  # predict also takes velocity= (N, 2), metres per grid step
 
 
-_REGISTRY: dict[str, Callable[..., Predictor]] = {}
+PREDICTORS = Registry("predictor")  # name -> factory(**options) -> Predictor
 
 
 def register(name: str):
-    """Decorator: register a factory ``factory(**options) -> Predictor`` under ``name``."""
-
-    def decorator(factory):
-        _REGISTRY[name] = factory
-        return factory
-
-    return decorator
+    """Decorator: register a factory ``factory(**options) -> Predictor`` under ``name`` (a name
+    registered twice is a :class:`~crowdjax.registry.RegistryError` naming both modules)."""
+    return PREDICTORS.decorator(name)
 
 
 def available() -> list[str]:
     """Names of the registered predictors."""
-    return sorted(_REGISTRY)
+    return sorted(PREDICTORS.names())
 
 
 def get_predictor(name: str, **options) -> Predictor:
     """Build the predictor registered as ``name`` (e.g. ``cv``, ``cvn``, ``sgan-20``)."""
-    if name not in _REGISTRY:
-        raise ValueError(f"unknown predictor {name!r}; available: {', '.join(available())}")
-    return _REGISTRY[name](**options)
+    return PREDICTORS.get(name)(**options)

@@ -27,11 +27,15 @@ condition ids batches the three conditions in one compile.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.geometry import rotate
+from crowdjax.registry import Registry
 from crowdjax.sim import behaviours
 from crowdjax.sim.world import WorldConfig
 from crowdjax.types import BehaviourParams, Scene
@@ -51,6 +55,70 @@ def is_replay(condition: str) -> bool:
     return condition.startswith("replay-")
 
 
+class Condition(NamedTuple):
+    """A registered condition: its id in scenes (``Scene.condition``) and how scenes are made."""
+
+    id: int
+    # (key, ScenarioParams, WorldConfig) -> Scene padded to config.max_humans; None for the
+    # built-ins (made by :func:`make_scene` itself) and for a scene file (:func:`episode_scene`)
+    generator: Callable[..., Scene] | None
+    max_humans: int  # humans its scenes need (the batch is padded to the largest)
+    reactive: bool  # some of its humans run ORCA (react to the robot)
+    summary: str
+
+
+CONDITION_REGISTRY = Registry("condition")  # name -> Condition
+FIRST_REGISTERED = 16  # id of the first condition registered after the built-ins
+
+
+def register_condition(name: str, *, max_humans: int, reactive: bool = True):
+    """Decorator: register a scene generator ``generator(key, params, config) -> Scene`` as
+    condition ``name``: ``max_humans`` humans at most (padded to ``config.max_humans`` with
+    ``human_valid`` false: use :func:`agents_scene`), ``reactive`` if some run ORCA. Its key
+    is the trial's scene key folded with the condition's id, the same for every predictor."""
+
+    def decorate(generator):
+        summary = (generator.__doc__ or "").strip().split("\n")[0]
+        add_condition(
+            name,
+            max_humans=max_humans,
+            reactive=reactive,
+            summary=summary,
+            module=generator.__module__,
+            generator=generator,
+        )
+        return generator
+
+    return decorate
+
+
+def add_condition(
+    name: str,
+    *,
+    max_humans: int,
+    reactive: bool,
+    summary: str,
+    module: str,
+    generator: Callable[..., Scene] | None = None,
+) -> Condition:
+    """Register condition ``name`` with the next free id: a ``generator``'s
+    (:func:`register_condition`), or one whose scenes come from data (``generator`` None: a
+    scene file's, :mod:`crowdjax.episodes`)."""
+    identity = FIRST_REGISTERED + len(CONDITION_REGISTRY.names()) - len(CONDITIONS)
+    entry = Condition(identity, generator, int(max_humans), bool(reactive), summary)
+    CONDITION_REGISTRY.add(name, entry, module)
+    return entry
+
+
+def condition_names() -> list[str]:
+    """Every registered condition's name (the built-ins first)."""
+    return CONDITION_REGISTRY.names()
+
+
+def get_condition(name: str) -> Condition:
+    return CONDITION_REGISTRY.get(name)
+
+
 @struct.dataclass
 class ReplayData:
     """Recorded windows of the replay conditions (a pytree of arrays; see :func:`replay`).
@@ -64,6 +132,22 @@ class ReplayData:
     flow: jax.Array  # (W, 2) unit vector: the dominant walking direction there
     first: jax.Array  # (len(REPLAY_SCENES),) int32: each scene's first window
     count: jax.Array  # (len(REPLAY_SCENES),) int32: its number of windows (0: not loaded)
+
+
+@struct.dataclass
+class EpisodeData:
+    """Given episodes (a scene file, :mod:`crowdjax.episodes`): ``E`` episodes of ``N`` human
+    slots, one condition. Trial ``b`` runs episode ``b // repeats``."""
+
+    condition: jax.Array  # () int32: the file's condition id
+    repeats: jax.Array  # () int32: trials per episode
+    robot_start: jax.Array  # (E, 2) metres
+    robot_goal: jax.Array  # (E, 2) metres
+    human_valid: jax.Array  # (E, N) bool
+    human_start: jax.Array  # (E, N, 2) metres
+    human_goal: jax.Array  # (E, N, 2) metres
+    human_speed: jax.Array  # (E, N) m/s, preferred
+    human_kind: jax.Array  # (E, N) int32 behaviour ids (GOAL_SEEKER or STRAIGHT_WALKER)
 
 
 @struct.dataclass
@@ -86,6 +170,8 @@ class ScenarioParams:
     route_jitter: jax.Array | float = 1.0  # () metres, half-width of the route centre's noise
     route_spread_degrees: jax.Array | float = 90.0  # () the route is against the flow +- this
     start_clearance: jax.Array | float = 1.0  # () metres from the start to anyone present then
+    # Given episodes (a scene file, :class:`EpisodeData`): the scenes of its condition.
+    episodes: EpisodeData | None = None
 
 
 def _scene(
@@ -278,12 +364,19 @@ def model_crowd(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> 
 
 
 def make_scene(
-    key: jax.Array, condition: jax.Array, params: ScenarioParams, config: WorldConfig
+    key: jax.Array,
+    condition: jax.Array,
+    params: ScenarioParams,
+    config: WorldConfig,
+    trial: jax.Array | int = 0,
 ) -> Scene:
     """The scene of condition ``condition`` (int id, may be traced) for the trial ``key``.
 
-    Every generator runs and the condition selects one (cheap; no branch under ``vmap``); the
-    replay generator only where ``params.replay`` holds recorded windows.
+    Every generator runs and the condition selects one (cheap; no branch under ``vmap``): the
+    built-in ones, every registered condition whose crowd fits ``config.max_humans``
+    (:func:`register_condition`), the replay generator only where ``params.replay`` holds
+    recorded windows, and the episodes of a scene file (``params.episodes``: trial ``trial``
+    runs episode ``trial // repeats``, :func:`episode_scene`).
     """
     cooperative_key, aggressive_key, distracted_key = jax.random.split(key, 3)
     scenes = [
@@ -293,10 +386,20 @@ def make_scene(
         model_crowd(jax.random.fold_in(key, MODEL_CROWD), params, config),
     ]
     ids = [COOPERATIVE, AGGRESSIVE, DISTRACTED, MODEL_CROWD]
+    for entry in CONDITION_REGISTRY:
+        registered = CONDITION_REGISTRY.get(entry)
+        if registered.generator is not None and registered.max_humans <= config.max_humans:
+            scene = registered.generator(jax.random.fold_in(key, registered.id), params, config)
+            scenes.append(scene.replace(condition=jnp.asarray(registered.id, jnp.int32)))
+            ids.append(registered.id)
+    if params.episodes is not None:
+        scenes.append(episode_scene(params.episodes, trial, config))
+        ids.append(params.episodes.condition)
+    ids = jnp.stack([jnp.asarray(i, jnp.int32) for i in ids])
     if params.replay is not None:
         replay_key = jax.random.fold_in(key, FIRST_REPLAY)
         scenes.append(replay(replay_key, condition - FIRST_REPLAY, params, config))
-    index = jnp.argmax(jnp.asarray(ids) == condition)
+    index = jnp.argmax(ids == condition)
     if params.replay is not None:
         index = jnp.where(
             (condition >= FIRST_REPLAY) & (condition < FIRST_REPLAY + len(REPLAY_SCENES)),
@@ -309,3 +412,271 @@ def make_scene(
 def trial_keys(key: jax.Array, num_trials: int) -> jax.Array:
     """``fold_in(key, i)`` for ``i < num_trials``: the keys shared by every compared method."""
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(num_trials))
+
+
+class AgentsScene(NamedTuple):
+    """A scene of given agents (:func:`scene_from_agents`) and its humans' body radii."""
+
+    scene: Scene
+    human_radius: jax.Array | None  # (N,) metres for ``SimParams.human_radius`` (padding 0)
+
+
+def scene_from_agents(
+    robot_start,
+    robot_goal,
+    human_starts,
+    human_goals,
+    human_speeds,
+    config: WorldConfig,
+    *,
+    human_radii=None,
+    human_kinds=None,
+    condition: int = COOPERATIVE,
+) -> AgentsScene:
+    """The scene of given agents, every one at rest at its start, padded to ``config.max_humans``.
+
+    ``robot_start``, ``robot_goal (2,)`` metres; ``human_starts``, ``human_goals (H, 2)``
+    metres and ``human_speeds (H,)`` m/s (preferred), ``H <= config.max_humans``;
+    ``human_radii (H,)`` metres, returned padded for ``SimParams.human_radius`` (None when not
+    given: the world's radius applies); ``human_kinds (H,)`` behaviour ids (default
+    ``behaviours.GOAL_SEEKER``: ORCA humans walking to their goals; a ``STRAIGHT_WALKER`` walks
+    there ignoring everyone; a ``DISTRACTED_WALKER`` turns back at its goal). ``condition``: the
+    scene's condition id (for grouping results). The padded slots are invalid
+    (``human_valid`` false) and never take part. Host-side arrays or device arrays; not traced.
+    """
+    starts = jnp.asarray(human_starts, jnp.float32).reshape(-1, 2)
+    count = starts.shape[0]
+    if count > config.max_humans:
+        raise ValueError(f"{count} humans given, more than max_humans={config.max_humans}")
+    goals = jnp.asarray(human_goals, jnp.float32).reshape(-1, 2)
+    speeds = jnp.asarray(human_speeds, jnp.float32).reshape(-1)
+    kinds = jnp.full((count,), behaviours.GOAL_SEEKER, jnp.int32)
+    if human_kinds is not None:
+        kinds = jnp.asarray(human_kinds, jnp.int32).reshape(-1)
+    given = {"goals": goals, "speeds": speeds, "kinds": kinds}
+    radii = None
+    if human_radii is not None:
+        radii = given["radii"] = jnp.asarray(human_radii, jnp.float32).reshape(-1)
+    for name, value in given.items():
+        if value.shape[0] != count:
+            raise ValueError(f"{count} human starts but {value.shape[0]} human {name}")
+    turn_point = jnp.where((kinds == behaviours.DISTRACTED_WALKER)[:, None], goals, starts)
+    scene = _scene(
+        condition, kinds, starts, goals, turn_point, speeds, count, ScenarioParams(), config
+    )
+    scene = scene.replace(
+        robot_position=jnp.asarray(robot_start, jnp.float32).reshape(2),
+        robot_goal=jnp.asarray(robot_goal, jnp.float32).reshape(2),
+    )
+    if radii is not None:
+        radii = jnp.pad(radii, (0, config.max_humans - count))
+    return AgentsScene(scene, radii)
+
+
+# --- scenes from given agents: scene files and registered conditions ------------------------
+
+
+def agents_scene(
+    condition: int | jax.Array,
+    robot_start: jax.Array,
+    robot_goal: jax.Array,
+    human_start: jax.Array,
+    human_goal: jax.Array,
+    human_speed: jax.Array,
+    config: WorldConfig,
+    human_valid: jax.Array | None = None,
+    human_kind: jax.Array | None = None,
+) -> Scene:
+    """The scene of given agents: the robot from ``robot_start (2,)`` to ``robot_goal (2,)``,
+    ``M <= config.max_humans`` humans starting at rest at ``human_start (M, 2)`` and walking to
+    ``human_goal (M, 2)`` at ``human_speed (M,)`` m/s, with behaviours ``human_kind (M,)``
+    (default ORCA goal seekers) where ``human_valid (M,)`` (default all); padded to
+    ``config.max_humans``."""
+    n, m = config.max_humans, human_start.shape[0]
+    if m > n:
+        raise ValueError(f"{m} humans do not fit a world of max_humans={n}")
+    valid = jnp.ones((m,), bool) if human_valid is None else jnp.asarray(human_valid, bool)
+    kind = jnp.full((m,), behaviours.GOAL_SEEKER) if human_kind is None else human_kind
+
+    def pad(x, fill=0.0):
+        x = jnp.asarray(x)
+        return jnp.pad(x, [(0, n - m)] + [(0, 0)] * (x.ndim - 1), constant_values=fill)
+
+    start = pad(human_start).astype(jnp.float32)
+    frames = jnp.arange(config.replay_length) >= config.past_frames  # no past: from step 0
+    behaviour = BehaviourParams(
+        kind=pad(kind, behaviours.GOAL_SEEKER).astype(jnp.int32),
+        start=start,
+        goal=pad(human_goal).astype(jnp.float32),
+        turn_point=start,
+        preferred_speed=pad(human_speed).astype(jnp.float32),
+        trajectory=jnp.broadcast_to(start[:, None], (n, config.replay_length, 2)),
+        present=jnp.broadcast_to(frames, (n, config.replay_length)),
+    )
+    return Scene(
+        condition=jnp.asarray(condition, jnp.int32),
+        human_valid=pad(valid, False),
+        human_position=start,
+        human_velocity=jnp.zeros((n, 2), jnp.float32),
+        behaviour=behaviour,
+        robot_position=jnp.asarray(robot_start, jnp.float32),
+        robot_goal=jnp.asarray(robot_goal, jnp.float32),
+    )
+
+
+def episode_scene(episodes: EpisodeData, trial: jax.Array | int, config: WorldConfig) -> Scene:
+    """Trial ``trial``'s scene of a scene file: its episode ``trial // repeats`` (the last
+    episode for a trial past the end, e.g. a chunk's padding)."""
+    count = episodes.robot_start.shape[0]
+    e = jnp.minimum(jnp.asarray(trial) // episodes.repeats, count - 1)
+    return agents_scene(
+        episodes.condition,
+        episodes.robot_start[e],
+        episodes.robot_goal[e],
+        episodes.human_start[e],
+        episodes.human_goal[e],
+        episodes.human_speed[e],
+        config,
+        episodes.human_valid[e],
+        episodes.human_kind[e],
+    )
+
+
+for _name in CONDITIONS:  # the built-ins, made by make_scene itself; ids are their indices
+    CONDITION_REGISTRY.add(
+        _name,
+        Condition(
+            CONDITIONS.index(_name),
+            None,
+            0 if is_replay(_name) else 3,  # a replay's crowd is its recording's
+            _name in REACTIVE,
+            "",
+        ),
+        __name__,
+    )
+
+
+# --- CrowdNav's standard scenarios ----------------------------------------------------------
+
+CROWDNAV_RADIUS = 0.3  # m, CrowdNav's agent radius (placement spacing)
+CROWDNAV_DISCOMFORT = 0.2  # m, CrowdNav's discomfort distance (circle-crossing spacing)
+CROWDNAV_ROBOT = ((0.0, -4.0), (0.0, 4.0))  # the robot's start and goal (m)
+CIRCLE_RADIUS = 4.0  # m
+SQUARE_WIDTH = 10.0  # m
+PLACEMENT_TRIES = 32  # candidate placements drawn per human (CrowdNav redraws until one fits)
+
+
+def _first_fitting(candidates: jax.Array, fits: jax.Array) -> jax.Array:
+    """The first candidate ``(K, ...)`` that ``fits (K,)`` (the last one when none does)."""
+    index = jnp.where(jnp.any(fits), jnp.argmax(fits), fits.shape[0] - 1)
+    return candidates[index]
+
+
+def _place(key: jax.Array, count: int, draw, clear) -> tuple[jax.Array, jax.Array]:
+    """Humans placed one after another, as CrowdNav does: ``draw(key) -> (K, 2, 2)`` candidate
+    (start, goal) pairs, ``clear(candidates, starts, goals, placed) -> (K,)`` which of them
+    keep their distance from the robot and the humans ``placed`` so far."""
+    robot = jnp.asarray(CROWDNAV_ROBOT, jnp.float32)
+
+    def one(carry, human_key):
+        starts, goals, index = carry
+        candidates = draw(human_key)
+        placed = jnp.arange(count) < index
+        fits = clear(candidates, starts, goals, placed, robot)
+        chosen = _first_fitting(candidates, fits)
+        return (starts.at[index].set(chosen[0]), goals.at[index].set(chosen[1]), index + 1), None
+
+    empty = jnp.zeros((count, 2), jnp.float32)
+    keys = jax.random.split(key, count)
+    (starts, goals, _), _ = jax.lax.scan(one, (empty, empty, jnp.asarray(0)), keys)
+    return starts, goals
+
+
+def _far(points: jax.Array, others: jax.Array, mask: jax.Array, distance: float) -> jax.Array:
+    """``(K,)``: each point ``(K, 2)`` at least ``distance`` from every masked other ``(M, 2)``."""
+    gaps = jnp.linalg.norm(points[:, None] - others[None], axis=-1)
+    return jnp.all((gaps >= distance) | ~mask[None], axis=-1)
+
+
+def circle_crossing(count: int):
+    """``count`` ORCA humans crossing a circle (CrowdNav's ``circle_crossing``)."""
+
+    def generate(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+        place_key, speed_key = jax.random.split(key)
+        speed = _speeds(speed_key, count, params)
+
+        def draw(k):
+            angle_key, noise_key = jax.random.split(k)
+            angle = jax.random.uniform(angle_key, (PLACEMENT_TRIES,)) * 2 * jnp.pi
+            noise = (jax.random.uniform(noise_key, (PLACEMENT_TRIES, 2)) - 0.5) * params.speed
+            start = CIRCLE_RADIUS * jnp.stack([jnp.cos(angle), jnp.sin(angle)], -1) + noise
+            return jnp.stack([start, -start], axis=1)
+
+        def clear(candidates, starts, goals, placed, robot):
+            # A start keeps its distance from every placed agent's start and goal (the robot's
+            # included), as CrowdNav checks it; its goal is the opposite point.
+            spacing = 2 * CROWDNAV_RADIUS + CROWDNAV_DISCOMFORT
+            start = candidates[:, 0]
+            fits = _far(start, starts, placed, spacing) & _far(start, goals, placed, spacing)
+            return fits & _far(start, robot, jnp.ones(2, bool), spacing)
+
+        start, goal = _place(place_key, count, draw, clear)
+        robot_start, robot_goal = jnp.asarray(CROWDNAV_ROBOT, jnp.float32)
+        return agents_scene(0, robot_start, robot_goal, start, goal, speed, config)
+
+    generate.__doc__ = (
+        f"{count} ORCA humans on a circle of radius {CIRCLE_RADIUS:g} m walking to the "
+        "opposite point (CrowdNav's circle crossing); the robot from (0, -4) to (0, 4)."
+    )
+    return generate
+
+
+def square_crossing(count: int):
+    """``count`` ORCA humans crossing a square (CrowdNav's ``square_crossing``)."""
+
+    def generate(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+        side_key, place_key, speed_key = jax.random.split(key, 3)
+        speed = _speeds(speed_key, count, params)
+        sides = jnp.where(jax.random.uniform(side_key, (count,)) > 0.5, -1.0, 1.0)
+
+        def candidates_of(k, sign):  # (K, 2, 2): starts on the human's side, goals opposite
+            start_key, goal_key = jax.random.split(k)
+            u = jax.random.uniform(start_key, (PLACEMENT_TRIES, 2))
+            v = jax.random.uniform(goal_key, (PLACEMENT_TRIES, 2))
+            half = SQUARE_WIDTH * 0.5
+            start = jnp.stack([u[:, 0] * half * sign, (u[:, 1] - 0.5) * SQUARE_WIDTH], -1)
+            goal = jnp.stack([-v[:, 0] * half * sign, (v[:, 1] - 0.5) * SQUARE_WIDTH], -1)
+            return jnp.stack([start, goal], axis=1)
+
+        robot = jnp.asarray(CROWDNAV_ROBOT, jnp.float32)
+
+        def one(carry, inputs):
+            starts, goals, index = carry
+            human_key, sign = inputs
+            candidates = candidates_of(human_key, sign)
+            placed = jnp.arange(count) < index
+            spacing = 2 * CROWDNAV_RADIUS
+            start_fits = _far(candidates[:, 0], starts, placed, spacing)
+            start_fits &= _far(candidates[:, 0], robot[:1], jnp.ones(1, bool), spacing)
+            goal_fits = _far(candidates[:, 1], goals, placed, spacing)
+            goal_fits &= _far(candidates[:, 1], robot[1:], jnp.ones(1, bool), spacing)
+            start = _first_fitting(candidates[:, 0], start_fits)  # start and goal drawn apart
+            goal = _first_fitting(candidates[:, 1], goal_fits)
+            return (starts.at[index].set(start), goals.at[index].set(goal), index + 1), None
+
+        empty = jnp.zeros((count, 2), jnp.float32)
+        keys = jax.random.split(place_key, count)
+        (start, goal, _), _ = jax.lax.scan(one, (empty, empty, jnp.asarray(0)), (keys, sides))
+        robot_start, robot_goal = robot
+        return agents_scene(0, robot_start, robot_goal, start, goal, speed, config)
+
+    generate.__doc__ = (
+        f"{count} ORCA humans crossing a {SQUARE_WIDTH:g} m square from one side to the other "
+        "(CrowdNav's square crossing); the robot from (0, -4) to (0, 4)."
+    )
+    return generate
+
+
+for _count in (5, 10):
+    register_condition(f"circle-crossing-{_count}", max_humans=_count)(circle_crossing(_count))
+    register_condition(f"square-crossing-{_count}", max_humans=_count)(square_crossing(_count))
