@@ -332,6 +332,11 @@ def _tick(
         with jax.named_scope("crowd_model"):
             loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
     with jax.named_scope("predict"):
+        # The current velocities (the robot's: its last command), per grid step.
+        extra = {}
+        if predictor.needs_velocity:
+            velocity = jnp.concatenate([loop.world.robot_velocity[None], loop.world.human_velocity])
+            extra["velocity"] = velocity * config.grid_seconds
         # An oracle is given what is known of the humans' future, not the robot's.
         if predictor.needs_future:
             future, known = known_future(
@@ -340,10 +345,10 @@ def _tick(
             future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
             known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
             samples = predictor.predict(
-                predictor_params, predictor_key, history, observed, future, known
+                predictor_params, predictor_key, history, observed, future, known, **extra
             )
         else:
-            samples = predictor.predict(predictor_params, predictor_key, history, observed)
+            samples = predictor.predict(predictor_params, predictor_key, history, observed, **extra)
 
     def control_step(loop: LoopState, offset):
         state = loop.world

@@ -45,6 +45,23 @@ class Controller(NamedTuple):
     weights_type: type  # the pytree class of ``weights``
     config: Any  # the frozen config it was built from (for tables of settings)
     horizon: float  # seconds the cost looks ahead (the MPC horizon)
+    # What ``crowdjax sweep`` varies when no field is named: (field of ``weights_type``,
+    # values) pairs; () for none (then the fields to sweep must be named, ``--grid``).
+    default_grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
+
+
+# The default sweep grids of the two MPCs (field -> values; every combination is a setting).
+SAMPLING_GRID = (
+    ("goal", (1.0,)),
+    ("danger", (4.0, 16.0, 64.0)),
+    ("personal_space", (0.0, 0.1, 0.4)),
+    ("consistency", (0.0, 1.0, 4.0, 16.0)),
+)
+RELEASED_GRID = (
+    ("q_goal", (1.0, 5.0, 25.0)),
+    ("q_obs", (0.2, 1.0, 5.0)),
+    ("q_wind", (0.0, 5.0, 25.0)),
+)
 
 
 def _sampling_plan(config: MpcConfig, weights: MpcWeights, cost_params, inputs: ControllerInput):
@@ -81,6 +98,7 @@ def sampling_mpc(config: MpcConfig | None = None) -> Controller:
         MpcWeights,
         config,
         times[-1],
+        SAMPLING_GRID,
     )
 
 
@@ -106,15 +124,11 @@ def _released_plan(config, weights, cost_params, inputs: ControllerInput) -> Dec
 
 
 def _released_rollouts(config, inputs: ControllerInput) -> jax.Array:
-    from crowdjax.mpc.released import ZERO_SPEED, heading_of, released_candidates
+    from crowdjax.mpc.released import current_heading, released_candidates
 
-    moving = jnp.linalg.norm(inputs.robot_velocity) > ZERO_SPEED
-    heading = jnp.where(
-        moving,
-        heading_of(inputs.robot_velocity),
-        heading_of(inputs.goal - inputs.robot_position),
-    )
-    return released_candidates(inputs.robot_position, heading, inputs.goal, config)[..., :2]
+    position, goal = inputs.robot_position, inputs.goal
+    heading = current_heading(position, inputs.robot_velocity, goal, config)
+    return released_candidates(position, heading, goal, config)[..., :2]
 
 
 @functools.lru_cache(maxsize=None)
@@ -134,6 +148,7 @@ def released_mpc(config) -> Controller:
         ReleasedWeights,
         config,
         config.dt * config.steps,
+        RELEASED_GRID,
     )
 
 

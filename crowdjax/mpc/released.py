@@ -54,7 +54,7 @@ from crowdjax.geometry import masked_mean, safe_norm
 OBSTACLE_NORM = 0.5**2  # Q_obs = q_obs / 0.5^2
 WINDING_NORM = float(np.square(0.1 * np.deg2rad(350.0)))  # Q_wind = q_wind / (0.1 * 350 deg)^2
 ENTROPY_EPS = 1e-8  # inside the logarithms of the entropy cost (released)
-ZERO_SPEED = 1e-6  # m/s: below it the robot has no heading and the goal heading is used
+ZERO_SPEED = 1e-6  # m/s: below it the robot is at rest (``ReleasedMpcConfig.heading_at_rest``)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,7 +67,11 @@ class ReleasedMpcConfig:
     ``obstacle_form``: ``"released"`` subtracts the radius sum from both offset components (as
     released), ``"corrected"`` from the distance along the offset (:func:`obstacle_cost`).
     ``headings_around``: the candidates fan around the robot's current heading (``"current"``,
-    released) or around the goal heading (``"goal"``).
+    released) or around the goal heading (``"goal"``). ``heading_at_rest``: the current
+    heading of a robot at rest (slower than ``ZERO_SPEED``): ``"zero"``, as released (a state at
+    rest has ``arctan2(0, 0) = 0`` as its heading, CrowdNav_DSRNN ``crowd_sim/envs/utils/
+    state.py``, and vecMPC's first ``sim_heading`` is that heading), so the first fan is centred
+    on heading 0 and every later heading stays on that lattice; or ``"goal"``, the goal heading.
     """
 
     num_headings: int = 10
@@ -79,6 +83,7 @@ class ReleasedMpcConfig:
     use_deviation: bool = False
     obstacle_form: Literal["released", "corrected"] = "released"
     headings_around: Literal["current", "goal"] = "current"
+    heading_at_rest: Literal["zero", "goal"] = "goal"
 
     def __post_init__(self):
         if self.discrete_cost not in ("winding", "entropy"):
@@ -93,6 +98,8 @@ class ReleasedMpcConfig:
             raise ValueError(
                 f"headings_around must be current or goal, not {self.headings_around!r}"
             )
+        if self.heading_at_rest not in ("zero", "goal"):
+            raise ValueError(f"heading_at_rest must be zero or goal, not {self.heading_at_rest!r}")
 
     @property
     def steps(self) -> int:
@@ -161,6 +168,17 @@ def heading_of(vector: jax.Array) -> jax.Array:
     return jnp.arctan2(vector[..., 1], vector[..., 0])
 
 
+def current_heading(
+    position: jax.Array, velocity: jax.Array, goal: jax.Array, config: ReleasedMpcConfig
+) -> jax.Array:
+    """The robot's heading ``()`` radians: that of its ``velocity (2,)`` (the released
+    ``sim_heading``, the last executed candidate's), or at rest (below ``ZERO_SPEED`` m/s) 0
+    or the goal heading (``config.heading_at_rest``)."""
+    moving = safe_norm(velocity) > ZERO_SPEED
+    rest = 0.0 if config.heading_at_rest == "zero" else heading_of(goal - position)
+    return jnp.where(moving, heading_of(velocity), rest)
+
+
 # ----------------------------------------------------------------------------------------------
 # Candidates
 
@@ -184,8 +202,11 @@ def released_candidates(
     centre = goal_heading if config.headings_around == "goal" else jnp.asarray(heading, dtype)
     n = config.num_headings
     if n > 1:
-        fan = -config.span / 2.0 + jnp.arange(n, dtype=dtype) * (config.span / (n - 1))
-        headings = centre + fan
+        # The offsets in float64 on the host, symmetric about 0 (offset i = -(offset n-1-i)):
+        # a robot zig-zagging between two of them keeps its heading on the lattice instead of
+        # drifting by their float32 rounding every step (1e-7 rad a step, 1e-5 m in 7 s).
+        offsets = (np.arange(n) - (n - 1) / 2.0) * (config.span / (n - 1))
+        headings = centre + jnp.asarray(offsets, dtype)
     else:
         headings = goal_heading[None]
     distance = config.speed * config.horizon * config.subgoal_factor
@@ -456,8 +477,8 @@ def released_plan(
     """Choose the robot's velocity for the next control step with the released MPC.
 
     ``position``, ``velocity``, ``goal (2,)`` the robot (m, m/s): its heading is that of its
-    velocity (the released ``sim_heading``, the last executed candidate), the goal heading
-    below ``1e-6`` m/s. ``human_samples (S, T, H, 2)`` or ``(S, T + 1, H, 2)`` m: predicted
+    velocity (the released ``sim_heading``, the last executed candidate), at rest (below
+    ``1e-6`` m/s) 0 or the goal heading (:func:`current_heading`). ``human_samples (S, T, H, 2)`` or ``(S, T + 1, H, 2)`` m: predicted
     positions at steps ``1..T`` (or ``1..T+1``) of ``config.dt``; ``human_positions``,
     ``human_velocities (H, 2)`` now; ``robot_radius`` () and ``human_radius`` () or ``(H,)`` m;
     ``ego_samples (S, T, 2)`` the ego-prediction (may be ``None`` without ``use_deviation``);
@@ -473,8 +494,7 @@ def released_plan(
     if ego_samples is not None:
         ego_samples = ego_samples[:, :steps]
     radius_sum = robot_radius + jnp.broadcast_to(human_radius, valid.shape)
-    moving = safe_norm(velocity) > ZERO_SPEED
-    heading = jnp.where(moving, heading_of(velocity), heading_of(goal - position))
+    heading = current_heading(position, velocity, goal, config)
     candidates = released_candidates(position, heading, goal, config)
     terms = released_cost_terms(
         candidates,

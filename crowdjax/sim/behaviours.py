@@ -4,7 +4,8 @@ Every human of a scene carries ``kind`` (one of the ids below) and the parameter
 behaviour; one batch mixes behaviours, no behaviour is a separate compile.
 
 * ``GOAL_SEEKER``: ORCA agent; preferred velocity towards ``goal`` at ``preferred_speed``,
-  slowing in the last step so as to stop on the goal (``towards``).
+  slowing in the last step so as to stop on the goal (``towards``); or, where the world sets a
+  ``seeker_speed`` (:func:`desired_velocities`), at that speed for every goal seeker.
 * ``STRAIGHT_WALKER``: non-reactive (the "aggressive" human): walks ``towards(goal)`` and ignores
   everyone; others still see it and avoid it.
 * ``DISTRACTED_WALKER``: non-reactive: walks towards ``turn_point``, turns back there, returns to
@@ -116,6 +117,7 @@ def desired_velocities(
     arrival_time: jax.Array | float | None = None,
     stride: int = 1,
     past_frames: int = 0,
+    seeker_speed: jax.Array | float | None = None,
 ) -> jax.Array:
     """Each human's wish for this step ``(N, 2)`` m/s: the preferred velocity of a goal seeker
     (fed to ORCA), the velocity of a non-reactive walker (applied as is): a model walker keeps
@@ -123,7 +125,15 @@ def desired_velocities(
 
     Walkers land on their targets (``towards`` with ``dt``); a goal seeker slows down to
     ``distance / arrival_time`` near its goal (``arrival_time = dt``, the default, lands on it;
-    CrowdNav's ORCA humans use 1 s: unit preferred speed beyond 1 m, proportional within)."""
+    CrowdNav's ORCA humans use 1 s).
+
+    ``seeker_speed`` (m/s; None: each human's ``preferred_speed``) replaces the goal seekers'
+    speed in their preferred velocity ``delta · min(seeker_speed / |delta|, 1 / arrival_time)``.
+    CrowdNav's ORCA humans (``crowd_nav/policy/orca.py``: ``velocity / speed if speed > 1 else
+    velocity``) want 1 m/s towards the goal beyond 1 m from it (``seeker_speed = 1``,
+    ``arrival_time = 1``) while ORCA caps their speed at their v_pref (0.8 m/s): the two
+    preferred velocities differ in length, so where an avoidance constraint binds ORCA's
+    answer (the allowed velocity closest to the preferred one) differs too."""
     target = jnp.where(
         (params.kind == DISTRACTED_WALKER)[:, None],
         jnp.where((state.phase == 0)[:, None], params.turn_point, params.start),
@@ -131,7 +141,8 @@ def desired_velocities(
     )
     walking = towards(positions, target, params.preferred_speed, dt)
     if arrival_time is not None:
-        seeking = towards(positions, target, params.preferred_speed, arrival_time)
+        speed = params.preferred_speed if seeker_speed is None else seeker_speed
+        seeking = towards(positions, target, speed, arrival_time)
         walking = jnp.where((params.kind == GOAL_SEEKER)[:, None], seeking, walking)
     walking = jnp.where((params.kind == MODEL_WALKER)[:, None], velocities, walking)
     frames = functools.partial(replay_frame, params, stride=stride, past_frames=past_frames)

@@ -51,6 +51,7 @@ from crowdjax.predict.sgan.model import (
 )
 
 NOISE_MODES = ("random", "ones")
+FIRST_STEPS = ("zero", "skip", "origin")  # a growing history's first position (history_inputs)
 
 
 def history_inputs(
@@ -62,8 +63,13 @@ def history_inputs(
 
     ``first_step``: an agent's first observed position enters the encoder as a zero
     displacement (``"zero"``, Social-GAN's ``obs_rel[0] = 0``) or not at all (``"skip"``: only
-    true displacements, as the authors' closed loop feeds a growing history). The two differ
-    only for agents observed for fewer than ``obs_len + 1`` positions."""
+    true displacements); ``"origin"`` is ``"skip"`` except for an agent observed at a single
+    position, whose one displacement is that position itself (a zero position in front of
+    it), as the authors' closed loop feeds a growing history (Pred2Nav's CrowdNav_DSRNN branch
+    ``2d_env``, ``vecMPC/predictors/sgan.py``, ``create_input``: true displacements of the
+    positions every 0.4 s ending now, and one zero position padded in front while a single
+    position has been observed). The three differ only for agents observed for fewer than
+    ``obs_len + 1`` positions."""
     steps = history.shape[0]
     if jnp.ndim(valid) == 1:
         if steps not in (config.obs_len, config.obs_len + 1):
@@ -82,8 +88,14 @@ def history_inputs(
     mask = observed_suffix(valid, steps)
     present = mask[-1]
     displacements = masked_relative(history, mask)
-    if first_step == "skip":
-        mask = mask & jnp.concatenate([jnp.zeros_like(mask[:1]), mask[:-1]], axis=0)
+    if first_step in ("skip", "origin"):
+        true = mask & jnp.concatenate([jnp.zeros_like(mask[:1]), mask[:-1]], axis=0)
+        if first_step == "origin":
+            single = present & (jnp.sum(mask, axis=0) == 1)  # (N,) seen now only
+            last = jnp.where(single[:, None], history[-1], displacements[-1])
+            displacements = displacements.at[-1].set(last)
+            true = true.at[-1].set(true[-1] | single)
+        mask = true
     if steps == config.obs_len + 1:
         displacements, mask = displacements[1:], mask[1:]
     return displacements, mask, present
@@ -102,12 +114,12 @@ def sgan_predictor(
     ``checkpoint``: a checkpoint directory, a Social-GAN PyTorch file (``.pt``), a loaded
     :class:`Checkpoint`, or None (random weights of the default config). ``pred_len``: decoder
     steps (None: the model's own). ``noise``: ``"random"`` or ``"ones"`` (see module doc).
-    ``first_step``: ``"zero"`` or ``"skip"`` (:func:`history_inputs`).
+    ``first_step``: ``"zero"``, ``"skip"`` or ``"origin"`` (:func:`history_inputs`).
     """
     if noise not in NOISE_MODES:
         raise ValueError(f"{name}: noise={noise!r}; expected one of {NOISE_MODES}")
-    if first_step not in ("zero", "skip"):
-        raise ValueError(f"{name}: first_step={first_step!r}; expected 'zero' or 'skip'")
+    if first_step not in FIRST_STEPS:
+        raise ValueError(f"{name}: first_step={first_step!r}; expected one of {FIRST_STEPS}")
     if isinstance(checkpoint, Checkpoint):
         config, weights = checkpoint.config, checkpoint.params
     elif checkpoint is not None:
