@@ -458,6 +458,7 @@ def outcome_rates(rates, path) -> None:
             part = part.set_index("outcome").reindex(outcomes)
             centres = np.arange(len(outcomes)) - 0.4 + width * (index + 0.5)
             error = np.stack([part["rate"] - part["low"], part["high"] - part["rate"]])
+            error = np.clip(np.nan_to_num(error), 0.0, None)  # no bar without trials
             axis.bar(
                 centres,
                 part["rate"],

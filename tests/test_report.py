@@ -65,7 +65,7 @@ def test_wilson_interval_by_hand_and_inside_zero_one():
     np.testing.assert_allclose(high, z * z / (10 + z * z), rtol=1e-9)  # k = 0: z²/(n + z²)
     low, high = stats.wilson_interval(10, 10)
     np.testing.assert_allclose(low, 10 / (10 + z * z), rtol=1e-9)
-    assert float(high) == pytest.approx(1.0) and float(high) <= 1.0
+    assert float(high) == 1.0  # never below the proportion (rounding)
     low, high = stats.wilson_interval(np.array([3, 50]), np.array([10, 100]))
     np.testing.assert_allclose(low, [0.10779, 0.40383], atol=1e-4)  # published Wilson values
     np.testing.assert_allclose(high, [0.60322, 0.59617], atol=1e-4)
@@ -168,8 +168,11 @@ def test_rates_and_figures(tmp_path):
     trials = _trials(HAND, conditions=("open", "crowd"))
     rates = tables.rates_frame(trials)
     assert len(rates) == 2 * 3 * 3
-    row = rates.set_index(["condition", "predictor", "outcome"]).loc[("open", "cv", "collision")]
+    indexed = rates.set_index(["condition", "predictor", "outcome"])
+    row = indexed.loc[("open", "cv", "collision")]
     assert row.rate == 0.5 and row.low < 0.5 < row.high and row.n_trials == COUNT
+    every = indexed.loc[("open", "cv", "success")]  # 20 of 20: the bar's error is not negative
+    assert every.rate == 1.0 and every.high == 1.0 and every.low < 1.0
     plots.outcome_rates(rates, tmp_path / "rates.png")
     trials["spl"] = trials["success"] * 0.9
     plots.navigation_distributions(trials, tmp_path / "distributions.png")
