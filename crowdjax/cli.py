@@ -472,19 +472,24 @@ def run(args) -> None:
 
 
 def sweep(args) -> None:
-    from crowdjax.sweep import DEFAULT_GRID, RELEASED_GRID, run_sweep
+    from crowdjax.sweep import check_grid, run_sweep
 
     check_replay_data(args.conditions, args.data)
-    grid = dict(DEFAULT_GRID if args.profile == "crowdjax" else RELEASED_GRID)
+    grid = {}  # only the fields named vary; none named: each controller's default grid
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
         if values is not None:
             grid[field] = tuple(_number(v, f"--{field.replace('_', '-')}") for v in values)
     for item in args.grid or []:
         field, _, values = item.partition("=")
+        field = field.strip()
         if not values:
             raise ValueError(f"--grid expects FIELD=V1,V2,..., got {item!r}")
-        grid[field.strip()] = tuple(_number(v, f"--grid {field}") for v in _csv_list(values))
+        if field in grid:
+            raise ValueError(f"--grid {field}: the field is named twice")
+        grid[field] = tuple(_number(v, f"--grid {field}") for v in _csv_list(values))
+    profile = study_profile(args)
+    check_grid(profile, args.predictors, grid)  # a bad field is one line before any work
     out = Path(args.out)
     run_sweep(
         out,
@@ -496,13 +501,14 @@ def sweep(args) -> None:
         checkpoint=args.checkpoint,
         smoke=args.smoke,
         progress=_StudyProgress(),
-        profile=study_profile(args),
+        profile=profile,
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
         data_dir=args.data,
         scenes=args.scenes,
         repeats=args.repeats,
+        full_horizon=args.full_horizon,
     )
     if _written_elsewhere(out):
         return
@@ -807,15 +813,23 @@ def build_parser() -> argparse.ArgumentParser:
             f"--{field.replace('_', '-')}",
             type=number_list,
             default=None,
-            help=f"values of the {field} weight (comma-separated)",
+            help=f"values of the sampling MPC's {field} weight (comma-separated)",
         )
     command.add_argument(
         "--grid",
         action="append",
         type=grid_item,
         metavar="FIELD=V1,V2",
-        help="values of any weight of the profile's controller (repeatable), e.g. "
-        "--grid q_goal=1,5,25 for the released profile",
+        help="values of any weight field of the predictors' controller (repeatable), e.g. "
+        "--grid q_goal=1,5,25 for the released profile, or of a numeric predictor option, "
+        "--grid predictor.level=0,0.5,1; only the fields named vary, the others keep the "
+        "wiring's weights (none named: the controller's default grid)",
+    )
+    command.add_argument(
+        "--full-horizon",
+        action="store_true",
+        help="decode every predictor's whole horizon and report the full-horizon errors "
+        "(ade, fde, ade_full, fde_full; default: only the steps the loop reads, ade_mpc)",
     )
     command.add_argument(
         "--confirm-seed",
