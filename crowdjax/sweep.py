@@ -264,10 +264,10 @@ def parameter_options(batch: Batch, name: str, predictor: Predictor, options, se
     for option, values in options.items():
         if option not in params or np.shape(params[option]) != ():
             continue
-        probe = values[-1] if len(values) > 1 else values[0]
+        current = float(params[option])
+        probe = next((v for v in values if not np.isclose(float(v), current)), current + 1.0)
         built = build_predictor(name, rewired(batch.profile, name, **{option: probe}), None)
-        value = built.init(jax.random.key(seed))[option]
-        if np.isclose(float(value), float(probe)):
+        if np.isclose(float(built.init(jax.random.key(seed))[option]), float(probe)):
             held.append(option)
     return tuple(held)
 
