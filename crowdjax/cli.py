@@ -419,6 +419,16 @@ def study_profile(args):
     return profile
 
 
+def check_scene_file(args, profile):
+    """A ``--scenes`` file is read and checked before any work (a bad file: one line with its
+    file and line)."""
+    if getattr(args, "scenes", None) is not None:
+        from crowdjax.study import scene_file
+
+        return scene_file(args.scenes, args.repeats, profile)[0]
+    return None
+
+
 def run(args) -> None:
     from crowdjax.config import MpcWeights
     from crowdjax.study import run_study
@@ -426,6 +436,7 @@ def run(args) -> None:
     out = Path(args.out)
     check_replay_data(args.conditions, args.data)
     profile = study_profile(args)
+    check_scene_file(args, profile)
     for name in args.predictors:  # a bad name is one line before any work
         profile.wiring(name)
     if args.baseline not in args.predictors:
@@ -475,6 +486,7 @@ def sweep(args) -> None:
     from crowdjax.sweep import check_grid, run_sweep
 
     check_replay_data(args.conditions, args.data)
+    check_scene_file(args, study_profile(args))
     grid = {}  # only the fields named vary; none named: each controller's default grid
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
@@ -521,6 +533,11 @@ def dial(args) -> None:
 
     out = Path(args.out)
     check_replay_data(args.conditions, args.data)
+    episodes = check_scene_file(args, study_profile(args))
+    if episodes is not None:
+        from crowdjax.dial import check_episodes
+
+        check_episodes(episodes)
     run_dial(
         out,
         args.conditions,

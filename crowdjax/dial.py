@@ -94,6 +94,15 @@ def level_label(level: float) -> str:
     return f"a={level:g}"
 
 
+def check_episodes(episodes) -> None:
+    """The dial's scene file: people whose future is known without the robot."""
+    if episodes.reactive:
+        raise ValueError(
+            f"{episodes.source}: the dial needs people whose future is known without the "
+            "robot: give every human the behaviour 'straight' (ORCA humans react)"
+        )
+
+
 def run_dial(
     out: Path,
     conditions: Sequence[str],
@@ -126,11 +135,7 @@ def run_dial(
     episodes = None
     if scenes is not None:  # given episodes: their people must ignore the robot
         episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
-        if episodes.reactive:
-            raise ValueError(
-                f"{episodes.source}: the dial needs people whose future is known without the "
-                "robot: give every human the behaviour 'straight' (ORCA humans react)"
-            )
+        check_episodes(episodes)
     else:
         check_conditions(conditions)
     final = Path(out)

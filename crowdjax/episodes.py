@@ -99,11 +99,11 @@ class Episodes:
                         continue
                     gap = float(np.linalg.norm(points[i] - points[j]))
                     if gap < radii[i] + radii[j]:
-                        line = self.start_lines[e, j]
+                        line, other = self.start_lines[e, j], self.start_lines[e, i]
                         raise DataError(
-                            f"{self.source}:{line}: episode {episode!r}: agents {i} and {j} "
-                            f"start {gap:.3f} m apart, inside each other (radii "
-                            f"{radii[i]:g} + {radii[j]:g} m)"
+                            f"{self.source}:{line}: episode {episode!r}: this agent starts "
+                            f"{gap:.3f} m from the agent of line {other}, inside each other "
+                            f"(radii {radii[i]:g} + {radii[j]:g} m)"
                         )
 
 

@@ -23,7 +23,7 @@ from flax import struct
 from jax.experimental import multihost_utils
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.metrics import TrialMetrics, snapshot, social_metrics, trial_metrics
+from crowdjax.metrics import TrialMetrics, snapshot, social_metrics, trajectory, trial_metrics
 from crowdjax.mpc.controller import ControllerInput
 from crowdjax.predict import Predictor
 from crowdjax.predict.host import host_errors
@@ -89,7 +89,10 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone=None)
         metrics.path_length,
         alone,
     )
-    return metrics._replace(snapshot=_snapshot(record, scene, study, config), **social)
+    kept = trajectory(record, scene) if config.keep_trajectories else None
+    return metrics._replace(
+        snapshot=_snapshot(record, scene, study, config), trajectory=kept, **social
+    )
 
 
 def trial_record(
@@ -340,6 +343,7 @@ def evaluate(
     progress: Callable[[int], None] | None = None,
     store: ChunkStore | None = None,
     chunk_trials: int = 512,
+    trajectories: Callable[[int, Any], None] | None = None,
 ) -> TrialMetrics:
     """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
 
@@ -357,6 +361,11 @@ def evaluate(
     chunks than devices runs on as many devices as it has chunks (no device computes trials
     that are cut). The chunk size is a function of the request alone, never of the devices:
     the same request gives byte-identical results on one device or many, resumed or not.
+
+    Where ``config.keep_trajectories``, each chunk's :class:`~crowdjax.metrics.Trajectory`
+    (axes ``(C, W, trials of the chunk, T, ...)``) is handed to ``trajectories(begin,
+    trajectory)`` in trial order and left out of the result, so that the memory the
+    trajectories need is one chunk's, whatever the number of trials.
     """
     if num_trials < 1:
         raise ValueError(f"num_trials must be at least 1, got {num_trials}")
@@ -401,7 +410,12 @@ def evaluate(
         for begin, result in zip(starts, results):
             if begin < num_trials:
                 keep = min(chunk, num_trials - begin)
-                parts.append(jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result))
+                result = jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result)
+                if result.trajectory is not None:
+                    if trajectories is not None:
+                        trajectories(begin, result.trajectory)
+                    result = result._replace(trajectory=None)
+                parts.append(result)
                 if progress is not None:
                     progress(keep)
     return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)

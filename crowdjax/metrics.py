@@ -146,6 +146,35 @@ class TrialMetrics(NamedTuple):
     human_delay: Any = None
     human_detour: Any = None
     snapshot: Any = None  # a :class:`Snapshot` (set by the batch, for the scene figure)
+    # A :class:`Trajectory` (set by the batch where ``TrialConfig.keep_trajectories``)
+    trajectory: Any = None
+
+
+class Trajectory(NamedTuple):
+    """One trial step by step (``T`` control steps, time-first; after the trial ends the
+    positions stay where they were and ``active`` is false): what ``trajectories.npz`` holds."""
+
+    robot_start: jax.Array  # (2,) metres at t = 0
+    human_start: jax.Array  # (N, 2) metres at t = 0
+    robot_position: jax.Array  # (T, 2) metres after each step
+    human_position: jax.Array  # (T, N, 2) metres after each step
+    command: jax.Array  # (T, 2) m/s the robot's velocity command applied during the step
+    human_present: jax.Array  # (T, N) bool: the human is in the scene after the step
+    active: jax.Array  # (T,) bool: the trial was running during the step
+
+
+def trajectory(record, scene) -> Trajectory:
+    """The :class:`Trajectory` of one trial's record (padded humans never present)."""
+    world = record.control.world
+    return Trajectory(
+        robot_start=scene.robot_position,
+        human_start=scene.human_position,
+        robot_position=world.robot_position,
+        human_position=world.human_positions,
+        command=record.control.velocity,
+        human_present=world.human_present & scene.human_valid[None],
+        active=world.active,
+    )
 
 
 class Snapshot(NamedTuple):

@@ -75,6 +75,9 @@ class TrialConfig:
     # The crowd model of model walkers (``behaviours.MODEL_WALKER``, the sgan-crowd
     # condition; its parameters are ``SimParams.crowd``); None: no model walks.
     crowd: Predictor | None = None
+    # Keep every trial's per-step positions, commands and presence in its results
+    # (``TrialMetrics.trajectory``; ``crowdjax run --save-trajectories``).
+    keep_trajectories: bool = False
 
     def __post_init__(self):
         if self.world.num_steps % self.steps_per_prediction:

@@ -37,6 +37,7 @@ from crowdjax.profiles import Profile, describe, get_profile, released_checkpoin
 from crowdjax.profiles import compact as describe_config
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
 from crowdjax.sim.scenarios import SIMULATED, ReplayData, get_condition, is_replay
+from crowdjax.trajectories import TrajectoryFolder, write_trajectories
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
 
@@ -148,6 +149,7 @@ class Batch:
     crowd_params: Any = None  # its parameters
     episodes: Episodes | None = None  # a scene file's episodes (its condition is in conditions)
     repeats: int = 1  # trials per episode of the scene file
+    save_trajectories: bool = False  # keep every trial's steps (:mod:`crowdjax.trajectories`)
 
     def trial_config(self, name: str):
         """Predictor ``name``'s trial shape, its world widened to the replay windows, the
@@ -156,9 +158,15 @@ class Batch:
             self.profile.trial_config(name, self.smoke), self.replay, self.crowd
         )
         largest = max(get_condition(c).max_humans for c in self.conditions)
-        if largest > config.world.max_humans:
-            world = dataclasses.replace(config.world, max_humans=largest)
-            config = dataclasses.replace(config, world=world)
+        generated = tuple(
+            get_condition(c).id for c in self.conditions if get_condition(c).generator is not None
+        )
+        world = dataclasses.replace(
+            config.world, max_humans=max(largest, config.world.max_humans), generated=generated
+        )
+        config = dataclasses.replace(config, world=world)
+        if self.save_trajectories:
+            config = dataclasses.replace(config, keep_trajectories=True)
         if any(get_condition(c).reactive for c in self.conditions):
             return config
         world = dataclasses.replace(config.world, reactive_humans=False)  # no ORCA to run
@@ -179,6 +187,10 @@ class Batch:
             if self.episodes.human_radius is not None:  # the file's people
                 sim = sim.replace(human_radius=self.episodes.human_radius)
         return params.replace(sim=sim, scenario=scenario)
+
+    def trajectory_folder(self) -> TrajectoryFolder:
+        """Where the chunks' trajectories are kept until the run writes them."""
+        return TrajectoryFolder(self.chunks / "trajectories")
 
     def episode_ids(self, trials: np.ndarray) -> list[str]:
         """The scene file's episode id of each trial index."""
@@ -306,6 +318,11 @@ def _evaluate_group(
             batch.progress, label, batch.num_trials, len(batch.conditions) * len(settings)
         ),
         store=ChunkFolder(batch.chunks / digest),
+        trajectories=(
+            batch.trajectory_folder().sink(name, batch.conditions)
+            if batch.save_trajectories
+            else None
+        ),
     )
     return tables.study_host_arrays(metrics)
 
@@ -489,6 +506,7 @@ def run_study(
         episodes,
         repeats,
     )
+    batch = dataclasses.replace(batch, save_trajectories=save_trajectories)
     announce(batch, [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
     hosts, weights, sources = {}, {}, {}
     for name, predictor in prepared:
@@ -511,6 +529,17 @@ def run_study(
     setup = StudySetup(profile, weights, num_trials, seed, timeout, sources, notes, baseline)
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
+        if save_trajectories:
+            trials = np.arange(num_trials)
+            write_trajectories(
+                partial / "trajectories.npz",
+                batch.trajectory_folder(),
+                predictors,
+                conditions,
+                trials,
+                profile.world.dt,
+                None if episodes is None else batch.episode_ids(trials),
+            )
     shutil.rmtree(chunks, ignore_errors=True)
     return dict(
         trials=results.trials,

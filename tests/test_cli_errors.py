@@ -104,7 +104,45 @@ CASES = [
         ["show", "--condition", "replay-hotel", "--predictor", "cv", "--data", "{data}/gap"],
         "--condition replay-hotel: ",
     ),
+    # plugins: one line naming the plugin, before any work
+    (["run", "--plugin", "no_such_plugin_module", "--out", "{out}"], "plugin no_such_plugin_"),
+    (["plugins", "--plugin", "{scenes}/broken_plugin.py"], "ZeroDivisionError"),
+    (["run", "--plugin", "{scenes}/twice_plugin.py", "--out", "{out}"], "registered twice"),
+    (["run", "--plugin", "{missing}.py", "--out", "{out}"], "missing.py"),
+    (["run", "--controller", "pid", "--out", "{out}"], "--controller"),
+    (["run", "--profile", "mine", "--out", "{out}"], "--profile"),
+    (["run", "--baseline", "sgan-1", "--predictors", "cv,cvn", "--out", "{out}"], "--baseline"),
+    # scene files: the file and the line
+    (["run", "--scenes", "{missing}.csv", "--out", "{out}"], "--scenes"),
+    (["run", "--scenes", "{scenes}/columns.csv", "--out", "{out}"], "columns.csv:1: missing"),
+    (["run", "--scenes", "{scenes}/behaviour.csv", "--out", "{out}"], "behaviour.csv:3: unknown"),
+    (["run", "--scenes", "{scenes}/nan.csv", "--out", "{out}"], "nan.csv:2: start_x"),
+    (["run", "--scenes", "{scenes}/robotless.csv", "--out", "{out}"], "robotless.csv:4: episode"),
+    (["sweep", "--scenes", "{scenes}/overlap.csv", "--out", "{out}"], "overlap.csv:3: episode"),
+    (["dial", "--scenes", "{scenes}/twice.csv", "--out", "{out}"], "twice.csv:3: episode"),
+    (["run", "--scenes", "{scenes}/radii.csv", "--out", "{out}"], "radii.csv:4: radius"),
+    (["run", "--scenes", "{scenes}/speed.csv", "--out", "{out}"], "speed.csv:3: preferred_speed"),
+    (["dial", "--scenes", "{scenes}/reactive.csv", "--out", "{out}"], "reactive.csv: the dial"),
+    (["show", "--scenes", "{scenes}/reactive.csv", "--predictor", "cv", "--episode", "z"], "'z'"),
+    (["show", "--condition", "cooperative", "--predictor", "cv", "--episode", "a"], "--scenes"),
 ]
+
+HEADER = "episode,agent,start_x,start_y,goal_x,goal_y,preferred_speed"
+SCENE_FILES = {  # bad scene files (the line the error must name is in CASES)
+    "columns.csv": "episode,agent,start_x,start_y,goal_x,preferred_speed\n",
+    "behaviour.csv": f"{HEADER},behaviour\na,0,0,0,3,3,0.8,\na,1,3,3,0,0,0.8,dancing\n",
+    "nan.csv": f"{HEADER}\na,0,nan,0,3,3,0.8\n",
+    "robotless.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,3,3,0,0,0.8\nb,1,3,3,0,0,0.8\n",
+    "overlap.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,0.2,0.1,0,0,0.8\n",
+    "twice.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,0,3,3,0,0,0.8\n",
+    "radii.csv": f"{HEADER},radius\na,0,0,0,3,3,0.8,\na,1,3,3,0,0,0.8,0.2\na,2,3,0,0,3,0.8,0.3\n",
+    "speed.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,3,3,0,0,0\n",
+    "reactive.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,3,3,0,0,0.8\n",
+    "broken_plugin.py": "1 / 0\n",
+    "twice_plugin.py": (
+        "from crowdjax.predict import register\n\n@register('cv')\ndef mine():\n    pass\n"
+    ),
+}
 
 
 def _bad_split(root: Path, name: str, content: bytes) -> None:
@@ -129,7 +167,12 @@ def paths(tmp_path) -> dict:
     trained = tmp_path / "trained"
     trained.mkdir()
     (trained / "generator.msgpack").write_bytes(b"a model trained here")
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    for name, text in SCENE_FILES.items():
+        (scenes / name).write_text(text)
     return {
+        "scenes": str(scenes),
         "trained": str(trained),
         "released_weights": str(released),
         "out": str(tmp_path / "out"),

@@ -50,8 +50,8 @@ def test_trial_configs_follow_the_profile():
 def test_unknown_names_are_clear_errors():
     with pytest.raises(ValueError, match="unknown profile 'paper'"):
         get_profile("paper")
-    with pytest.raises(ValueError, match="unknown predictor 'oracle'"):
-        get_profile("released").wiring("oracle")
+    with pytest.raises(ValueError, match="unknown predictor 'lstm' in profile 'released'"):
+        get_profile("released").wiring("lstm")  # not registered: no default wiring applies
 
 
 def test_missing_authors_checkpoint_says_what_and_where(tmp_path, monkeypatch):

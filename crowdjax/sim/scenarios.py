@@ -373,8 +373,8 @@ def make_scene(
     """The scene of condition ``condition`` (int id, may be traced) for the trial ``key``.
 
     Every generator runs and the condition selects one (cheap; no branch under ``vmap``): the
-    built-in ones, every registered condition whose crowd fits ``config.max_humans``
-    (:func:`register_condition`), the replay generator only where ``params.replay`` holds
+    built-in ones, the registered conditions named in ``config.generated``
+    (:func:`register_condition`; their crowds must fit ``config.max_humans``), the replay generator only where ``params.replay`` holds
     recorded windows, and the episodes of a scene file (``params.episodes``: trial ``trial``
     runs episode ``trial // repeats``, :func:`episode_scene`).
     """
@@ -388,7 +388,7 @@ def make_scene(
     ids = [COOPERATIVE, AGGRESSIVE, DISTRACTED, MODEL_CROWD]
     for entry in CONDITION_REGISTRY:
         registered = CONDITION_REGISTRY.get(entry)
-        if registered.generator is not None and registered.max_humans <= config.max_humans:
+        if registered.generator is not None and registered.id in config.generated:
             scene = registered.generator(jax.random.fold_in(key, registered.id), params, config)
             scenes.append(scene.replace(condition=jnp.asarray(registered.id, jnp.int32)))
             ids.append(registered.id)

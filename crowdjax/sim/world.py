@@ -54,6 +54,9 @@ class WorldConfig:
     # Some scene may hold ORCA goal seekers. False (a batch of non-reactive people only, e.g.
     # replays): ORCA is not run; its result would decide nobody's velocity.
     reactive_humans: bool = True
+    # Ids of the registered conditions whose scenes the batch generates
+    # (:func:`crowdjax.sim.scenarios.make_scene`; the built-in conditions always are).
+    generated: tuple[int, ...] = ()
     # The robot is out of the world: invisible to the ORCA humans, never in contact, its command
     # ignored (the robot-free counterfactual of the metrics, :func:`humans_without_robot`).
     robot_absent: bool = False
