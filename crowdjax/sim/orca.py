@@ -272,7 +272,11 @@ def linear_program_1(
 
 
 def linear_program_2(
-    lines: Lines, radius: jax.Array, opt_velocity: jax.Array, direction_opt: bool
+    lines: Lines,
+    radius: jax.Array,
+    opt_velocity: jax.Array,
+    direction_opt: bool,
+    num_visited: jax.Array | None = None,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Incremental 2-D program over the active lines and the disc ``|v| <= radius``.
 
@@ -280,6 +284,8 @@ def linear_program_2(
     outside the disc) and visits the lines in order; a line with ``det(d, q - v) > 0`` moves the
     optimum onto it (``linear_program_1``). Returns ``(result (2,), failed (), fail_index ())``:
     on failure at line ``k`` the result is the optimum before ``k`` (RVO2's ``lineFail``).
+    ``num_visited`` (traced, optional): visit only the first lines, when no later one is active
+    (a loop of that many steps instead of ``L``; the same result).
     """
     num_lines = lines.active.shape[0]
     if direction_opt:
@@ -301,7 +307,8 @@ def linear_program_2(
         return result, failed | fail_now, fail_index
 
     carry = (result, jnp.asarray(False), jnp.asarray(num_lines, jnp.int32))
-    return jax.lax.fori_loop(0, num_lines, visit, carry)
+    upper = num_lines if num_visited is None else num_visited
+    return jax.lax.fori_loop(0, upper, visit, carry)
 
 
 def linear_program_3(
@@ -309,7 +316,8 @@ def linear_program_3(
     begin_line: jax.Array,
     radius: jax.Array,
     result: jax.Array,
-    num_obstacle_lines: int = 0,
+    num_obstacle_lines: int | jax.Array = 0,
+    num_visited: jax.Array | None = None,
 ) -> jax.Array:
     """3-D fallback: minimise the largest violation ``max_k det(d_k, q_k - v)`` in the disc.
 
@@ -318,9 +326,10 @@ def linear_program_3(
     line ``i`` (point ``q_i + det(d_j, q_i - q_j) / det(d_i, d_j) d_i``, or ``(q_i + q_j) / 2``
     when anti-parallel; skipped when parallel), direction ``normalise(d_j - d_i)``, optimising in
     the direction ``(-d_i_y, d_i_x)``; keep the previous result if that program fails (rounding),
-    then ``distance = det(d_i, q_i - v)``. The first ``num_obstacle_lines`` (static) slots are
-    obstacle lines: every active one enters each projected program unchanged, whatever ``i``.
-    Returns ``result (2,)``.
+    then ``distance = det(d_i, q_i - v)``. The first ``num_obstacle_lines`` slots are obstacle
+    lines: every active one enters each projected program unchanged, whatever ``i``.
+    ``num_visited`` (traced, optional): no line past the first ``num_visited`` is active (shorter
+    loops, the same result). Returns ``result (2,)``.
     """
     num_lines = lines.active.shape[0]
     indices = jnp.arange(num_lines)
@@ -344,7 +353,7 @@ def linear_program_3(
         difference = lines.direction - direction_i
         projected_direction = _divide(difference, jnp.sqrt(_dot(difference, difference)))
         projected_active = lines.active & (indices < i) & ~same_direction
-        if num_obstacle_lines:
+        if not (isinstance(num_obstacle_lines, int) and num_obstacle_lines == 0):
             obstacle = indices < num_obstacle_lines
             projected_point = jnp.where(obstacle[:, None], lines.point, projected_point)
             projected_direction = jnp.where(obstacle[:, None], lines.direction, projected_direction)
@@ -355,12 +364,14 @@ def linear_program_3(
             active=projected_active,
         )
         optimise = jnp.stack([-direction_i[1], direction_i[0]])
-        candidate, failed, _ = linear_program_2(projected, radius, optimise, True)
+        inner = None if num_visited is None else jnp.maximum(i, num_obstacle_lines)
+        candidate, failed, _ = linear_program_2(projected, radius, optimise, True, inner)
         result = jnp.where(consider & ~failed, candidate, result)
         distance = jnp.where(consider, _det(direction_i, point_i - result), distance)
         return result, distance
 
-    result, _ = jax.lax.fori_loop(0, num_lines, visit, (result, jnp.asarray(0.0, result.dtype)))
+    upper = num_lines if num_visited is None else num_visited
+    result, _ = jax.lax.fori_loop(0, upper, visit, (result, jnp.asarray(0.0, result.dtype)))
     return result
 
 
@@ -452,21 +463,31 @@ def agent_velocity(
         lines = Lines(point, direction, active)
     else:
         lines = empty
-    num_obstacle_lines = 0
+    num_agent_lines = jnp.sum(lines.active).astype(jnp.int32)
+    num_obstacle_lines, num_visited = 0, None
     if obstacles is not None:
+        # Obstacle lines first; the active lines of both kinds packed to the front in order, so
+        # the programs loop over the lines there are, not over every slot of the map.
         obstacle_lines = Lines(
             *obstacle_orca_lines(
                 obstacles, position, velocity, radius, time_horizon_obst, max_speed
             )
         )
-        num_obstacle_lines = obstacle_lines.active.shape[0]
+        num_obstacle_lines = jnp.sum(obstacle_lines.active).astype(jnp.int32)
         lines = jax.tree.map(
             lambda first, then: jnp.concatenate([first, then]), obstacle_lines, lines
         )
-    result, failed, fail_index = linear_program_2(lines, max_speed, preferred_velocity, False)
+        packed = stable_order(jnp.where(lines.active, 0.0, 1.0))
+        lines = jax.tree.map(lambda field: field[packed], lines)
+        num_visited = num_obstacle_lines + num_agent_lines
+    result, failed, fail_index = linear_program_2(
+        lines, max_speed, preferred_velocity, False, num_visited
+    )
     result = jax.lax.cond(
         failed,
-        lambda: linear_program_3(lines, fail_index, max_speed, result, num_obstacle_lines),
+        lambda: linear_program_3(
+            lines, fail_index, max_speed, result, num_obstacle_lines, num_visited
+        ),
         lambda: result,
     )
     # The programs land on the speed disc up to float32 rounding, which the 3-D program can
@@ -477,7 +498,7 @@ def agent_velocity(
     result = jnp.where(
         too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))), result
     )
-    return result, jnp.sum(lines.active[num_obstacle_lines:]).astype(jnp.int32), failed
+    return result, num_agent_lines, failed
 
 
 def _per_agent(value, num_agents: int) -> jax.Array:
