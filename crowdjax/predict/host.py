@@ -43,9 +43,9 @@ by the agent's last position so that they cannot reach a plan. The error is rais
 callback: the compiled program stops at that tick, in ``jit``, ``lax.scan``/``while_loop`` and
 ``shard_map`` alike (a device flag would need the Predictor's output to grow; ``checkify`` would
 need every entry point wrapped in ``checkify.checkify``). JAX reports a failed callback as a
-``JaxRuntimeError`` whose text ends with the error's line; :func:`host_errors` (around
-:func:`crowdjax.evaluate.evaluate`'s chunks already) re-raises it as the one-line
-``HostPredictorError``.
+``JaxRuntimeError`` (or a ``ValueError``) whose text holds the error's line; :func:`host_errors`
+(around :func:`crowdjax.evaluate.evaluate`'s chunks already) re-raises it as the one-line
+``HostPredictorError``, and JAX's log of the callback's traceback is left out for these errors.
 
 A host predictor has no JAX parameters (``init`` returns ``{}``): its weights live in the
 function's own objects (a torch module), outside the compiled program. Build each one once (the
@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import logging
 import math
 import threading
 from collections.abc import Callable
@@ -78,6 +79,17 @@ class HostPredictorError(ValueError):
 
 _PENDING: list[HostPredictorError] = []  # the errors raised inside callbacks, newest last
 _PENDING_LOCK = threading.Lock()
+
+
+class _QuietHostErrors(logging.Filter):
+    """Drops JAX's log record of a failed callback (a traceback on stderr) where the failure
+    is a :class:`HostPredictorError`: the error itself is raised, in one line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not (record.exc_info and isinstance(record.exc_info[1], HostPredictorError))
+
+
+logging.getLogger("jax._src.callback").addFilter(_QuietHostErrors())
 
 
 def key_words(key: jax.Array) -> jax.Array:
@@ -246,7 +258,9 @@ def host_errors():
         _PENDING.clear()
     try:
         yield
-    except RuntimeError as error:
+    except HostPredictorError:
+        raise
+    except Exception as error:  # JAX's report: a JaxRuntimeError, or a ValueError of its text
         text = str(error)
         with _PENDING_LOCK:
             found = [e for e in _PENDING if str(e) in text]
