@@ -15,11 +15,13 @@ which two profiles differ (the table of the README and of every report is genera
 * ``released``: the authors' released MPC and simulation rules (Pred2Nav, read from its source):
   the released cost (:mod:`crowdjax.mpc.released`: goal, obstacle, winding, and for S-GAN the
   deviation cost), rollouts of 6 x 0.2 s around the current heading (10 for CV/CVN, 20 for
-  S-GAN), a prediction every control step, CrowdNav's ORCA humans (radius 0.2 m, 0.16 m of ORCA
-  margin, unit preferred speed, the robot seen at its current velocity), a collision ending the
-  trial, a 49 s time limit, start/goal jitter 0.5 m, CVN with one 0.1-degree angle per sample,
-  S-GAN-1 as the noise-of-ones mode, S-GAN with 4 prediction steps from the authors'
-  checkpoint.
+  S-GAN; heading 0 at rest), a prediction every control step, CV and CVN from the humans'
+  current velocities, CrowdNav's ORCA humans (radius 0.2 m, 0.16 m of ORCA margin, a preferred
+  velocity of 1 m/s capped at their 0.8 m/s, the robot seen at its current velocity), a
+  collision ending the trial, a 49 s time limit, start/goal jitter 0.5 m, CVN with one
+  0.1-degree angle per sample rotating about the origin, S-GAN-1 as the noise-of-ones mode,
+  S-GAN with 4 prediction steps from the authors' checkpoint and the release's growing
+  history. It reproduces the authors' recorded episodes step for step (:data:`RELEASED_PARITY`).
 
 Where the paper's text and the released code disagree (rollout steps, headings around the goal
 or the current heading), ``crowdjax`` follows the text and ``released`` the code; a controlled
@@ -54,7 +56,15 @@ RELEASED_CHECKPOINT_SOURCE = (
 )
 RELEASED_CHECKPOINT_PLACES = ("../shared/models/pred2nav_sgan_eth/sgan.pt",)
 # How close the released profile is to the authors' code, episode by episode (the parity test).
-RELEASED_PARITY = "PARITY-PLACEHOLDER"
+RELEASED_PARITY = (
+    "Episode parity with the authors' code: `tests/test_p2n_episodes.py` runs the episodes "
+    "recorded step by step from their released loop (`../shared/fixtures/p2n_episodes/`: 20 "
+    "each of CV, CVN and noise-of-ones S-GAN-1; CrowdNav_DSRNN branch `2d_env`, commit "
+    "`01b29a7`) through this profile. CV and S-GAN-1 end all 20 episodes on the release's step "
+    "(the same time to goal), the robot within 3e-6 m of the release's position at every step; "
+    "CVN, whose angles are random in both codes, 19 of 20 (the test asks 85 %). The released "
+    "observation noise is off here as in those episodes (it is broken in the release)."
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -185,6 +195,26 @@ def crowdjax_profile() -> Profile:
 
 
 def released_profile() -> Profile:
+    """The authors' released loop (module docstring). Four behaviours of the release make it
+    reproduce the release's episodes, not only its distribution (each a named option, so that
+    a controlled run can switch it back; the earlier value in brackets); read from
+    Pred2Nav's CrowdNav_DSRNN fork, branch ``2d_env``, commit ``01b29a7``:
+
+    * the first heading: ``ReleasedMpcConfig.heading_at_rest="zero"`` (``"goal"``): a robot at
+      rest has heading ``arctan2(0, 0) = 0`` (``crowd_sim/envs/utils/state.py``) and vecMPC's
+      first ``sim_heading`` is it (``crowd_nav/policy/vecMPC/controller.py``), so the first fan
+      is centred on 0 and every later heading stays on that 18-degree lattice;
+    * CV and CVN velocities: ``velocity="current"`` (``"displacement"``, the last 0.4 s):
+      each human's current velocity (``vecMPC/predictors/cv.py``, ``trajectory[-1, 1:, 2:4]``),
+      and CVN's ``rotate_about="origin"`` (``"agent"``): ``cv_noise.py`` rotates the predicted
+      positions about the world origin;
+    * ORCA humans' preferred velocity: ``SimParams.seeker_speed=1.0`` (None: their 0.8 m/s):
+      towards the goal at 1 m/s beyond 1 m from it, the vector itself within
+      (``crowd_nav/policy/orca.py``), their ORCA maximum speed staying v_pref 0.8 m/s;
+    * S-GAN's growing history: ``first_step="origin"`` (``"zero"``): true displacements only,
+      and a zero position in front of a single observed one (``vecMPC/predictors/sgan.py``,
+      ``create_input``).
+    """
     from crowdjax.mpc.controller import released_mpc
     from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights
 

@@ -224,7 +224,7 @@ def report_text(
         weight_lines="\n".join(
             f"- `{name}`: {weights_label(w)} ({setup.sources[name]})" for name, w in weights
         ),
-        notes="".join(f"\n{note}\n" for note in setup.notes),
+        notes="".join(f"\n{note}\n" for note in (*setup.profile.notes, *setup.notes)),
         answers=answers_markdown(comparisons, setup.baseline, list(setup.weights)),
         pareto=_pareto_lines(pareto),
         hypotheses="\n".join(
