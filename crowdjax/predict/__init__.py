@@ -5,6 +5,16 @@ from crowdjax.predict import (
     oracle,  # noqa: F401  (registers oracle, oracle-blend, oracle-noise)
 )
 from crowdjax.predict.base import PREDICTORS, Predictor, available, get_predictor, register
+from crowdjax.predict.host import HostPredictorError, host_predictor, register_host
 from crowdjax.predict.sgan import predictor as _sgan_predictor  # noqa: F401  (registers sgan-1, sgan-20)
 
-__all__ = ["PREDICTORS", "Predictor", "available", "get_predictor", "register"]
+__all__ = [
+    "PREDICTORS",
+    "HostPredictorError",
+    "Predictor",
+    "available",
+    "get_predictor",
+    "host_predictor",
+    "register",
+    "register_host",
+]
