@@ -1,6 +1,7 @@
 """Controlled runs: one design difference between the profiles changed at a time.
 
     python experiments/controlled.py [--trials 200] [--out experiments/controlled] [--smoke]
+        [--only released]
 
 Each variant is a profile with exactly one change (``dataclasses.replace``; the change is
 listed by ``crowdjax.profiles.differences`` against its base, which the script asserts), run
@@ -34,10 +35,58 @@ def with_options(profile: Profile, predictor: str, name: str, **options) -> Prof
     return dataclasses.replace(profile, name=name, predictors=tuple(wirings))
 
 
+def with_released_mpc(profile: Profile, name: str, **changes) -> Profile:
+    """``profile`` with every listed predictor's released MPC config changed by ``changes``."""
+    from crowdjax.mpc.controller import released_mpc
+
+    wirings = []
+    for key, wiring in profile.predictors:
+        config = dataclasses.replace(wiring.controller.config, **changes)
+        wirings.append((key, dataclasses.replace(wiring, controller=released_mpc(config))))
+    return dataclasses.replace(profile, name=name, predictors=tuple(wirings))
+
+
 def variants() -> list[tuple[str, Profile, Profile, tuple[str, ...], str | None]]:
     """``(description, base, variant, predictors, checkpoint)``."""
     released, ours = get_profile("released"), get_profile("crowdjax")
     return [
+        (
+            "released, the first fan of headings around the goal heading (not heading 0)",
+            released,
+            with_released_mpc(released, "released-goal-heading", heading_at_rest="goal"),
+            ("cv", "sgan-20"),
+            None,
+        ),
+        (
+            "released, CV and CVN from the last 0.4 s displacement (not the current velocity)",
+            released,
+            with_options(
+                with_options(released, "cv", "released-displacement", velocity="displacement"),
+                "cvn",
+                "released-displacement",
+                velocity="displacement",
+            ),
+            ("cv", "cvn"),
+            None,
+        ),
+        (
+            "released, CVN rotating about each human (not about the world origin)",
+            released,
+            with_options(released, "cvn", "released-cvn-about-human", rotate_about="agent"),
+            ("cvn",),
+            None,
+        ),
+        (
+            "released, ORCA humans preferring their 0.8 m/s (not 1 m/s capped at 0.8)",
+            released,
+            dataclasses.replace(
+                released,
+                name="released-seeker-vpref",
+                sim=released.sim.replace(seeker_speed=None),
+            ),
+            ("cv", "sgan-20"),
+            None,
+        ),
         (
             "released, CVN with 25 deg per human (the CVM paper's CVN, as in crowdjax)",
             released,
@@ -80,13 +129,14 @@ def variants() -> list[tuple[str, Profile, Profile, tuple[str, ...], str | None]
             None,
         ),
         (
-            "released, S-GAN's growing history on true displacements only (the authors' loop)",
+            "released, S-GAN's growing history with Social-GAN's zero first displacement "
+            "(not the authors' true displacements and zero position)",
             released,
             with_options(
-                with_options(released, "sgan-20", "released-skip-first", first_step="skip"),
+                with_options(released, "sgan-20", "released-zero-first", first_step="zero"),
                 "sgan-1",
-                "released-skip-first",
-                first_step="skip",
+                "released-zero-first",
+                first_step="zero",
             ),
             ("sgan-1", "sgan-20"),
             None,
@@ -128,6 +178,9 @@ def main() -> None:
     parser.add_argument("--out", default="experiments/controlled")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--smoke", action="store_true")
+    parser.add_argument(
+        "--only", default="", help="run only the variants whose base profile is this one"
+    )
     args = parser.parse_args()
     out = Path(args.out)
     sections = [
@@ -136,22 +189,27 @@ def main() -> None:
         f"seed ({args.seed}) and trials ({args.trials} per condition), so the Wilcoxon "
         "test pairs trial with trial.\n",
     ]
+    done = {}  # a base shared by several variants runs once per predictor set
     for description, base, variant, predictors, checkpoint in variants():
+        if args.only and base.name != args.only:
+            continue
         changed = [row["setting"] for row in differences([base, variant])]
         assert len({c.split(".")[0] for c in changed}) == 1, changed  # one design difference
         frames = []
         for profile in (base, variant):
-            result = run_study(
-                out / profile.name,
-                predictors=predictors,
-                num_trials=args.trials,
-                seed=args.seed,
-                checkpoint=checkpoint,
-                smoke=args.smoke,
-                profile=profile,
-                overwrite=True,
-            )
-            frames.append(result["trials"])
+            key = (profile.name, predictors, checkpoint)
+            if key not in done:
+                done[key] = run_study(
+                    out / profile.name,
+                    predictors=predictors,
+                    num_trials=args.trials,
+                    seed=args.seed,
+                    checkpoint=checkpoint,
+                    smoke=args.smoke,
+                    profile=profile,
+                    overwrite=True,
+                )["trials"]
+            frames.append(done[key])
         table = pd.DataFrame(_paired(*frames))
         sections.append(f"## {description}\n\nChanged: `{'`, `'.join(changed)}`.\n")
         sections.append(tables.to_markdown(table, "{:.2g}"))
