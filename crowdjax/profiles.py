@@ -33,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,7 @@ RELEASED_CHECKPOINT_SHA256 = "453fe890d3c2f7989f710077d367dd65b9708e2704361f1f8a
 RELEASED_CHECKPOINT_SOURCE = (
     "GitHub sriyash421/Pred2Nav, crowd_nav/policy/vecMPC/predictors/checkpoints/sgan.pt"
 )
-RELEASED_CHECKPOINT_PLACES = ("../shared/models/pred2nav_sgan_eth/sgan.pt",)
+RELEASED_CHECKPOINT_VARIABLE = "CROWDJAX_RELEASED_CHECKPOINT"  # its path, where --checkpoint is not
 # How close the released profile is to the authors' code, episode by episode (the parity test).
 RELEASED_PARITY = (
     "Episode parity with the authors' code: `tests/test_p2n_episodes.py` runs the episodes "
@@ -294,16 +295,18 @@ def get_profile(name: str) -> Profile:
     return PROFILES.get(name)()
 
 
-def released_checkpoint() -> str:
-    """The authors' checkpoint where it is found, else a clear error saying what and where."""
-    for root in (Path.cwd(), REPOSITORY):
-        for place in RELEASED_CHECKPOINT_PLACES:
-            if (root / place).is_file():
-                return str(root / place)
+def released_checkpoint(environ=os.environ) -> str:
+    """The authors' checkpoint: the file ``$CROWDJAX_RELEASED_CHECKPOINT`` names, else a clear
+    error saying what it is, where it is published and how to pass it."""
+    path = environ.get(RELEASED_CHECKPOINT_VARIABLE, "").strip()
+    if path and Path(path).is_file():
+        return path
+    where = f"{RELEASED_CHECKPOINT_VARIABLE}={path} is not a file; " if path else ""
     raise FileNotFoundError(
-        f"the released profile runs S-GAN from the authors' checkpoint {RELEASED_CHECKPOINT_NAME} "
-        f"(sha256 {RELEASED_CHECKPOINT_SHA256[:12]}..., published in {RELEASED_CHECKPOINT_SOURCE}"
-        "); pass --checkpoint PATH/sgan.pt"
+        f"{where}the released profile runs S-GAN from the authors' checkpoint "
+        f"{RELEASED_CHECKPOINT_NAME} (sha256 {RELEASED_CHECKPOINT_SHA256[:12]}..., published in "
+        f"{RELEASED_CHECKPOINT_SOURCE}); pass --checkpoint PATH/sgan.pt or set "
+        f"{RELEASED_CHECKPOINT_VARIABLE}=PATH/sgan.pt"
     )
 
 

@@ -696,9 +696,16 @@ def replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir):
                 "fair test (the other scenes were in its training data)."
             )
         else:
+            default = Path(profile_checkpoint(profile, None))
+            models = ", ".join(
+                f"{c}: `{Path(replay.leave_one_out(c, str(default))).name}`"
+                for c in conditions
+                if is_replay(c)
+            )
             notes.append(
-                "S-GAN on replay-<scene> used the leave-one-out model `sgan_<scene>` (trained "
-                "without that scene); the simulated conditions used the default model."
+                f"S-GAN on replay-<scene> used the leave-one-out model trained without that "
+                f"scene ({models}, found beside the default `{default.name}`); the simulated "
+                "conditions used the default model."
             )
     return data, tuple(notes)
 

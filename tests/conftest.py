@@ -29,6 +29,11 @@ import numpy as np
 import pytest
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "eth_ucy"
+# The authors' S-GAN checkpoint (not part of crowdjax): the released profile finds it through
+# $CROWDJAX_RELEASED_CHECKPOINT (crowdjax.profiles.released_checkpoint).
+AUTHORS_CHECKPOINT = Path(__file__).resolve().parents[1].parent / "shared/models/pred2nav_sgan_eth/sgan.pt"
+if AUTHORS_CHECKPOINT.is_file():
+    os.environ.setdefault("CROWDJAX_RELEASED_CHECKPOINT", str(AUTHORS_CHECKPOINT))
 _SESSION_CACHE: list[str] = []  # the cache folder this session made (and removes)
 
 

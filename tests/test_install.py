@@ -84,10 +84,10 @@ def test_a_wheel_runs_the_default_study_from_any_directory(tmp_path):
         path.relative_to(REPOSITORY).as_posix() for path in REPOSITORY.glob("crowdjax/**/*.py")
     }
     assert modules - names == set()  # pyproject's package list misses no subpackage
-    packaged = {
-        name.split("/")[-1] for name in names if name.startswith("crowdjax/models/sgan_eth/")
-    }
-    assert packaged == MODEL_FILES
+    for scene in ("eth", "hotel", "univ", "zara1", "zara2"):  # the leave-one-out models too
+        folder = f"crowdjax/models/sgan_{scene}/"
+        packaged = {name.split("/")[-1] for name in names if name.startswith(folder)}
+        assert packaged == MODEL_FILES, scene
     assert "crowdjax/weights.json" in names
 
     environment = tmp_path / "environment"
@@ -114,3 +114,8 @@ def test_a_wheel_runs_the_default_study_from_any_directory(tmp_path):
         ("cooperative", "sgan-1", "1"),
     ]
     assert all(row["finite"] == "True" for row in rows)
+    data = Path(os.environ.get("CROWDJAX_DATA", REPOSITORY.parent / "shared/datasets/eth_ucy"))
+    if (data / "zara1" / "test").is_dir():  # a replay runs with the wheel's leave-one-out model
+        replay = ["--conditions", "replay-zara1", "--data", data, "--out", "replay"]
+        run([environment / "bin" / "crowdjax", *study, *replay], work)
+        assert "`sgan_zara1`" in (work / "replay" / "report.md").read_text()

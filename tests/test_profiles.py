@@ -54,10 +54,13 @@ def test_unknown_names_are_clear_errors():
         get_profile("released").wiring("lstm")  # not registered: no default wiring applies
 
 
-def test_missing_authors_checkpoint_says_what_and_where(tmp_path, monkeypatch):
+def test_missing_authors_checkpoint_says_what_and_where(tmp_path):
     import crowdjax.profiles as profiles
 
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(profiles, "REPOSITORY", tmp_path)
     with pytest.raises(FileNotFoundError, match="sgan.pt .*sha256 453fe890d3c2.*Pred2Nav"):
-        profiles.released_checkpoint()
+        profiles.released_checkpoint({})
+    with pytest.raises(FileNotFoundError, match="CROWDJAX_RELEASED_CHECKPOINT=.*not a file"):
+        profiles.released_checkpoint({"CROWDJAX_RELEASED_CHECKPOINT": str(tmp_path / "no.pt")})
+    given = tmp_path / "sgan.pt"
+    given.write_bytes(b"")
+    assert profiles.released_checkpoint({"CROWDJAX_RELEASED_CHECKPOINT": str(given)}) == str(given)

@@ -1,0 +1,64 @@
+"""The README's "Extending crowdjax" examples run as written."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def extending_blocks() -> list[str]:
+    text = README.read_text()
+    section = text[text.index("## Extending crowdjax") :]
+    section = section[: section.index("\n## ", 1)]
+    return re.findall(r"```python\n(.*?)```", section, flags=re.DOTALL)
+
+
+def test_the_extending_examples_register_what_they_say(tmp_path):
+    blocks = extending_blocks()
+    assert len(blocks) == 4  # a predictor, a controller, a condition, a profile
+    plugin = tmp_path / "readme_plugin.py"
+    plugin.write_text("\n\n".join(blocks))
+    check = """
+import jax, jax.numpy as jnp
+from crowdjax.plugins import load_plugin
+load_plugin(PLUGIN)
+from crowdjax.predict import get_predictor
+from crowdjax.mpc.controller import get_controller
+from crowdjax.profiles import get_profile
+from crowdjax.sim.scenarios import get_condition
+stay = get_predictor("stay", pred_len=3)
+history = jnp.arange(18.0).reshape(9, 1, 2)
+assert (stay.predict({}, None, history, jnp.ones(1, bool)) == history[-1]).all()
+creep = get_controller("creep")
+assert creep.weights_type().speed == 0.3 and creep.default_grid[0][0] == "speed"
+assert get_condition("head-on").max_humans == 1
+assert get_profile("long-horizon").world.num_steps == 600
+print("ok")
+""".replace("PLUGIN", repr(str(plugin)))
+    done = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert done.stdout.strip() == "ok", done.stderr
+
+
+@pytest.mark.slow  # one closed-loop run of the README's plugin from the command line
+def test_the_extending_examples_run_from_the_command_line(tmp_path):
+    from crowdjax.cli import main
+
+    plugin = tmp_path / "readme_run.py"
+    plugin.write_text("\n\n".join(extending_blocks()))
+    out = tmp_path / "out"
+    arguments = ["run", "--plugin", str(plugin), "--smoke", "--trials", "2"]
+    arguments += ["--profile", "long-horizon", "--conditions", "head-on,cooperative"]
+    arguments += ["--predictors", "stay,cv", "--controller", "creep", "--out", str(out)]
+    assert main(arguments) == 0
+    trials = pd.read_csv(out / "trials.csv")
+    assert set(trials.condition) == {"head-on", "cooperative"} and trials.finite.all()
+    assert set(trials.predictor) == {"stay", "cv"}
+    assert trials.weights.eq("speed=0.3").all()  # the controller's own default weights
+    assert (trials.mean_speed <= 0.3 + 1e-5).all()
