@@ -791,7 +791,11 @@ def latex_escape(text: str) -> str:
 
 def to_latex(frame: pd.DataFrame, caption: str, label: str, float_format: str = "{:.3f}") -> str:
     """A ``table`` with a booktabs ``tabular`` (``\\toprule``, ``\\midrule``, ``\\bottomrule``)
-    of ``frame``: text columns left, the rest right; a rule between conditions."""
+    of ``frame``: text columns left, the rest right; the rows grouped by condition (in order of
+    appearance, a rule between groups)."""
+    if "condition" in frame.columns:
+        order = {name: i for i, name in enumerate(dict.fromkeys(frame["condition"]))}
+        frame = frame.sort_values("condition", key=lambda c: c.map(order), kind="stable")
 
     def cell(value):
         if isinstance(value, (float, np.floating)):

@@ -152,7 +152,7 @@ def test_pareto_front_by_hand():
 
 def test_latex_table_is_booktabs_and_escaped():
     frame = pd.DataFrame(
-        {"condition": ["a_b", "a_b", "c"], "value": [1.0, np.nan, 3.0], "rate": ["5%", "–", "x"]}
+        {"condition": ["a_b", "c", "a_b"], "value": [1.0, 3.0, np.nan], "rate": ["5%", "x", "–"]}
     )
     text = tables.to_latex(frame, "Caption 95 % & more", "tab:x")
     lines = text.splitlines()
@@ -160,7 +160,8 @@ def test_latex_table_is_booktabs_and_escaped():
     assert r"\begin{tabular}{lrl}" in text
     assert text.count(r"\toprule") == 1 and text.count(r"\bottomrule") == 1
     assert text.count(r"\midrule") == 2  # under the header, between the conditions
-    assert r"a\_b & 1.000 & 5\% \\" in text and r"a\_b & -- & -- \\" in text
+    rows = [line for line in lines if line.endswith(r" \\")][1:]
+    assert rows == [r"a\_b & 1.000 & 5\% \\", r"a\_b & -- & -- \\", r"c & 3.000 & x \\"]
     assert r"\caption{Caption 95 \% \& more}" in text
 
 
