@@ -105,6 +105,13 @@ class TrialMetrics(NamedTuple):
     ``prediction_ade (P, N)`` and ``prediction_valid (P, N)``: per recorded prediction, the
     robot-human distance at prediction time and its min-over-samples ADE at the MPC horizon (the
     paper's Fig. 4), every available prediction.
+
+    Social navigation (:func:`social_metrics`, this module's last section, where each is
+    defined with its formula, unit and source): ``spl``, ``path_irregularity``,
+    ``intimate_space_fraction``, ``personal_space_fraction``, ``min_ttc``,
+    ``freeze_fraction``, ``robot_at_fault`` and, against the robot-free counterfactual of the
+    same scene, ``human_delay`` and ``human_detour``; set by the batch
+    (:mod:`crowdjax.evaluate`), None where :func:`trial_metrics` is called alone.
     """
 
     success: jax.Array
