@@ -14,7 +14,7 @@ All are pytrees (``flax.struct`` dataclasses or ``NamedTuple``), batched with le
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 from flax import struct
@@ -53,6 +53,9 @@ class Scene:
     behaviour: BehaviourParams  # (N, ...) what each human does
     robot_position: jax.Array  # (2,) metres at t = 0
     robot_goal: jax.Array  # (2,) metres
+    # The static map (walls, pillars): a ``crowdjax.sim.obstacles.Obstacles`` of V padded
+    # vertex slots, or None (an open floor, the world as without the field)
+    obstacles: Any = None
 
 
 @struct.dataclass
@@ -69,6 +72,7 @@ class WorldState:
     timeout: jax.Array  # () bool: time limit reached without success
     collided: jax.Array  # () bool: a robot-human collision has happened
     stopped: jax.Array  # () bool: the collision ended the trial (``end_on_collision``)
+    wall_collided: jax.Array | None = None  # () bool: the robot touched a wall (None: no map)
 
     @property
     def done(self) -> jax.Array:
@@ -87,6 +91,10 @@ class StepOutput(NamedTuple):
     finite: jax.Array  # () bool: the whole state is finite (failure flag, never a silent NaN)
     orca_infeasible: jax.Array  # (N,) bool: ORCA used its 3-D fallback for this human
     human_present: jax.Array  # (N,) bool: valid humans in the scene after the step
+    # With a map (``Scene.obstacles``), else None: metres from the robot's centre to the
+    # nearest wall after the step; whether the robot has touched a wall (closer than its radius)
+    wall_clearance: jax.Array | None = None  # ()
+    wall_collided: jax.Array | None = None  # () bool
 
 
 class ControllerInput(NamedTuple):

@@ -426,3 +426,90 @@ def test_agents_keep_clear_of_walls_in_every_parity_scene():
         trajectory, _ = _run_jax(processed, _pad(positions), _pad(goals), np.arange(PAD) < n)
         distances = clearance(processed, jnp.asarray(trajectory)[:, :n].reshape(-1, 2))
         assert float(jnp.min(distances)) >= 0.3 - 1e-3, name
+
+
+# --- the world with walls ------------------------------------------------------------------------
+
+
+def _walled_scene(obstacles):
+    """Two ORCA goal seekers crossing past a pillar above a wall; the robot below it."""
+    from crowdjax.sim import behaviours
+    from crowdjax.types import BehaviourParams, Scene
+
+    start = jnp.array([[-2.5, 0.2], [2.5, 0.4]])
+    goal = jnp.array([[2.5, 1.5], [-2.5, -1.0]])  # at an angle: round the top, the bottom
+    return Scene(
+        condition=jnp.asarray(0),
+        human_valid=jnp.ones(2, bool),
+        human_position=start,
+        human_velocity=jnp.zeros((2, 2)),
+        behaviour=BehaviourParams(
+            kind=jnp.full((2,), behaviours.GOAL_SEEKER),
+            start=start,
+            goal=goal,
+            turn_point=start,
+            preferred_speed=jnp.full((2,), 1.0),
+            trajectory=jnp.zeros((2, 1, 2)),
+        ),
+        robot_position=jnp.array([0.0, -2.5]),
+        robot_goal=jnp.array([0.0, 5.0]),
+        obstacles=obstacles,
+    )
+
+
+WALLED = [[(3.0, -1.6), (-3.0, -1.6)], _box(-0.4, -0.2, 0.4, 0.6)]
+
+
+def _distance_to_edges(point, polygons):
+    """Distance (m) from ``point`` to the nearest polygon edge, in float64."""
+    best = np.inf
+    for polygon in polygons:
+        vertices = np.asarray(polygon, float)
+        for a, b in zip(vertices, np.roll(vertices, -1, axis=0)):
+            t = np.clip(np.dot(point - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
+            best = min(best, float(np.linalg.norm(point - (a + t * (b - a)))))
+    return best
+
+
+def test_world_walls_collide_with_the_robot_and_steer_the_humans():
+    """The robot driven at a wall: a wall collision (its own flag; not a collision with people)
+    from the first step closer than its radius, which ends the trial under end_on_collision;
+    the clearance is recorded every step; the ORCA humans pass the pillar without touching it.
+    Without a map nothing of this exists (the fields stay None)."""
+    from crowdjax.sim import world
+
+    config = world.WorldConfig(
+        max_humans=2, num_steps=60, end_on_collision=True, freeze_when_done=False
+    )
+    params = world.SimParams(robot_max_speed=0.8)
+    obstacles = obstacles_from_polygons(WALLED)
+    scene = _walled_scene(obstacles)
+
+    @jax.jit
+    def rollout(scene):
+        def body(state, _):
+            return world.world_step(scene, state, jnp.array([0.0, 0.8]), params, config)
+
+        return jax.lax.scan(body, world.initial_state(scene), None, length=config.num_steps)
+
+    final, steps = jax.device_get(rollout(scene))
+    expected = [_distance_to_edges(p, WALLED) for p in steps.robot_position]
+    np.testing.assert_allclose(steps.wall_clearance, expected, atol=1e-5)
+    touching = steps.wall_clearance < 0.3
+    first = int(np.argmax(touching))
+    assert touching.any() and not touching[:first].any()
+    np.testing.assert_array_equal(steps.wall_collided, np.arange(config.num_steps) >= first)
+    assert final.wall_collided and final.stopped and not final.collided and not final.success
+    assert steps.done[first] and not steps.done[first - 1]
+    humans = steps.human_positions.reshape(-1, 2)
+    clearance = jax.vmap(obstacles_module.clearance, in_axes=(None, 0))(obstacles, humans)
+    assert float(jnp.min(clearance)) >= 0.3 - 1e-3
+    final_x = steps.human_positions[-1, :, 0]
+    assert final_x[0] > 0.4 and final_x[1] < -0.4  # both beyond the pillar's far face
+
+    open_floor = scene.replace(obstacles=None)
+    state = jax.eval_shape(world.initial_state, open_floor)
+    _, output = jax.eval_shape(
+        lambda s: world.world_step(open_floor, s, jnp.zeros(2), params, config), state
+    )
+    assert state.wall_collided is None and output.wall_clearance is None

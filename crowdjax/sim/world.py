@@ -12,7 +12,11 @@ One step (``world_step``) of a trial, given the robot's velocity command ``u``:
    collision when a valid human is closer than ``robot_radius + human radius``, recorded and the
    trial goes on (``config.end_on_collision``: it ends there, a failure). Only the humans present
    at a step (``humans_present``: replayed people appear and leave, :mod:`behaviours`) take part
-   in ORCA, collisions and distances. A finished trial is
+   in ORCA, collisions and distances. With a static map (``scene.obstacles``, else an open
+   floor) the ORCA humans avoid its walls (RVO2's obstacle lines, :mod:`obstacles`), the robot
+   closer than ``robot_radius`` to a wall is a wall collision (``wall_collided``, its own flag,
+   ending the trial like a collision under ``end_on_collision``), and the robot's distance to
+   the nearest wall is recorded (``StepOutput.wall_clearance``). A finished trial is
    frozen: further steps return the state unchanged (unless ``config.freeze_when_done`` is
    false; the flags stay set).
 
@@ -31,6 +35,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from crowdjax.sim import behaviours
+from crowdjax.sim.obstacles import clearance as wall_clearance
 from crowdjax.sim.orca import OrcaInfo, OrcaParams, orca_velocities
 from crowdjax.types import Scene, StepOutput, WorldState
 
@@ -106,6 +111,7 @@ def initial_state(scene: Scene) -> WorldState:
         timeout=jnp.asarray(False),
         collided=jnp.asarray(False),
         stopped=jnp.asarray(False),
+        wall_collided=None if scene.obstacles is None else jnp.asarray(False),
     )
 
 
@@ -143,6 +149,7 @@ def _orca_params_with_robot(params: SimParams, num_humans: int) -> OrcaParams:
     return OrcaParams(
         neighbor_dist=extend(orca.neighbor_dist, 0.0),
         time_horizon=extend(orca.time_horizon, 1.0),
+        time_horizon_obst=extend(orca.time_horizon_obst, 1.0),
         radius=extend(
             params.human_radius + params.orca_margin, params.robot_radius + params.orca_margin
         ),
@@ -197,6 +204,7 @@ def world_step(
                 _orca_params_with_robot(params, num_humans),
                 dt,
                 num_deciding=num_humans,
+                obstacles=scene.obstacles,
             )
         else:  # no goal seeker in any scene of the batch: ORCA would decide nobody's velocity
             orca = desired
@@ -233,7 +241,15 @@ def world_step(
         touching = jnp.any(distances < params.robot_radius + human_radius)
         touching = touching & (not config.robot_absent)
         collided = state.collided | touching
-        stopped = (collided & ~success) if config.end_on_collision else jnp.asarray(False)
+        ending = collided
+        if scene.obstacles is not None:
+            touching_wall = wall_clearance(scene.obstacles, robot_position) < params.robot_radius
+            touching_wall = touching_wall & (not config.robot_absent)
+            earlier = jnp.asarray(False) if state.wall_collided is None else state.wall_collided
+            state = state.replace(wall_collided=earlier)
+            new = new.replace(wall_collided=earlier | touching_wall)
+            ending = collided | new.wall_collided
+        stopped = (ending & ~success) if config.end_on_collision else jnp.asarray(False)
         new = new.replace(collided=collided, stopped=stopped, timeout=new.timeout & ~stopped)
 
         was_done = state.done
@@ -252,6 +268,11 @@ def world_step(
             orca_infeasible=info.infeasible & reactive & ~was_done,
             human_present=humans_present(scene, new.step, config),
         )
+        if scene.obstacles is not None:
+            output = output._replace(
+                wall_clearance=wall_clearance(scene.obstacles, new.robot_position),
+                wall_collided=new.wall_collided,
+            )
     return new, output
 
 
