@@ -1,11 +1,13 @@
 """Crowd simulator: ORCA (RVO2's algorithm), scripted human behaviours, the paper's conditions
 and one world step (the closed loop over it is :mod:`crowdjax.rollout`).
 
-``orca`` (one RVO2 ``doStep``), ``behaviours`` (per-human behaviour ids and parameters),
+``orca`` (one RVO2 ``doStep``), ``obstacles`` (static walls and pillars as RVO2 processes them:
+``obstacles_from_polygons``), ``behaviours`` (per-human behaviour ids and parameters),
 ``world`` (state, ``world_step``), ``scenarios`` (``make_scene`` for the cooperative /
 aggressive / distracted conditions, ``trial_keys``).
 """
 
+from crowdjax.sim.obstacles import Obstacles, obstacles_from_polygons, stack_obstacles
 from crowdjax.sim.orca import OrcaInfo, OrcaParams, orca_step, orca_velocities
 from crowdjax.sim.scenarios import (
     CONDITIONS,
@@ -18,6 +20,7 @@ from crowdjax.types import Scene, StepOutput, WorldState
 
 __all__ = [
     "CONDITIONS",
+    "Obstacles",
     "OrcaInfo",
     "OrcaParams",
     "ScenarioParams",
@@ -27,8 +30,10 @@ __all__ = [
     "WorldConfig",
     "WorldState",
     "make_scene",
+    "obstacles_from_polygons",
     "orca_step",
     "orca_velocities",
+    "stack_obstacles",
     "trial_keys",
     "world_step",
 ]
