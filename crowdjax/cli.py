@@ -1004,6 +1004,12 @@ def start_distributed() -> None:
     are split over all their devices and process 0 writes the results."""
     address = os.environ.get("CROWDJAX_COORDINATOR")
     if not address:
+        given = [k for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID") if k in os.environ]
+        if given:
+            raise ValueError(
+                f"{given[0]} is set but CROWDJAX_COORDINATOR is not: a multi-process run needs "
+                "CROWDJAX_COORDINATOR=host:port of process 0 too (or unset both)"
+            )
         return
     import jax
 
@@ -1095,8 +1101,24 @@ def plugins(args) -> None:
     print(f"installed plugins (entry points crowdjax.plugins): {installed}")
 
 
+def negative_values(argv: list[str]) -> list[str]:
+    """``--option -1,2`` as ``--option=-1,2``: argparse takes a value that starts with ``-``
+    (and is not a plain number) for an option, so that the validator would never say what is
+    wrong with it (``--weights -1,1,0,1``: "expected one argument")."""
+    out: list[str] = []
+    for item in argv:
+        if out and out[-1].startswith("--") and "=" not in out[-1] and item[:2] in NEGATIVE:
+            out[-1] = f"{out[-1]}={item}"
+        else:
+            out.append(item)
+    return out
+
+
+NEGATIVE = tuple(f"-{c}" for c in "0123456789.")
+
+
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else list(argv)
+    argv = negative_values(sys.argv[1:] if argv is None else list(argv))
     try:
         from crowdjax.plugins import load_plugins
 
@@ -1120,18 +1142,28 @@ def main(argv: list[str] | None = None) -> int:
         message = " ".join(str(error).split())  # one line
         print(f"crowdjax {args.command}: error: {message}", file=sys.stderr)
         return 2
-    except OSError as error:  # e.g. a read-only or full --out: what was computed is kept
-        print(f"crowdjax {args.command}: error: {error}", file=sys.stderr)
+    except OSError as error:  # e.g. a full disk while writing: what was computed is kept
+        where = f" writing {error.filename}" if error.filename else ""
+        message = " ".join(f"{error.strerror or error}{where}".split())
+        print(f"crowdjax {args.command}: error: {message}{_kept(args)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        kept = ""
-        if args.command in ("run", "sweep"):
-            from crowdjax.study import chunks_folder
-
-            kept = f"; finished chunks kept in {chunks_folder(Path(args.out))}, rerun to resume"
-        print(f"crowdjax {args.command}: interrupted{kept}", file=sys.stderr)
+        print(f"crowdjax {args.command}: interrupted{_kept(args)}", file=sys.stderr)
         return 130
     return status or 0
+
+
+def _kept(args) -> str:
+    """What an interrupted or failed ``run``, ``sweep`` or ``dial`` leaves for a rerun: the
+    finished chunks, where there are any."""
+    if args.command not in ("run", "sweep", "dial"):
+        return ""
+    from crowdjax.study import chunks_folder
+
+    chunks = chunks_folder(Path(args.out))
+    if not chunks.is_dir() or not any(chunks.rglob("*.npz")):
+        return "; no chunk had finished, nothing is kept"
+    return f"; the finished chunks are kept in {chunks}, and the same command resumes from them"
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ import hashlib
 import importlib.resources
 import io
 import json
+import math
+import os
 import shutil
 import tempfile
 from collections.abc import Callable, Sequence
@@ -101,12 +103,20 @@ def prepare(
 
 def load_weights_file(path: Path, profile: Profile) -> dict:
     """Weight settings per predictor from a JSON file ``{"chosen": {name: {field: value}}}``
-    (what ``crowdjax sweep`` writes), as the profile's weight pytrees."""
+    (what ``crowdjax sweep`` writes), as the profile's weight pytrees: the fields a predictor's
+    entry names replace those of its wiring's weights, the others stay the wiring's. Every
+    value must be a finite number >= 0, every name a predictor and field of the profile: else
+    one line naming the file, the predictor and the field."""
     try:
         document = json.loads(Path(path).read_text())
-        chosen = document["chosen"]
-    except (OSError, ValueError, KeyError, TypeError) as error:
+    except (OSError, ValueError) as error:
         raise ValueError(f"cannot read weights file {path}: {error}") from None
+    chosen = document.get("chosen") if isinstance(document, dict) else None
+    if not isinstance(chosen, dict):
+        raise ValueError(
+            f'weights file {path}: expected {{"chosen": {{PREDICTOR: {{FIELD: VALUE}}}}}} (what '
+            "crowdjax sweep writes in chosen_weights.json)"
+        )
     chosen_for = document.get("profile", profile.name)
     if chosen_for != profile.name:
         raise ValueError(
@@ -115,11 +125,27 @@ def load_weights_file(path: Path, profile: Profile) -> dict:
         )
     settings = {}
     for name, values in chosen.items():
-        kind = type(profile.wiring(name).weights)
+        where = f"weights file {path}, predictor {name}"
         try:
-            settings[name] = kind(**{k: float(v) for k, v in values.items()})
-        except TypeError as error:
-            raise ValueError(f"weights file {path}, predictor {name}: {error}") from None
+            base = profile.wiring(name).weights
+        except ValueError as error:
+            raise ValueError(f"{where}: {error}") from None
+        if not isinstance(values, dict):
+            raise ValueError(f"{where}: expected {{FIELD: VALUE}}, got {values!r}")
+        fields = [f.name for f in dataclasses.fields(base)]
+        numbers = {}
+        for field, value in values.items():
+            if field not in fields:
+                raise ValueError(
+                    f"{where}: unknown weight {field!r} of {type(base).__name__}; expected some "
+                    f"of {', '.join(fields)}"
+                )
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{where}, {field}: {value!r} is not a number")
+            if not math.isfinite(value) or value < 0:
+                raise ValueError(f"{where}, {field}: {value!r} must be a finite number >= 0")
+            numbers[field] = float(value)
+        settings[name] = base.replace(**numbers)
     return settings
 
 
@@ -397,9 +423,47 @@ def chunks_folder(out: Path) -> Path:
 RESULT_MARKERS = ("report.md", "trials.csv", "sweep.csv", "chosen_weights.json")
 
 
+_LOCKS: dict[Path, Any] = {}  # output folders this process has locked (open lock files)
+
+
+def lock_output(out: Path) -> None:
+    """Hold an exclusive lock on ``out`` (a ``.<out>.lock`` file beside it) until this process
+    ends: a second command writing into the same folder at the same time is refused before
+    any work. Under ``jax.distributed`` only process 0 (the one that writes) locks."""
+    import fcntl
+
+    key = Path(os.path.abspath(out))
+    if key in _LOCKS or jax.process_index() != 0:
+        return
+    key.parent.mkdir(parents=True, exist_ok=True)
+    handle = open(key.parent / f".{key.name}.lock", "a+")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.close()
+        raise ValueError(
+            f"--out {out} is being written by another crowdjax command right now; wait for it "
+            "or choose another --out"
+        ) from None
+    _LOCKS[key] = handle
+
+
+def _writable_place(out: Path) -> None:
+    """``out``'s folder can be made and written (checked before any work)."""
+    parent = Path(os.path.abspath(out)).parent
+    existing = next(p for p in [parent, *parent.parents] if p.exists())
+    try:  # a probe, not os.access: it also sees read-only file systems
+        os.rmdir(tempfile.mkdtemp(prefix=".crowdjax-probe-", dir=existing))
+    except OSError as error:
+        raise ValueError(
+            f"--out {out}: cannot write in {existing} ({error.strerror}), so the results could "
+            "not be written"
+        ) from None
+
+
 def check_output_folder(out: Path, overwrite: bool) -> None:
-    """Refuse, before any work, a folder that already holds results (unless ``overwrite``) or
-    a file in the way."""
+    """Refuse, before any work, a folder that already holds results (unless ``overwrite``), a
+    file in the way, a place that cannot be written, or a folder another command is writing."""
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} is a file, not a folder")
     found = [name for name in RESULT_MARKERS if (out / name).exists()]
@@ -407,6 +471,8 @@ def check_output_folder(out: Path, overwrite: bool) -> None:
         raise ValueError(
             f"--out {out} already holds results ({found[0]}); pass --overwrite or another --out"
         )
+    _writable_place(out)
+    lock_output(out)
 
 
 @contextlib.contextmanager
@@ -422,6 +488,9 @@ def results_folder(out: Path, overwrite: bool):
     check_output_folder(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     partial = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    mask = os.umask(0)  # mkdtemp makes 0700: the results follow the umask like any folder
+    os.umask(mask)
+    os.chmod(partial, 0o777 & ~mask)
     try:
         yield partial
     except BaseException:

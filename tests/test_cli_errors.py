@@ -112,6 +112,15 @@ CASES = [
     (["run", "--controller", "pid", "--out", "{out}"], "--controller"),
     (["run", "--profile", "mine", "--out", "{out}"], "--profile"),
     (["run", "--baseline", "sgan-1", "--predictors", "cv,cvn", "--out", "{out}"], "--baseline"),
+    # weights files: the file, the predictor and the field, as --weights would refuse them
+    (["run", "--weights", "-1,1,0,1", "--out", "{out}"], "--weights"),
+    (["run", "--weights-file", "{scenes}/nan.json", "--out", "{out}"], "cv, goal: nan must be"),
+    (["run", "--weights-file", "{scenes}/inf.json", "--out", "{out}"], "danger: inf must be"),
+    (["run", "--weights-file", "{scenes}/negative.json", "--out", "{out}"], "goal: -1 must be"),
+    (["run", "--weights-file", "{scenes}/list.json", "--out", "{out}"], 'expected {"chosen"'),
+    (["run", "--weights-file", "{scenes}/text.json", "--out", "{out}"], "'abc' is not a number"),
+    (["run", "--weights-file", "{scenes}/who.json", "--out", "{out}"], "predictor lstm: unknown"),
+    (["run", "--weights-file", "{scenes}/field.json", "--out", "{out}"], "unknown weight 'q_goal'"),
     # scene files: the file and the line
     (["run", "--scenes", "{missing}.csv", "--out", "{out}"], "--scenes"),
     (["run", "--scenes", "{scenes}/columns.csv", "--out", "{out}"], "columns.csv:1: missing"),
@@ -138,6 +147,13 @@ SCENE_FILES = {  # bad scene files (the line the error must name is in CASES)
     "radii.csv": f"{HEADER},radius\na,0,0,0,3,3,0.8,\na,1,3,3,0,0,0.8,0.2\na,2,3,0,0,3,0.8,0.3\n",
     "speed.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,3,3,0,0,0\n",
     "reactive.csv": f"{HEADER}\na,0,0,0,3,3,0.8\na,1,3,3,0,0,0.8\n",
+    "nan.json": '{"chosen": {"cv": {"goal": NaN}}}',
+    "inf.json": '{"chosen": {"cv": {"danger": Infinity}}}',
+    "negative.json": '{"chosen": {"cv": {"goal": -1}}}',
+    "list.json": '{"chosen": [1, 2]}',
+    "text.json": '{"chosen": {"cv": {"goal": "abc"}}}',
+    "who.json": '{"chosen": {"lstm": {"goal": 1}}}',
+    "field.json": '{"chosen": {"cv": {"q_goal": 1}}}',
     "broken_plugin.py": "1 / 0\n",
     "twice_plugin.py": (
         "from crowdjax.predict import register\n\n@register('cv')\ndef mine():\n    pass\n"
@@ -268,3 +284,79 @@ def test_the_no_work_guard_catches_good_input(arguments, paths, no_work):
     """The guard of the table is live: good input reaches the library."""
     with pytest.raises(AssertionError, match="work started"):
         cli.main([a.format(**paths) for a in arguments])
+
+
+def test_a_weights_file_fills_the_fields_it_leaves_out_from_the_profile(tmp_path):
+    """A weights file naming some fields keeps the profile's weights for the others (not the
+    code's defaults)."""
+    import json
+
+    from crowdjax.profiles import get_profile
+    from crowdjax.study import load_weights_file
+
+    profile = get_profile("crowdjax")
+    committed = profile.wiring("cvn").weights
+    assert float(committed.danger) != 1.0  # the committed danger is not the code's default
+    path = tmp_path / "partial_weights.json"
+    path.write_text(json.dumps({"chosen": {"cvn": {"goal": 2.0}}}))
+    weights = load_weights_file(path, profile)["cvn"]
+    assert float(weights.goal) == 2.0 and float(weights.danger) == float(committed.danger)
+
+
+def test_processes_without_a_coordinator_is_an_error(monkeypatch):
+    monkeypatch.delenv("CROWDJAX_COORDINATOR", raising=False)
+    monkeypatch.setenv("CROWDJAX_NUM_PROCESSES", "2")
+    with pytest.raises(ValueError, match="CROWDJAX_NUM_PROCESSES is set but CROWDJAX_COORDINATOR"):
+        cli.start_distributed()
+
+
+def test_an_output_another_command_writes_is_refused_before_any_work(tmp_path):
+    """Two commands into one --out at once: the second is refused (a lock beside the folder,
+    held by the first until it ends)."""
+    out = tmp_path / "sweep"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from crowdjax.study import lock_output; "
+         f"lock_output(__import__('pathlib').Path({str(out)!r})); print('locked', flush=True); "
+         "time.sleep(60)"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        from crowdjax.study import check_output_folder
+
+        with pytest.raises(ValueError, match="being written by another crowdjax command"):
+            check_output_folder(out, overwrite=False)
+    finally:
+        holder.kill()
+        holder.wait()
+    check_output_folder(out, overwrite=False)  # free again once the first has ended
+
+
+def test_results_follow_the_umask(tmp_path):
+    import os
+
+    from crowdjax.study import results_folder
+
+    old = os.umask(0o022)
+    try:
+        with results_folder(tmp_path / "out", overwrite=False) as partial:
+            (partial / "report.md").write_text("x")
+    finally:
+        os.umask(old)
+    assert (tmp_path / "out").stat().st_mode & 0o777 == 0o755
+
+
+def test_an_output_that_cannot_be_written_is_refused_before_any_work(tmp_path, monkeypatch):
+    """A read-only place for --out (root writes through permission bits, so the read-only
+    file system is simulated): refused when checked, not after the trials ran."""
+    import errno
+
+    import crowdjax.study as study
+
+    def read_only(*args, **kwargs):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(study.tempfile, "mkdtemp", read_only)
+    with pytest.raises(ValueError, match="cannot write in .*Read-only file system"):
+        study.check_output_folder(tmp_path / "out", overwrite=False)
