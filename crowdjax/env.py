@@ -305,6 +305,10 @@ class CrowdEnv(environment.Environment[EnvState, EnvParams]):
     def action_space(self, params: EnvParams | None = None) -> spaces.Box:
         params = self.default_params if params is None else params
         speed = params.sim.robot_max_speed
+        try:  # a Python float where it is known (hashable: RL libraries keep it in modules)
+            speed = float(speed)
+        except TypeError:  # traced (a jitted caller's params): the array itself
+            pass
         return spaces.Box(-speed, speed, (2,), jnp.float32)
 
     def observation_space(self, params: EnvParams | None = None) -> spaces.Box:

@@ -2,6 +2,7 @@
 ends and rewards, and parity with the study's closed loop (rollout.run_trials) under the MPC."""
 
 import dataclasses
+import json
 import math
 import subprocess
 import sys
@@ -445,4 +446,11 @@ def test_the_ppo_example_runs_at_smoke_size(tmp_path):
     assert result.returncode == 0, result.stdout + result.stderr
     assert (tmp_path / "policy.msgpack").is_file()
     assert (tmp_path / "config.json").is_file()
-    assert "ppo" in result.stdout
+    study = json.loads((tmp_path / "results.json").read_text())
+    assert set(study) == {"sampling-mpc", "straight-to-goal", "ppo-policy"}
+    for arm in study.values():  # a trial reaches the goal or times out (or a collision ends it)
+        row = arm["cooperative"]
+        assert row["success"] + row["timeout"] <= 1.0
+        assert 0.0 <= row["success"] <= 1.0 and 0.0 <= row["collision"] <= 1.0
+    # the straight-to-goal robot reaches the goal in some of the smoke trials (8.8 s)
+    assert study["straight-to-goal"]["cooperative"]["success"] > 0
