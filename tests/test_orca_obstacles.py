@@ -219,6 +219,7 @@ def test_obstacle_neighbours_are_rvo2s_in_order():
             assert np.asarray(order)[np.asarray(active)].tolist() == theirs, (name, i)
 
 
+@pytest.mark.slow  # a compiled program no default test shares
 def test_padded_maps_batch_under_vmap():
     """Three different maps, each padded only to the largest of the three, stacked and vmapped,
     equal each map run on its own (padded further)."""
@@ -471,6 +472,7 @@ def _distance_to_edges(point, polygons):
     return best
 
 
+@pytest.mark.slow  # a compiled program no default test shares
 def test_world_walls_collide_with_the_robot_and_steer_the_humans():
     """The robot driven at a wall: a wall collision (its own flag; not a collision with people)
     from the first step closer than its radius, which ends the trial under end_on_collision;
