@@ -54,8 +54,8 @@ every agent (inactive lines are skipped by the programs).
 Parity with RVO2 (``pyrvo`` 0.4.3, RVO2 2.0.3 in float, without FMA;
 ``tests/test_orca_obstacles.py`` on corridors of segments and of thick walls, square and
 octagonal pillars, doorways of walls and of segments with a crossing segment, and a non-convex
-corner, 5 to 8 agents, every scene using the 3-D program at some step): the processed map (vertices, splits, links) and every
-agent's obstacle neighbours are RVO2's exactly; with XLA's FMA contraction off
+corner, 5 to 8 agents, every scene using the 3-D program at some step): the processed map
+(vertices, splits, links) and every agent's obstacle neighbours are RVO2's exactly; with XLA's FMA contraction off
 (``--xla_cpu_max_isa=AVX``) one step gives RVO2's velocities bit for bit on feasible agents and
 100 free-running steps RVO2's positions bit for bit, except where crowdjax's clip of the 3-D
 program's over-speed rounding acts (``crowdjax.sim.orca``, deliberate departures; up to 3e-5 m/s
