@@ -55,12 +55,12 @@ Parity with RVO2 (``pyrvo`` 0.4.3, RVO2 2.0.3 in float, without FMA;
 ``tests/test_orca_obstacles.py`` on corridors of segments and of thick walls, square and
 octagonal pillars, doorways of walls and of segments with a crossing segment, and a non-convex
 corner, 5 to 8 agents, every scene using the 3-D program at some step): the processed map
-(vertices, splits, links) and every agent's obstacle neighbours are RVO2's exactly; with XLA's FMA contraction off
-(``--xla_cpu_max_isa=AVX``) one step gives RVO2's velocities bit for bit on feasible agents and
-100 free-running steps RVO2's positions bit for bit, except where crowdjax's clip of the 3-D
-program's over-speed rounding acts (``crowdjax.sim.orca``, deliberate departures; up to 3e-5 m/s
-in one step, 3e-7 m over 100 steps seen); in a default process (FMA) the largest gaps seen were
-5e-7 m/s (one step, feasible), 3e-5 m/s (infeasible) and 2e-4 m (100 steps).
+(vertices, splits, links) and every agent's obstacle neighbours are RVO2's exactly; with XLA's
+FMA contraction off (``--xla_cpu_max_isa=AVX``) one step gives RVO2's velocities bit for bit on
+feasible agents and 100 free-running steps RVO2's positions bit for bit, except where the clip
+of the 3-D program's over-speed rounding acts (``crowdjax.sim.orca``, deliberate departures; up
+to 3e-5 m/s in one step, 3e-7 m over 100 steps seen); in a default process (FMA) the largest
+gaps seen were 5e-7 m/s (one step, feasible), 3e-5 m/s (infeasible) and 2e-4 m (100 steps).
 
 Departures from RVO2, where it returns NaN: a zero-length vector normalised (an agent's
 velocity exactly on a cut-off centre) gives a zero direction here (a line that never binds).
