@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -407,12 +408,14 @@ def test_torch_linear_example_runs_beside_cv_and_is_reproducible():
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(first.snapshot.samples, other.snapshot.samples)
     assert np.asarray(first.finite).all()
-    # The fitted model is close to constant velocity on a straight walker.
-    history = tracks(1)[0]
+    # The one-sample model's first step is the committed fit applied by hand, W [Δx] + b.
+    fitted = json.loads((EXAMPLES / "linear_weights.json").read_text())
+    history = np.cumsum(np.random.default_rng(0).normal(0, 0.2, (9, 3, 2)), 0).astype(np.float32)
     mean = get_predictor(example.NAME)
     future = np.asarray(mean.predict({}, jax.random.key(0), history, np.ones(3, bool)))
-    cv = history[-1] + np.arange(1, 13)[:, None, None] * (history[-1] - history[-2])
-    assert np.abs(future[0] - cv).max() < 0.05 * np.abs(cv - history[-1]).max()
+    window = np.diff(history, axis=0)[-fitted["history"] :].transpose(1, 0, 2).reshape(3, -1)
+    step = window @ np.asarray(fitted["weight"]).T + np.asarray(fitted["bias"])
+    np.testing.assert_allclose(future[0, 0], history[-1] + step, atol=1e-5)
 
 
 @pytest.mark.slow  # an end-to-end command run
@@ -426,9 +429,15 @@ def test_torch_linear_plugin_runs_beside_cv_and_sgan_20(tmp_path):
     ]  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
-    trials = (out / "trials.csv").read_text().splitlines()
-    assert len(trials) == 1 + 3 * 2
-    assert sum(",torch-linear," in line or line.startswith("torch-linear,") for line in trials) == 2
+    import pandas as pd
+
+    trials = pd.read_csv(out / "trials.csv")
+    assert trials["predictor"].value_counts().to_dict() == {
+        "torch-linear": 2,
+        "cv": 2,
+        "sgan-20": 2,
+    }
+    assert (trials["condition"] == "cooperative").all()
 
 
 if __name__ == "__main__":  # the second process of test_two_devices_give_the_trials_of_one

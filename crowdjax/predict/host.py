@@ -38,8 +38,10 @@ Errors. The function's output is checked on the host at every call (its first ca
 later calls repeat): a wrong shape or a non-floating dtype is a :class:`HostPredictorError` of one
 line naming the predictor; a NaN or infinity in the futures of an agent observed at the last step
 is one naming the predictor and the trial (its row ``b`` of the batch, the call's number and the
-trial's key data). Non-finite futures of absent agents (meaningless by the interface) are replaced
-by the agent's last position so that they cannot reach a plan. The error is raised in the
+trial's key data; in :func:`crowdjax.evaluate.evaluate`'s batches row ``b`` is weight setting
+``b // chunk`` and the condition's trial ``chunk_begin + b % chunk``). Non-finite futures of
+absent agents (meaningless by the interface) are replaced by the agent's last position so that
+they cannot reach a plan. The error is raised in the
 callback: the compiled program stops at that tick, in ``jit``, ``lax.scan``/``while_loop`` and
 ``shard_map`` alike (a device flag would need the Predictor's output to grow; ``checkify`` would
 need every entry point wrapped in ``checkify.checkify``). JAX reports a failed callback as a

@@ -18,10 +18,11 @@ Per scene (``T`` observed displacements, ``P`` predicted steps; metres, metres p
 Every MLP layer is followed by a ReLU, the last one included, as in the original.
 
 :func:`host_function` adds crowdjax's history convention around it (the one of
-:mod:`crowdjax.predict.sgan.predictor`; ``first_step`` as there, :func:`encoder_inputs`): an agent's observed steps are the
-run ending now, its first observed position gets a zero displacement and the encoder keeps its
-zero state over the steps before it; a history of ``obs_len + 1`` positions gives ``obs_len`` true
-displacements; pooling uses the agents present at the last step. Noise ``"ones"`` is the
+:mod:`crowdjax.predict.sgan.predictor`, its ``first_step`` options included:
+:func:`encoder_inputs`): an agent's observed steps are the run ending now, its first observed
+position gets a zero displacement (``"zero"``) and the encoder keeps its zero state over the
+steps before it; a history of ``obs_len + 1`` positions gives ``obs_len`` true displacements;
+pooling uses the agents present at the last step. Noise ``"ones"`` is the
 all-ones vector (the released S-GAN-1's mode: both sides draw nothing); ``"random"`` draws each
 trial's ``num_samples`` vectors from a ``torch.Generator`` seeded from its key
 (:func:`crowdjax.predict.host.torch_generators`).

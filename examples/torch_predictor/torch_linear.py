@@ -1,10 +1,10 @@
 """A crowdjax plugin: a linear PyTorch predictor over the observed displacements, registered as
 the host predictor ``torch-linear``.
 
-``crowdjax run --plugin examples/torch_predictor/torch_linear.py --predictors torch-linear,cv,sgan-20``
-imports this file before the arguments are checked (or ``--plugin
-examples.torch_predictor.torch_linear`` with the repository root on ``PYTHONPATH``); from Python,
-import it and call ``crowdjax.predict.get_predictor("torch-linear")``.
+``crowdjax run --plugin PLUGIN --predictors torch-linear,cv,sgan-20``, with ``PLUGIN`` this
+file (``examples/torch_predictor/torch_linear.py``), imports it before the arguments are checked
+(or ``--plugin examples.torch_predictor.torch_linear`` with the repository root on
+``PYTHONPATH``); from Python, import it and call ``crowdjax.predict.get_predictor("torch-linear")``.
 
 Model (metres per 0.4 s step; ``k = 4`` displacements, oldest first)::
 
