@@ -3,6 +3,7 @@ that a user installs and runs from the command line without touching crowdjax.""
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -89,9 +90,14 @@ def test_stop_and_go_stops_only_for_a_predicted_person_on_its_path():
 def test_the_installed_plugin_runs_from_the_command_line(tmp_path):
     """``pip install examples/crowdjax_kf``, then plain ``crowdjax`` commands find kf and
     stop-and-go through the entry point (no --plugin, no edit of crowdjax)."""
+    source = tmp_path / "source"  # a copy: a build writes next to its sources
+    shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    pip_wheel = ["-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index"]
+    run([sys.executable, *pip_wheel, "-w", tmp_path / "wheels", "."], source)
+    (wheel,) = (tmp_path / "wheels").glob("crowdjax_kf-*.whl")
     python = fresh_environment(tmp_path / "environment")
-    install = ["-m", "pip", "install", "--no-deps", "--no-build-isolation", "--no-index"]
-    run([python, *install, EXAMPLE], tmp_path)
+    install = ["-m", "pip", "install", "--no-deps", "--no-index"]
+    run([python, *install, wheel], tmp_path)
     work = tmp_path / "work"
     work.mkdir()
     listing = run([python, "-m", "crowdjax.cli", "plugins"], work)
