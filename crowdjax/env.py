@@ -8,9 +8,11 @@ A reset draws the scene of the condition from the reset key with
 :func:`crowdjax.sim.scenarios.make_scene`, so ``reset(scene_key)`` is the scene of the study's
 trial whose scene key is ``scene_key`` (:func:`crowdjax.evaluate.scene_and_key`).
 
-Everything that fixes a shape (the world config: humans, steps, dt) is static data of
-:class:`EnvParams`; the rest (simulation, scenario, reward numbers, the condition id) is swept:
-``vmap`` over params mixes conditions and world parameters in one compile.
+Everything that fixes a shape (the world config: humans, steps, dt, the registered conditions it
+generates) is static data of :class:`EnvParams`; the rest (simulation, scenario, reward numbers,
+the condition id) is swept: ``vmap`` over params mixes conditions and world parameters in one
+compile. The condition id must be one the world generates: a built-in, or a registered
+condition named in ``params.world.generated`` (``make`` names its own).
 
 **Observation** ``(6 + 5 N,)`` float32, ``N = params.world.max_humans`` (the profile's 3,
 widened to a registered condition's crowd as a study widens it: 5 for ``circle-crossing-5``),
@@ -377,6 +379,8 @@ def make(
     name, entry = condition_entry(condition)
     if entry.max_humans > world.max_humans:  # the condition's crowd, as a study widens it
         world = dataclasses.replace(world, max_humans=entry.max_humans)
+    if name not in CONDITIONS:  # a registered generator runs only where the world asks for it
+        world = dataclasses.replace(world, generated=tuple({*world.generated, entry.id}))
     params = EnvParams(
         world=world,
         sim=profile.sim,

@@ -19,7 +19,7 @@ from crowdjax.predict import get_predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.profiles import get_profile
 from crowdjax.rollout import run_trials
-from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, make_scene
+from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, get_condition, make_scene
 from crowdjax.sim.world import humans_present
 from crowdjax.types import ControllerInput
 
@@ -268,6 +268,9 @@ def test_a_registered_condition_widens_the_crowd():
     assert params.world.max_humans == 5
     assert env.observation_space(params).shape == (6 + 5 * 5,)
     obs, state = env.reset(jax.random.key(15), params)
+    assert (
+        int(state.scene.condition) == int(params.condition) == get_condition("circle-crossing-5").id
+    )
     np.testing.assert_array_equal(obs[6:].reshape(5, 5)[:, 4], 1.0)
     np.testing.assert_allclose(obs[0:2], [0.0, -4.0])
     np.testing.assert_allclose(obs[4:6], [0.0, 8.0])
