@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from crowdjax.config import CostParams
-from crowdjax.predict.sgan.checkpoint import load_checkpoint
+from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.predict.sgan.model import folded_decode
 from crowdjax.profiles import get_profile
 from crowdjax.study import build_predictor, default_checkpoint
@@ -69,7 +69,7 @@ def prediction_part(predictor, config, trials: int, rng) -> tuple[float, float]:
 def decoder_part(predictor, config, trials: int, rng) -> tuple[float, float]:
     """The prediction's decoder alone (its ``pred_len`` steps for every sample, given the
     context and the noise) for ``trials`` trials: seconds, cores busy."""
-    checkpoint = load_checkpoint(default_checkpoint())
+    checkpoint = load_model(default_checkpoint())
     model = checkpoint.config
     agents = config.world.max_humans + 1
 

@@ -1158,7 +1158,7 @@ def _kept(args) -> str:
     finished chunks, where there are any."""
     if args.command not in ("run", "sweep", "dial"):
         return ""
-    from crowdjax.study import chunks_folder
+    from crowdjax.io import chunks_folder
 
     chunks = chunks_folder(Path(args.out))
     if not chunks.is_dir() or not any(chunks.rglob("*.npz")):

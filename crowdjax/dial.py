@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import plots, stats, tables
+from crowdjax.io import check_output_folder, chunks_folder, results_folder
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.report import weights_label
@@ -37,13 +38,10 @@ from crowdjax.study import (
     Batch,
     announce,
     arms,
-    check_output_folder,
-    chunks_folder,
     evaluate_settings,
     prepare,
     request_batch,
     scene_file,
-    results_folder,
 )
 
 DIAL = "oracle-blend"
@@ -124,7 +122,7 @@ def run_dial(
     """Run the dial (every level in one batched call) and ``predictors`` on the same
     ``num_trials`` trials of every condition; write ``out``; return the dial frame.
 
-    Files in ``out`` (appearing together when the run ends, :func:`crowdjax.study.results_folder`):
+    Files in ``out`` (appearing together when the run ends, :func:`crowdjax.io.results_folder`):
     ``dial.csv`` (:func:`dial_frame`), ``dial.md`` (the same, readable, with the run's setup),
     ``trials.csv`` (one row per trial, as ``crowdjax run``'s) and ``dial.png``
     (:func:`crowdjax.plots.dial_curves`). Replay conditions read ETH/UCY windows from

@@ -111,9 +111,9 @@ def run_offline(
         if scene not in SCENES:
             raise ValueError(f"unknown scene {scene!r}; expected some of {', '.join(SCENES)}")
     if checkpoint is not None:
-        from crowdjax.predict.sgan.checkpoint import load_checkpoint
+        from crowdjax.predict.sgan.predictor import load_model
 
-        checkpoint = load_checkpoint(checkpoint)
+        checkpoint = load_model(checkpoint)
     if pred_len is None:
         pred_len = PRED_LEN if checkpoint is None else checkpoint.config.pred_len
     if isinstance(pred_len, bool) or not isinstance(pred_len, int) or pred_len < 1:

@@ -11,16 +11,12 @@ that appears complete or not at all (:func:`results_folder`).
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import importlib.resources
-import io
 import json
 import math
-import os
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -33,8 +29,8 @@ from crowdjax import replay, tables
 from crowdjax.data.replay import describe as tables_describe
 from crowdjax.episodes import Episodes, read_episodes, scene_condition
 from crowdjax.evaluate import StudyParams, chunk_size, condition_ids, evaluate, stack_weights
+from crowdjax.io import ChunkFolder, check_output_folder, chunks_folder, results_folder
 from crowdjax.predict import Predictor, get_predictor
-from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, describe, get_profile, released_checkpoint
 from crowdjax.profiles import compact as describe_config
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
@@ -385,124 +381,6 @@ def _snapshot(host: dict, dt: float) -> dict:
         valid=first["snapshot_agent_valid"],
         time=int(first["snapshot_step"]) * dt,
     )
-
-
-class ChunkFolder:
-    """Finished chunks of one batched request as ``.npz`` files (``BEGIN.npz``, the flattened
-    leaves of the chunk's :class:`~crowdjax.metrics.TrialMetrics`), written atomically."""
-
-    def __init__(self, folder: Path):
-        self.folder = Path(folder)
-
-    def load(self, begin: int, like):
-        path = self.folder / f"{begin}.npz"
-        if not path.exists():
-            return None
-        leaves, structure = jax.tree.flatten(like)
-        with np.load(path) as stored:
-            if len(stored.files) != len(leaves):
-                return None  # written by another version of the metrics: recompute
-            values = [stored[f"leaf{i}"] for i in range(len(leaves))]
-        if any(v.shape != leaf.shape or v.dtype != leaf.dtype for v, leaf in zip(values, leaves)):
-            return None  # another request's file: recompute
-        return jax.tree.unflatten(structure, [jax.numpy.asarray(v) for v in values])
-
-    def save(self, begin: int, result) -> None:
-        self.folder.mkdir(parents=True, exist_ok=True)
-        leaves = jax.device_get(jax.tree.leaves(result))
-        buffer = io.BytesIO()
-        np.savez(buffer, **{f"leaf{i}": np.asarray(v) for i, v in enumerate(leaves)})
-        atomic_write(self.folder / f"{begin}.npz", buffer.getvalue())
-
-
-def chunks_folder(out: Path) -> Path:
-    """Where a study writing into ``out`` keeps its finished chunks until it completes."""
-    return out.parent / f".{out.name}.chunks"
-
-
-RESULT_MARKERS = ("report.md", "trials.csv", "sweep.csv", "chosen_weights.json")
-
-
-_LOCKS: dict[Path, Any] = {}  # output folders this process has locked (open lock files)
-
-
-def lock_output(out: Path) -> None:
-    """Hold an exclusive lock on ``out`` (a ``.<out>.lock`` file beside it) until this process
-    ends: a second command writing into the same folder at the same time is refused before
-    any work. Under ``jax.distributed`` only process 0 (the one that writes) locks."""
-    import fcntl
-
-    key = Path(os.path.abspath(out))
-    if key in _LOCKS or jax.process_index() != 0:
-        return
-    key.parent.mkdir(parents=True, exist_ok=True)
-    handle = open(key.parent / f".{key.name}.lock", "a+")
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.close()
-        raise ValueError(
-            f"--out {out} is being written by another crowdjax command right now; wait for it "
-            "or choose another --out"
-        ) from None
-    _LOCKS[key] = handle
-
-
-def _writable_place(out: Path) -> None:
-    """``out``'s folder can be made and written (checked before any work)."""
-    parent = Path(os.path.abspath(out)).parent
-    existing = next(p for p in [parent, *parent.parents] if p.exists())
-    try:  # a probe, not os.access: it also sees read-only file systems
-        os.rmdir(tempfile.mkdtemp(prefix=".crowdjax-probe-", dir=existing))
-    except OSError as error:
-        raise ValueError(
-            f"--out {out}: cannot write in {existing} ({error.strerror}), so the results could "
-            "not be written"
-        ) from None
-
-
-def check_output_folder(out: Path, overwrite: bool) -> None:
-    """Refuse, before any work, a folder that already holds results (unless ``overwrite``), a
-    file in the way, a place that cannot be written, or a folder another command is writing."""
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file, not a folder")
-    found = [name for name in RESULT_MARKERS if (out / name).exists()]
-    if found and not overwrite:
-        raise ValueError(
-            f"--out {out} already holds results ({found[0]}); pass --overwrite or another --out"
-        )
-    _writable_place(out)
-    lock_output(out)
-
-
-@contextlib.contextmanager
-def results_folder(out: Path, overwrite: bool):
-    """Write into a fresh hidden folder beside ``out`` and put it in place only when every
-    file is written: a complete folder appears, or nothing (an interrupted or failed run leaves
-    the old results as they were). Under ``jax.distributed`` only process 0 writes; the others
-    write into a temporary folder that is then removed."""
-    if jax.process_index() != 0:
-        with tempfile.TemporaryDirectory() as scratch:
-            yield Path(scratch)
-        return
-    check_output_folder(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    partial = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
-    mask = os.umask(0)  # mkdtemp makes 0700: the results follow the umask like any folder
-    os.umask(mask)
-    os.chmod(partial, 0o777 & ~mask)
-    try:
-        yield partial
-    except BaseException:
-        shutil.rmtree(partial, ignore_errors=True)
-        raise
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        out.replace(old / "results")
-        partial.replace(out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        partial.replace(out)
 
 
 def run_study(

@@ -36,10 +36,10 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import plots, tables
+from crowdjax.io import atomic_write, check_output_folder, chunks_folder, results_folder
 from crowdjax.mpc.controller import RELEASED_GRID as _RELEASED_GRID
 from crowdjax.mpc.controller import SAMPLING_GRID
 from crowdjax.predict import PREDICTORS, Predictor
-from crowdjax.predict.sgan.checkpoint import atomic_write
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.report import weight_fields, weights_label
 from crowdjax.rollout import TrialConfig
@@ -50,12 +50,9 @@ from crowdjax.study import (
     announce,
     arms,
     build_predictor,
-    check_output_folder,
-    chunks_folder,
     evaluate_settings,
     prepare,
     request_batch,
-    results_folder,
     scene_file,
 )
 

@@ -28,7 +28,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from crowdjax.predict.sgan.checkpoint import atomic_write
+from crowdjax.io import atomic_write
 
 FIELDS = (
     "robot_start",

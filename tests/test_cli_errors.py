@@ -315,7 +315,7 @@ def test_an_output_another_command_writes_is_refused_before_any_work(tmp_path):
     held by the first until it ends)."""
     out = tmp_path / "sweep"
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from crowdjax.study import lock_output; "
+        [sys.executable, "-c", "import sys, time; from crowdjax.io import lock_output; "
          f"lock_output(__import__('pathlib').Path({str(out)!r})); print('locked', flush=True); "
          "time.sleep(60)"],
         stdout=subprocess.PIPE,
@@ -323,7 +323,7 @@ def test_an_output_another_command_writes_is_refused_before_any_work(tmp_path):
     )
     try:
         assert holder.stdout.readline().strip() == "locked"
-        from crowdjax.study import check_output_folder
+        from crowdjax.io import check_output_folder
 
         with pytest.raises(ValueError, match="being written by another crowdjax command"):
             check_output_folder(out, overwrite=False)
@@ -336,7 +336,7 @@ def test_an_output_another_command_writes_is_refused_before_any_work(tmp_path):
 def test_results_follow_the_umask(tmp_path):
     import os
 
-    from crowdjax.study import results_folder
+    from crowdjax.io import results_folder
 
     old = os.umask(0o022)
     try:
@@ -352,7 +352,7 @@ def test_an_output_that_cannot_be_written_is_refused_before_any_work(tmp_path, m
     file system is simulated): refused when checked, not after the trials ran."""
     import errno
 
-    import crowdjax.study as study
+    import crowdjax.io as study
 
     def read_only(*args, **kwargs):
         raise OSError(errno.EROFS, "Read-only file system")

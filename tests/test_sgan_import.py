@@ -18,6 +18,7 @@ from crowdjax.data import load_split
 from crowdjax.predict import get_predictor
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan import torch_import
+from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.predict.sgan.model import (
     Encoder,
     SGANConfig,
@@ -215,7 +216,7 @@ def save_torch(path, args, root=None, state=None):
 def test_conversion_matches_an_independent_torch_forward(tmp_path, changes):
     args = {**SMALL_ARGS, **changes}
     root = torch_modules(args)
-    loaded = ckpt.load_checkpoint(save_torch(tmp_path / "g.pt", args, root))
+    loaded = load_model(save_torch(tmp_path / "g.pt", args, root))
     observed = np.cumsum(np.random.default_rng(0).normal(0.3, 0.2, (8, 4, 2)), 0).astype(np.float32)
     noise = np.random.default_rng(1).normal(size=(2, 4, 3)).astype(np.float32)
     if args["noise_mix_type"] == "global":
@@ -233,7 +234,7 @@ def test_import_save_load_round_trip_and_command(authors, tmp_path, capsys):
     out = tmp_path / "imported"
     assert main(["import-sgan", str(AUTHORS_PT), "--out", str(out)]) == 0
     assert "sgan.pt" in capsys.readouterr().out
-    loaded = ckpt.load_checkpoint(out)
+    loaded = load_model(out)
     assert loaded.config == authors.config
     flat, tree = jax.tree_util.tree_flatten(loaded.params)
     expected, expected_tree = jax.tree_util.tree_flatten(authors.params)
@@ -297,18 +298,18 @@ def test_bad_files_give_clear_errors(tmp_path, capsys):
     garbage = tmp_path / "garbage.pt"
     garbage.write_bytes(b"\x00not a checkpoint" * 10)
     with pytest.raises(ckpt.CheckpointError, match="not a readable PyTorch checkpoint"):
-        ckpt.load_checkpoint(garbage)
+        load_model(garbage)
     other = tmp_path / "other.pt"
     torch.save({"state_dict": {}}, other)
     with pytest.raises(ckpt.CheckpointError, match="not a Social-GAN checkpoint"):
-        ckpt.load_checkpoint(other)
+        load_model(other)
     state = torch_modules(SMALL_ARGS).state_dict()
     del state["decoder.hidden2pos.bias"]
     with pytest.raises(ckpt.CheckpointError, match="missing.*hidden2pos.bias"):
-        ckpt.load_checkpoint(save_torch(tmp_path / "missing.pt", SMALL_ARGS, state=state))
+        load_model(save_torch(tmp_path / "missing.pt", SMALL_ARGS, state=state))
     wrong = torch_modules({**SMALL_ARGS, "mlp_dim": 7}).state_dict()
     with pytest.raises(ckpt.CheckpointError, match="shape"):
-        ckpt.load_checkpoint(save_torch(tmp_path / "wrong.pt", SMALL_ARGS, state=wrong))
+        load_model(save_torch(tmp_path / "wrong.pt", SMALL_ARGS, state=wrong))
     with pytest.raises(ckpt.CheckpointError, match="no such"):
         torch_import.convert_checkpoint(tmp_path / "absent.pt")
     # The command: one line on stderr, exit code 2.
@@ -322,7 +323,7 @@ def test_missing_torch_says_how_to_install(tmp_path, monkeypatch):
     path = save_torch(tmp_path / "g.pt", SMALL_ARGS, torch_modules(SMALL_ARGS))
     monkeypatch.setitem(__import__("sys").modules, "torch", None)
     with pytest.raises(ckpt.CheckpointError, match=re.escape('pip install "crowdjax[torch]"')):
-        ckpt.load_checkpoint(path)
+        load_model(path)
 
 
 # --- the predictor: pred_len, noise, growing history ---------------------------------------------
@@ -335,7 +336,7 @@ def toy(tmp_path_factory):
         tmp_path_factory.mktemp("toy") / "toy.pt", SMALL_ARGS, torch_modules(SMALL_ARGS)
     )
     history = np.cumsum(np.random.default_rng(3).normal(0.3, 0.3, (9, 5, 2)), 0).astype(np.float32)
-    return ckpt.load_checkpoint(path), history
+    return load_model(path), history
 
 
 @pytest.fixture(scope="module")

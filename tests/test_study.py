@@ -302,7 +302,8 @@ def test_a_results_folder_is_never_mixed(tmp_path, capsys):
 def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     """A run stopped after its first chunk keeps that chunk; the rerun reuses it and ends with
     the tables of an uninterrupted run."""
-    from crowdjax.study import chunks_folder, run_study
+    from crowdjax.io import chunks_folder
+    from crowdjax.study import run_study
 
     request = dict(
         conditions=["aggressive", "distracted"],

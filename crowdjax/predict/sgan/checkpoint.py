@@ -19,9 +19,7 @@ built from the config, and raises ``CheckpointError`` naming the file on any mis
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -29,6 +27,7 @@ import jax
 import numpy as np
 from flax import serialization, traverse_util
 
+from crowdjax.io import atomic_write, write_json  # noqa: F401  (used as ckpt.*)
 from crowdjax.predict.sgan.model import SGANConfig, init_generator
 
 FORMAT = "crowdjax-sgan/1"
@@ -47,31 +46,6 @@ class Checkpoint(NamedTuple):
     config: SGANConfig
     params: Any  # generator params pytree
     provenance: dict
-
-
-def atomic_write(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file in the same directory and a rename.
-
-    The temporary name is unique per writer (``.NAME.PID.RANDOM``, created exclusively), so
-    parallel writers of one file never share one: the last rename wins, whole."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.{os.getpid()}.", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            stream.write(data)
-            stream.flush()
-            os.fsync(stream.fileno())
-        os.chmod(temporary, 0o644)  # mkstemp creates 0600
-        os.replace(temporary, path)
-    except BaseException:
-        if os.path.exists(temporary):
-            os.unlink(temporary)
-        raise
-
-
-def write_json(path, value) -> None:
-    atomic_write(path, (json.dumps(value, indent=2, sort_keys=True) + "\n").encode())
 
 
 def read_json(path: Path) -> dict:
@@ -166,14 +140,11 @@ def load_config(directory) -> SGANConfig:
 
 
 def load_checkpoint(directory) -> Checkpoint:
-    """Load ``(config, generator params, provenance)`` from a checkpoint directory, or from a
-    Social-GAN PyTorch file (``.pt``, converted in memory; needs PyTorch, see
-    :mod:`crowdjax.predict.sgan.torch_import`)."""
+    """Load ``(config, generator params, provenance)`` from a checkpoint directory (a
+    Social-GAN PyTorch file: :func:`crowdjax.predict.sgan.predictor.load_model`)."""
     directory = Path(directory)
     if directory.is_file():
-        from crowdjax.predict.sgan.torch_import import convert_checkpoint
-
-        return convert_checkpoint(directory)
+        raise CheckpointError(f"{directory} is a file, not a crowdjax checkpoint folder")
     config = load_config(directory)
     template = jax.eval_shape(lambda: init_generator(jax.random.PRNGKey(0), config))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)

@@ -33,6 +33,8 @@ excluded from pooling and never change real agents' futures; their own futures a
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import functools
 
 import jax
@@ -123,7 +125,7 @@ def sgan_predictor(
     if isinstance(checkpoint, Checkpoint):
         config, weights = checkpoint.config, checkpoint.params
     elif checkpoint is not None:
-        loaded = load_checkpoint(checkpoint)
+        loaded = load_model(checkpoint)
         config, weights = loaded.config, loaded.params
     else:
         config, weights = SGANConfig(), None
@@ -162,6 +164,17 @@ def _predict_function(config: SGANConfig, num_samples: int, horizon: int, noise:
 
     return predict
 
+
+
+def load_model(path) -> Checkpoint:
+    """A crowdjax checkpoint folder (:func:`~crowdjax.predict.sgan.checkpoint.load_checkpoint`)
+    or a Social-GAN PyTorch file (``.pt``, converted in memory; needs PyTorch:
+    :mod:`crowdjax.predict.sgan.torch_import`)."""
+    if Path(path).is_file():
+        from crowdjax.predict.sgan.torch_import import convert_checkpoint
+
+        return convert_checkpoint(Path(path))
+    return load_checkpoint(path)
 
 @register("sgan-1")
 def sgan_1(
