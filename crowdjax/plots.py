@@ -434,6 +434,8 @@ def navigation_distributions(trials, path, metrics=DISTRIBUTION_METRICS) -> None
             for index, patch in enumerate(boxes["boxes"]):
                 patch.set_facecolor(_colour(predictors[index], index))
                 patch.set_alpha(0.6)
+            if not any(len(v) for v in values):
+                axis.text(0.5, 0.5, "no trial has a value", ha="center", transform=axis.transAxes)
             axis.set_xticks(range(1, len(predictors) + 1), predictors, rotation=30, fontsize=7)
             axis.grid(alpha=0.3, axis="y")
             if row == 0:

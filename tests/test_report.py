@@ -168,7 +168,9 @@ def test_latex_table_is_booktabs_and_escaped():
 def test_rates_and_figures(tmp_path):
     trials = _trials(HAND, conditions=("open", "crowd"))
     rates = tables.rates_frame(trials)
-    assert len(rates) == 2 * 3 * 3
+    outcomes = set(rates.outcome)
+    assert {"success", "collision", "timeout"} <= outcomes
+    assert len(rates) == 2 * 3 * len(outcomes)  # conditions x predictors x outcomes
     indexed = rates.set_index(["condition", "predictor", "outcome"])
     row = indexed.loc[("open", "cv", "collision")]
     assert row.rate == 0.5 and row.low < 0.5 < row.high and row.n_trials == COUNT
@@ -188,3 +190,15 @@ def test_appendix_lists_only_the_predictors_that_ran():
     assert "| `world.num_steps` | 300 | 490 |" in text
     assert "`predictors.cv.weights`" in text
     assert "sgan-20" not in text and "cvn" not in text
+
+
+def test_any_predictor_that_ran_can_be_the_baseline():
+    frame = tables.baseline_comparisons_frame(_trials(HAND), "kind")
+    assert set(frame.predictor) == {"cv", "same"} and set(frame.baseline) == {"kind"}
+    safety = frame.set_index(["predictor", "metric"]).loc[("cv", "safety")]
+    assert safety.difference == pytest.approx(-0.2) and safety.better == "kind"
+    answers = report.answers_markdown(frame, "kind", ["cv", "kind", "same"])
+    assert "### `cv` against `kind`" in answers
+    assert "`cv` kept 0.2 m less distance than `kind`" in answers and ": worse." in answers
+    lines = report._h1_lines(frame, "kind")  # no online ADE in these trials: one line per pair
+    assert len(lines) == 2 and all("`kind`" in line for line in lines)
