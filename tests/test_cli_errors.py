@@ -246,8 +246,8 @@ def test_bad_input_is_one_line_exit_2_before_any_work(
 
 
 def test_evaluate_module_is_the_crowdjax_command(paths, no_work, capsys):
-    """``python -m crowdjax.predict.sgan.evaluate`` has the same handling (it is the same)."""
-    from crowdjax.predict.sgan import evaluate
+    """``python -m crowdjax.cli.evaluate_sgan`` has the same handling (it is the same)."""
+    from crowdjax.cli import evaluate_sgan as evaluate
 
     for arguments, expected in [
         (["--scenes", ","], "--scenes"),
@@ -264,7 +264,7 @@ def test_evaluate_module_is_the_crowdjax_command(paths, no_work, capsys):
     "command",
     [
         ["-m", "crowdjax.cli", "run", "--seed", "-1"],
-        ["-m", "crowdjax.predict.sgan.evaluate", "--seed", "-1"],
+        ["-m", "crowdjax.cli.evaluate_sgan", "--seed", "-1"],
     ],
 )
 def test_the_installed_entry_points_exit_2_with_one_line(command, tmp_path):

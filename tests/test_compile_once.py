@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import crowdjax.rollout
-from crowdjax.cli import _StudyProgress, compilation_cache_folder
+from crowdjax.cli import StudyProgress, compilation_cache_folder
 from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
@@ -135,7 +135,7 @@ def test_evaluate_reports_when_its_compilation_ends():
 def test_the_study_progress_counts_the_running_apart_from_compilation(capsys):
     """The line a label ends with: its computed trials, their rate, and its compile time; a label
     whose chunks were all read back says so."""
-    progress = _StudyProgress(RateBook(None, "this machine"))
+    progress = StudyProgress(RateBook(None, "this machine"))
     for done in (0, 0, 2, 4):  # begins, compiled, two chunks
         progress("cv", done, 4)
     for done in (0, 2, 2, 4):  # begins, one chunk read back, compiled, one chunk

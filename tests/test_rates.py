@@ -2,7 +2,7 @@
 
 import pytest
 
-from crowdjax.cli import _StudyProgress
+from crowdjax.cli import StudyProgress
 from crowdjax.rates import Rate, RateBook, describe_estimate, estimate, rates_path
 from crowdjax.study import Arm
 
@@ -60,13 +60,13 @@ def test_the_estimate_adds_up_the_arms_it_has_rates_for_and_names_the_others():
 def test_the_progress_estimates_a_request_from_the_rates_its_last_run_kept(capsys):
     book = RateBook(None, "machine")
     arms = [Arm("cv", 4, "cv cost", 1), Arm("cvn", 4, "cvn cost", 3)]
-    first = _StudyProgress(book)
+    first = StudyProgress(book)
     first.plan(arms)
     for label in ("cv", "cvn"):
         for done in (0, 0, 2, 4):  # begins, compiled, two chunks
             first(label, done, 4)
     assert book.get("cv cost") is not None and book.get("cvn cost") is not None
-    second = _StudyProgress(book)
+    second = StudyProgress(book)
     second.plan(arms)
     second("cv", 0, 4)
     second("cv", 0, 4)

@@ -1,7 +1,6 @@
 """Test-split ADE/FDE of the committed S-GAN checkpoints, both best-of-k protocols.
 
-``crowdjax evaluate-sgan --checkpoints checkpoints --data DIR`` (or ``python -m
-crowdjax.predict.sgan.evaluate`` with the same options: the same command, errors included)
+``crowdjax evaluate-sgan --checkpoints checkpoints --data DIR`` (:mod:`crowdjax.cli.evaluate_sgan`)
 evaluates ``sgan-1`` and ``sgan-20`` on each scene's test split with the model that did not see
 it (``checkpoints/sgan_<scene>``) and prints a Markdown table (metres; scene figure = mean over
 the scene's pedestrian-trajectories, AVG = mean of the scene figures). Keys: ``fold_in(key(seed),
@@ -10,15 +9,13 @@ batch number)``. The project-wide table is ``crowdjax offline``; this is the che
 
 from __future__ import annotations
 
-import argparse
 import json
-import sys
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from crowdjax.data import OBS_LEN, SCENES, SPLITS, bucketed_batches, load_split, resolve_data_dir
+from crowdjax.data import OBS_LEN, SCENES, bucketed_batches, load_split, resolve_data_dir
 from crowdjax.predict.base import get_predictor
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import displacement_errors
@@ -139,50 +136,3 @@ def training_summary(checkpoint_root: str, scenes=SCENES) -> str:
             lines.append(row)
             curves.append(curve)
     return "\n".join(lines) + "\n\n" + "\n".join(curves)
-
-
-def add_evaluate_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The ``crowdjax evaluate-sgan`` options, each checked by its ``type``."""
-    from crowdjax import cli
-
-    parser.add_argument(
-        "--checkpoints", default="checkpoints", help="folder holding sgan_<scene> checkpoints"
-    )
-    parser.add_argument("--data", default=None, help="ETH/UCY root (default: $CROWDJAX_DATA)")
-    parser.add_argument("--split", default="test", choices=SPLITS)
-    parser.add_argument(
-        "--scenes",
-        type=cli.names(SCENES, "scene"),
-        default=list(SCENES),
-        help="comma-separated scenes (default: all five)",
-    )
-    parser.add_argument("--seed", type=cli.seed, default=0)
-    parser.add_argument(
-        "--json", type=cli.out_file, default=None, help="also write the numbers here"
-    )
-    parser.add_argument("--training", action="store_true", help="only summarise the training")
-    return parser
-
-
-def run_evaluate(args) -> None:
-    """The ``evaluate-sgan`` command."""
-    if args.training:
-        print(training_summary(args.checkpoints, args.scenes))
-        return
-    results = evaluate_all(
-        args.checkpoints, args.data, args.split, scenes=args.scenes, seed=args.seed
-    )
-    if args.json:
-        ckpt.write_json(args.json, results)
-    print(markdown(results))
-
-
-def main(argv=None) -> int:
-    """``python -m crowdjax.predict.sgan.evaluate ...`` = ``crowdjax evaluate-sgan ...``."""
-    from crowdjax.cli import main as crowdjax_main
-
-    return crowdjax_main(["evaluate-sgan", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

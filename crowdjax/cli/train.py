@@ -1,4 +1,4 @@
-"""The ``crowdjax train`` subcommand (wired into ``crowdjax.cli``): its options, the
+"""The ``crowdjax train`` subcommand (wired into :mod:`crowdjax.cli`): its options, the
 :class:`~crowdjax.predict.sgan.train.TrainConfig` they make, and the command itself.
 
     crowdjax train --scene eth --data DIR --out checkpoints/sgan_eth [--max-minutes 12]
@@ -35,7 +35,7 @@ def add_train_parser(subparsers: argparse._SubParsersAction) -> argparse.Argumen
 
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The ``train`` options, each checked by its ``type`` (one-line errors, exit 2)."""
-    from crowdjax import cli
+    from crowdjax.cli import arguments as cli
     from crowdjax.predict.sgan.train import TrainConfig
 
     defaults = TrainConfig()

@@ -1,235 +1,65 @@
 """The ``crowdjax`` command: parses arguments, builds configs, calls one library function.
 
-Every option is checked by its argparse ``type`` (the validators below) before any work starts,
-so a bad input is one line on stderr, ``crowdjax COMMAND: error: argument --OPTION: ...``, with
-exit code 2; errors found by the library before its work (a missing file, a bad data line) are
-one line with exit code 2 too.
+One function per command (``run``, ``sweep``, ``dial``, ``show``, ``offline``, ``plugins``,
+``import-sgan``; ``train`` and ``evaluate-sgan`` in :mod:`crowdjax.cli.train` and
+:mod:`crowdjax.cli.evaluate_sgan`), the parser (:func:`build_parser`) and :func:`main`. Every
+option is checked by its argparse ``type`` (:mod:`crowdjax.cli.arguments`) before any work
+starts, so a bad input is one line on stderr with exit code 2; errors found by the library before
+its work (a missing file, a bad data line) are one line with exit code 2 too. The plugins named
+with ``--plugin`` (and the installed ones) load before the arguments are read.
 """
 
 from __future__ import annotations
 
 import argparse
-import math
-import os
 import sys
-import time
 from pathlib import Path
 
+from crowdjax.cli.arguments import (
+    Parser,
+    condition_names,
+    controller_names,
+    csv_list,
+    data_folder,
+    existing_file,
+    grid_item,
+    names,
+    negative_values,
+    number,
+    number_list,
+    offline_predictor_names,
+    one_name,
+    out_dir,
+    out_file,
+    plugin_arguments,
+    positive_float,
+    positive_int,
+    predictor_names,
+    profile_names,
+    scene_file,
+    seed,
+    weights_setting,
+)
+from crowdjax.cli.progress import StudyProgress, progress_bar
+from crowdjax.cli.runtime import (
+    compilation_cache_folder,
+    cpu_cores,
+    start_distributed,
+    use_compilation_cache,
+    use_cpu_devices,
+)
 from crowdjax.data import SCENES, DataError
 
-SEED_MAX = 2**32 - 1  # seeds are uint32 (jax.random.key)
-
-
-class _Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose errors are one line (no usage block); subcommands inherit it."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def _csv_list(text: str) -> list[str]:
-    return [item.strip() for item in text.split(",") if item.strip()]
-
-
-def _integer(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-
-
-def _float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
-    return value
-
-
-def positive_int(text: str) -> int:
-    value = _integer(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 1")
-    return value
-
-
-def non_negative_int(text: str) -> int:
-    value = _integer(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer >= 0")
-    return value
-
-
-def seed(text: str) -> int:
-    value = _integer(text)
-    if not 0 <= value <= SEED_MAX:
-        raise argparse.ArgumentTypeError(f"{text!r} must be an integer in 0..{SEED_MAX}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    value = _float(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
-    return value
-
-
-def bounded_float(low: float, high: float):
-    """A finite number in ``(low, high]``."""
-
-    def parse(text: str) -> float:
-        value = _float(text)
-        if not low < value <= high:
-            raise argparse.ArgumentTypeError(f"{text!r} must be a number in ({low:g}, {high:g}]")
-        return value
-
-    return parse
-
-
-def number_list(text: str) -> list[float]:
-    """Comma-separated finite numbers >= 0, at least one, none twice (a repeated grid value or
-    dial level would run the same trials twice and count them as more)."""
-    items = _csv_list(text)
-    if not items:
-        raise argparse.ArgumentTypeError(f"{text!r} holds no value")
-    values = [_float(item) for item in items]
-    if min(values) < 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: values must be >= 0")
-    if len(set(values)) != len(values):
-        raise argparse.ArgumentTypeError(f"{text!r} holds a value twice")
-    return values
-
-
-def grid_item(text: str) -> str:
-    """``FIELD=V1,V2,...`` with a field name and finite values >= 0 (returned unchanged)."""
-    field, _, values = text.partition("=")
-    if not field.strip() or not values:
-        raise argparse.ArgumentTypeError(f"expected FIELD=V1,V2,..., got {text!r}")
-    number_list(values)
-    return text
-
-
-def names(choices, what: str):
-    """Comma-separated names from ``choices`` (a sequence, or a function giving one), at least
-    one, none twice."""
-
-    def parse(text: str) -> list[str]:
-        known = list(choices() if callable(choices) else choices)
-        items = _csv_list(text)
-        if not items:
-            raise argparse.ArgumentTypeError(f"{text!r} names no {what}")
-        unknown = [item for item in items if item not in known]
-        if unknown:
-            raise argparse.ArgumentTypeError(
-                f"unknown {what} {unknown[0]!r}; choose from {', '.join(known)}"
-            )
-        if len(set(items)) != len(items):
-            raise argparse.ArgumentTypeError(f"{text!r} names a {what} twice")
-        return items
-
-    return parse
-
-
-def _predictor_names() -> list[str]:
-    from crowdjax.predict import available
-
-    return available()
-
-
-def _condition_names() -> list[str]:
-    from crowdjax.sim.scenarios import condition_names
-
-    return condition_names()
-
-
-def _profile_names() -> list[str]:
-    from crowdjax.profiles import profiles
-
-    return profiles()
-
-
-def _controller_names() -> list[str]:
-    from crowdjax.mpc.controller import controllers
-
-    return controllers()
-
-
-def one_name(choices, what: str):
-    """One name from ``choices`` (a function giving them: the registry, read when the argument
-    is checked, after the plugins have loaded)."""
-
-    def parse(text: str) -> str:
-        known = list(choices())
-        name = text.strip()
-        if name not in known:
-            raise argparse.ArgumentTypeError(
-                f"unknown {what} {name!r}; choose from {', '.join(known)}"
-            )
-        return name
-
-    return parse
-
-
-def scene_file(text: str) -> str:
-    """A scene file (CSV, :mod:`crowdjax.episodes`): it must exist; its content is checked
-    before any work."""
-    path = Path(text)
-    if not path.is_file():
-        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
-    return text
-
-
-def _offline_predictor_names() -> list[str]:
-    """The predictors that predict from histories alone (the oracles need a closed loop)."""
-    return [name for name in _predictor_names() if not name.startswith("oracle")]
-
-
-def _no_file_in_the_way(path: Path, text: str) -> None:
-    for part in [path, *path.parents]:
-        if part.exists() and not part.is_dir():
-            where = "is an existing file" if part == path else f"is inside the file {part}"
-            raise argparse.ArgumentTypeError(f"{text!r} {where}, not a folder")
-
-
-def out_dir(text: str) -> str:
-    """An output folder: absent or a folder, with no file in the way."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("empty path")
-    _no_file_in_the_way(Path(text), text)
-    return text
-
-
-def out_file(text: str) -> str:
-    """An output file: not a folder, its folder absent or a folder."""
-    if not text.strip():
-        raise argparse.ArgumentTypeError("empty path")
-    path = Path(text)
-    if path.is_dir():
-        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
-    _no_file_in_the_way(path.parent, text)
-    return text
-
-
-def existing_file(text: str) -> str:
-    if not Path(text).is_file():
-        raise argparse.ArgumentTypeError(f"{text!r}: no such file")
-    return text
-
-
-def data_folder(text: str) -> str:
-    if not Path(text).is_dir():
-        raise argparse.ArgumentTypeError(f"ETH/UCY directory not found: {text}")
-    return text
-
-
-def _progress_bar(total: int, description: str, unit: str = "win", initial: int = 0):
-    from tqdm import tqdm
-
-    return tqdm(
-        total=total, desc=description, unit=unit, leave=False, file=sys.stderr, initial=initial
-    )
+__all__ = [
+    "StudyProgress",
+    "build_parser",
+    "compilation_cache_folder",
+    "cpu_cores",
+    "main",
+    "start_distributed",
+    "use_compilation_cache",
+    "use_cpu_devices",
+]
 
 
 def offline(args) -> None:
@@ -243,7 +73,7 @@ def offline(args) -> None:
         if label not in bars:
             for bar in bars.values():
                 bar.close()
-            bars[label] = _progress_bar(total, label)
+            bars[label] = progress_bar(total, label)
         bar = bars[label]
         bar.update(done - bar.n)
 
@@ -274,113 +104,6 @@ def offline(args) -> None:
     plots.offline_multistep(multistep, out / "offline_multistep.png")
     print(tables.to_markdown(tables.offline_wide(table)))
     print(f"wrote {out / 'offline.csv'}, {out / 'offline.md'}, {out / 'offline_multistep.png'}")
-
-
-class _StudyProgress:
-    """A study's ``progress(label, done, total)`` on stderr: while a label's program compiles, a
-    bar that says so; then a bar of its trials whose rate and time left count the running alone
-    (the study repeats ``done`` when compilation ends); at its end, one line with its rate and
-    its compile time, and the time the study's other arms are estimated to take. ``plan(arms)``
-    (before any work) prints the whole request's estimate from this machine's earlier rates
-    (:mod:`crowdjax.rates`), and every arm that runs keeps its rate there for the next."""
-
-    def __init__(self, book=None):
-        from crowdjax import rates
-
-        self.book = book or rates.RateBook(
-            rates.rates_path(), rates.machine(cpu_cores(), _devices())
-        )
-        self.phases = {}  # label -> [bar, seconds compiling (None: not yet), start, done at start]
-        self.arms = {}  # label -> Arm, of the plan
-
-    def _on(self, name: str) -> str:
-        """The devices arm ``name`` runs on (all, where it is not in the plan)."""
-        arm = self.arms.get(name)
-        return _devices(None if arm is None else arm.devices)
-
-    def _write(self, line: str) -> None:
-        from tqdm import tqdm
-
-        tqdm.write(line, sys.stderr)
-
-    def plan(self, arms) -> None:
-        from crowdjax import rates
-
-        self.arms = {arm.label: arm for arm in arms}
-        estimate = rates.estimate(self.book, arms)
-        trials = sum(arm.trials for arm in arms)
-        self._write(rates.describe_estimate(estimate, trials, kept=self.book.path is not None))
-
-    def __call__(self, name, done, total):
-        now = time.perf_counter()
-        if name not in self.phases:
-            bar = _progress_bar(total, f"{name}: compiling for {self._on(name)}", unit="trial")
-            self.phases[name] = [bar, None, now, done]
-            return
-        bar, compiled, start, first = self.phases[name]
-        if compiled is None and done == bar.n:  # compiled: the trials start now
-            bar.close()
-            bar = _progress_bar(total, f"{name} trials on {self._on(name)}", "trial", initial=done)
-            self.phases[name] = [bar, now - start, now, done]
-            return
-        bar.update(done - bar.n)
-        if done < total:
-            return
-        bar.close()
-        if compiled is None:
-            self._write(f"{name}: {total} trials, read back from earlier chunks")
-            return
-        seconds = now - start
-        self._write(
-            f"{name}: {done - first} trials in {seconds:.1f} s ({(done - first) / seconds:.1f} "
-            f"trials/s) on {self._on(name)}, after {compiled:.1f} s of compilation"
-            + self._finished(name, (done - first) / seconds, compiled)
-        )
-
-    def _finished(self, name: str, trials_per_second: float, compiled: float) -> str:
-        """Keep arm ``name``'s rate; the rest of the plan's estimate, to end its line."""
-        from crowdjax import rates
-
-        if name not in self.arms:
-            return ""
-        self.book.record(self.arms[name].cost, rates.Rate(trials_per_second, compiled))
-        rest = [arm for label, arm in self.arms.items() if label not in self.phases]
-        if not rest:
-            return ""
-        estimate = rates.estimate(self.book, rest)
-        if not estimate.parts:
-            return ""
-        bound = "at least " if estimate.unknown else "about "
-        return f"; the rest: {bound}{rates.duration(estimate.seconds)}"
-
-
-def _weights(text: str):
-    from crowdjax.config import MpcWeights
-
-    values = _csv_list(text)
-    try:
-        numbers = [float(v) for v in values]
-    except ValueError:
-        numbers = []
-    if len(numbers) != 4:
-        raise argparse.ArgumentTypeError(f"expected four numbers a_g,a_d,a_p,a_c, got {text!r}")
-    if not all(math.isfinite(v) and v >= 0 for v in numbers):
-        raise argparse.ArgumentTypeError(
-            f"a_g,a_d,a_p,a_c must be finite numbers >= 0, got {text!r}"
-        )
-    return MpcWeights(*numbers)
-
-
-def _number(text: str, option: str) -> float:
-    import math
-
-    try:
-        value = float(text)
-    except ValueError:
-        raise ValueError(f"{option}: {text!r} is not a number") from None
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{option}: {text!r} must be a finite number >= 0")
-    return value
 
 
 def _written_elsewhere(out: Path) -> bool:
@@ -444,7 +167,9 @@ def run(args) -> None:
             f"--baseline {args.baseline} is not one of --predictors {','.join(args.predictors)}"
         )
     if args.weights is not None:
-        other = [n for n in args.predictors if not isinstance(profile.wiring(n).weights, MpcWeights)]
+        other = [
+            n for n in args.predictors if not isinstance(profile.wiring(n).weights, MpcWeights)
+        ]
         if other:
             raise ValueError(
                 "--weights a_g,a_d,a_p,a_c sets the sampling MPC's weights; "
@@ -465,7 +190,7 @@ def run(args) -> None:
         checkpoint=args.checkpoint,
         smoke=args.smoke,
         weights_override=override,
-        progress=_StudyProgress(),
+        progress=StudyProgress(),
         profile=profile,
         weights_file=args.weights_file,
         overwrite=args.overwrite,
@@ -491,7 +216,7 @@ def sweep(args) -> None:
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
         if values is not None:
-            grid[field] = tuple(_number(v, f"--{field.replace('_', '-')}") for v in values)
+            grid[field] = tuple(number(v, f"--{field.replace('_', '-')}") for v in values)
     for item in args.grid or []:
         field, _, values = item.partition("=")
         field = field.strip()
@@ -499,7 +224,7 @@ def sweep(args) -> None:
             raise ValueError(f"--grid expects FIELD=V1,V2,..., got {item!r}")
         if field in grid:
             raise ValueError(f"--grid {field}: the field is named twice")
-        grid[field] = tuple(_number(v, f"--grid {field}") for v in _csv_list(values))
+        grid[field] = tuple(number(v, f"--grid {field}") for v in csv_list(values))
     profile = study_profile(args)
     check_grid(profile, args.predictors, grid)  # a bad field is one line before any work
     out = Path(args.out)
@@ -512,7 +237,7 @@ def sweep(args) -> None:
         seed=args.seed,
         checkpoint=args.checkpoint,
         smoke=args.smoke,
-        progress=_StudyProgress(),
+        progress=StudyProgress(),
         profile=profile,
         confirm_seed=args.confirm_seed,
         overwrite=args.overwrite,
@@ -549,7 +274,7 @@ def dial(args) -> None:
         predictors=args.predictors,
         checkpoint=args.checkpoint,
         data_dir=args.data,
-        progress=_StudyProgress(),
+        progress=StudyProgress(),
         overwrite=args.overwrite,
         chunk_trials=args.chunk_trials,
         scenes=args.scenes,
@@ -563,7 +288,6 @@ def dial(args) -> None:
 
 def show(args) -> None:
     from crowdjax.show import show_trial
-
     from crowdjax.study import scene_file as read_scene_file
 
     if len(args.predictor) != 1:
@@ -628,14 +352,14 @@ def import_sgan(args) -> None:
     )
 
 
-def train(args) -> int:
-    from crowdjax.predict.sgan.cli import run_train
+def train_command(args) -> int:
+    from crowdjax.cli.train import run_train
 
     return run_train(args)
 
 
-def evaluate_sgan(args) -> None:
-    from crowdjax.predict.sgan.evaluate import run_evaluate
+def evaluate_sgan_command(args) -> None:
+    from crowdjax.cli.evaluate_sgan import run_evaluate
 
     run_evaluate(args)
 
@@ -644,14 +368,14 @@ def _add_profile_arguments(command) -> None:
     command.add_argument(
         "--profile",
         default="crowdjax",
-        type=one_name(_profile_names, "profile"),
+        type=one_name(profile_names, "profile"),
         help="the study's definition (crowdjax.profiles): crowdjax (default), released "
         "(the authors' released MPC, rules and S-GAN checkpoint) or a plugin's",
     )
     command.add_argument(
         "--controller",
         default=None,
-        type=one_name(_controller_names, "controller"),
+        type=one_name(controller_names, "controller"),
         help="drive every predictor with this registered controller (sampling-mpc, "
         "released-mpc, straight-to-goal or a plugin's), its weights from --weights-file or "
         "the controller's defaults (default: each predictor's wiring in the profile)",
@@ -682,7 +406,7 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
 
     command.add_argument(
         "--conditions",
-        type=names(_condition_names, "condition"),
+        type=names(condition_names, "condition"),
         default=list(SIMULATED),
         help=f"comma-separated conditions (default: the simulated {','.join(SIMULATED)}; "
         "replay-<scene> replays an ETH/UCY test recording; circle-crossing-5, "
@@ -690,7 +414,7 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     )
     command.add_argument(
         "--predictors",
-        type=names(_predictor_names, "predictor"),
+        type=names(predictor_names, "predictor"),
         default=list(DEFAULT_PREDICTORS),
         help="comma-separated predictors (default: cv,cvn,sgan-1,sgan-20)",
     )
@@ -733,26 +457,14 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     )
 
 
-def _devices(count: int | None = None) -> str:
-    """The devices the trials are split across, one chunk each, for the progress bars:
-    ``count`` of them (default all)."""
-    import jax
-
-    devices = jax.devices()
-    count = len(devices) if count is None else count
-    kinds = "/".join(sorted({d.platform for d in devices}))
-    processes = f" in {jax.process_count()} processes" if jax.process_count() > 1 else ""
-    return f"{count} {kinds} device{'s' if count > 1 else ''}{processes}"
-
-
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="crowdjax", description=__doc__)
+    parser = Parser(prog="crowdjax", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
 
     command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
     command.add_argument(
         "--predictors",
-        type=names(_offline_predictor_names, "predictor"),
+        type=names(offline_predictor_names, "predictor"),
         default=["cv", "cvn"],
         help="comma-separated predictor names (default: cv,cvn)",
     )
@@ -793,7 +505,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_study_arguments(command, trials=200, out="out/study")
     command.add_argument(
         "--weights",
-        type=_weights,
+        type=weights_setting,
         default=None,
         help="one MPC weight setting a_g,a_d,a_p,a_c for every predictor "
         "(crowdjax profile; default: each predictor's committed setting)",
@@ -863,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--conditions",
-        type=names(_condition_names, "condition"),
+        type=names(condition_names, "condition"),
         default=["aggressive", "distracted"],
         help="comma-separated conditions whose humans do not react: aggressive, distracted, "
         "replay-<scene> (default: aggressive,distracted)",
@@ -876,7 +588,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.add_argument(
         "--predictors",
-        type=names(_predictor_names, "predictor"),
+        type=names(predictor_names, "predictor"),
         default=["cv", "cvn", "sgan-20"],
         help="comma-separated predictors on the same trials (default: cv,cvn,sgan-20)",
     )
@@ -900,13 +612,13 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument(
         "--condition",
         default=None,
-        type=names(_condition_names, "condition"),
+        type=names(condition_names, "condition"),
         help="one condition (or --scenes FILE)",
     )
     command.add_argument(
         "--predictor",
         required=True,
-        type=names(_predictor_names, "predictor"),
+        type=names(predictor_names, "predictor"),
         help="one predictor",
     )
     command.add_argument(
@@ -953,17 +665,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=show)
 
-    from crowdjax.predict.sgan.cli import add_train_parser
+    from crowdjax.cli.train import add_train_parser
 
-    add_train_parser(commands).set_defaults(run=train)  # arguments defined next to the model
+    add_train_parser(commands).set_defaults(run=train_command)  # arguments defined next to the model
 
-    from crowdjax.predict.sgan.evaluate import add_evaluate_arguments
+    from crowdjax.cli.evaluate_sgan import add_evaluate_arguments
 
     command = commands.add_parser(
         "evaluate-sgan",
         help="test-split ADE/FDE of the sgan_<scene> checkpoints (or --training: their training)",
     )
-    add_evaluate_arguments(command).set_defaults(run=evaluate_sgan)
+    add_evaluate_arguments(command).set_defaults(run=evaluate_sgan_command)
 
     command = commands.add_parser(
         "import-sgan", help="convert a Social-GAN PyTorch checkpoint into a crowdjax checkpoint"
@@ -997,95 +709,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def start_distributed() -> None:
-    """Join a multi-process run when ``CROWDJAX_COORDINATOR`` (``host:port`` of process 0) is
-    set, with ``CROWDJAX_NUM_PROCESSES`` and ``CROWDJAX_PROCESS_ID`` (``jax.distributed``;
-    on CPUs the collectives run over gloo). Every process runs the same command; the trials
-    are split over all their devices and process 0 writes the results."""
-    address = os.environ.get("CROWDJAX_COORDINATOR")
-    if not address:
-        given = [k for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID") if k in os.environ]
-        if given:
-            raise ValueError(
-                f"{given[0]} is set but CROWDJAX_COORDINATOR is not: a multi-process run needs "
-                "CROWDJAX_COORDINATOR=host:port of process 0 too (or unset both)"
-            )
-        return
-    import jax
-
-    try:
-        count, index = (
-            int(os.environ[k]) for k in ("CROWDJAX_NUM_PROCESSES", "CROWDJAX_PROCESS_ID")
-        )
-    except (KeyError, ValueError):
-        raise ValueError(
-            "CROWDJAX_COORDINATOR is set: CROWDJAX_NUM_PROCESSES and CROWDJAX_PROCESS_ID must be "
-            "integers too"
-        ) from None
-    jax.config.update("jax_cpu_collectives_implementation", "gloo")
-    jax.distributed.initialize(address, num_processes=count, process_id=index)
-
-
-def cpu_cores() -> int:
-    """The cores this process may run on."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def use_cpu_devices(count: int | None = None) -> None:
-    """On a CPU, ``count`` JAX devices (default one per core), so that chunks run side by side
-    (a chunk's program leaves cores idle in its many small sequential steps, ORCA's above all;
-    the results do not depend on the number of devices). Left alone where ``XLA_FLAGS``
-    already sets the count, and without effect once JAX has started its backends (e.g. a
-    command run in-process)."""
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_force_host_platform_device_count" in flags:
-        return
-    count = f"--xla_force_host_platform_device_count={count or cpu_cores()}"
-    os.environ["XLA_FLAGS"] = f"{flags} {count}".strip()
-
-
-def compilation_cache_folder(environ=os.environ) -> str | None:
-    """The persistent compilation cache's folder: ``$CROWDJAX_JAX_CACHE``, by default
-    ``~/.cache/crowdjax/jax``; ``None`` where it is ``off`` (or empty)."""
-    folder = environ.get("CROWDJAX_JAX_CACHE", os.path.join("~", ".cache", "crowdjax", "jax"))
-    if folder.strip().lower() in ("", "off"):
-        return None
-    return os.path.expanduser(folder)
-
-
-def use_compilation_cache() -> None:
-    """JAX's persistent compilation cache in :func:`compilation_cache_folder`: a later command
-    that runs the same programs (any seed, checkpoint or weight grid: they are arguments) reads
-    them back instead of compiling them (the default ``crowdjax run``: 69-96 s the first time, 32 s
-    the next, on the project's 2-core CPU). Left off where the folder cannot be made."""
-    folder = compilation_cache_folder()
-    if folder is None:
-        return
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError:
-        return
-    import jax
-
-    jax.config.update("jax_compilation_cache_dir", folder)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-
-
-def plugin_arguments(argv: list[str]) -> list[str]:
-    """The ``--plugin MODULE`` (or ``--plugin=MODULE``) values of a command line, read before
-    the parser is built: a plugin's names are known when the arguments are checked."""
-    found = []
-    for index, item in enumerate(argv):
-        if item == "--plugin" and index + 1 < len(argv):
-            found.append(argv[index + 1])
-        elif item.startswith("--plugin="):
-            found.append(item.partition("=")[2])
-    return found
-
-
 def plugins(args) -> None:
     """``crowdjax plugins``: every registered name, its kind and the module it came from."""
     from crowdjax.plugins import entry_point_plugins, registered
@@ -1099,22 +722,6 @@ def plugins(args) -> None:
     points = entry_point_plugins()
     installed = ", ".join(f"{p.name} ({p.value})" for p in points) or "none"
     print(f"installed plugins (entry points crowdjax.plugins): {installed}")
-
-
-def negative_values(argv: list[str]) -> list[str]:
-    """``--option -1,2`` as ``--option=-1,2``: argparse takes a value that starts with ``-``
-    (and is not a plain number) for an option, so that the validator would never say what is
-    wrong with it (``--weights -1,1,0,1``: "expected one argument")."""
-    out: list[str] = []
-    for item in argv:
-        if out and out[-1].startswith("--") and "=" not in out[-1] and item[:2] in NEGATIVE:
-            out[-1] = f"{out[-1]}={item}"
-        else:
-            out.append(item)
-    return out
-
-
-NEGATIVE = tuple(f"-{c}" for c in "0123456789.")
 
 
 def main(argv: list[str] | None = None) -> int:
