@@ -76,10 +76,12 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone=None)
         config.score_window,
         config.history_length,
     )
-    if alone is None:
+    if alone is None:  # the trial's scene as a batch of one
+        one = jax.tree.map(lambda x: jnp.asarray(x)[None], scene)
         alone = humans_without_robot(
-            scene, study.sim, config.world, record.control.world.active.sum()
+            one, study.sim, config.world, record.control.world.active.sum()
         )
+        alone = jax.tree.map(lambda x: x[0], alone)
     social = social_metrics(
         record,
         scene,
@@ -197,13 +199,12 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
                 predictor=predictor,
                 config=config,
             )
-            with jax.named_scope("robot_free"):  # each scene once, as long as its longest trial
-                longest = records.control.world.active.sum(axis=1).reshape(shape).max(axis=0)
-                alone = jax.vmap(humans_without_robot, in_axes=(0, None, None, 0))(
+            with jax.named_scope("robot_free"):  # each scene once, as long as the longest trial
+                alone = humans_without_robot(
                     jax.tree.map(lambda x: x.reshape(shape + x.shape[1:])[0], scenes),
                     study.sim,
                     config.world,
-                    longest,
+                    records.control.world.active.sum(axis=1).max(),
                 )
                 alone = jax.tree.map(lambda x: flat(x, 0), alone)
             with jax.named_scope("metrics"):

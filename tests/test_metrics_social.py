@@ -165,7 +165,9 @@ def test_an_absent_robot_is_a_robot_out_of_everyone_s_reach():
 
     @jax.jit
     def both(scene, far):
-        alone, present = humans_without_robot(scene, study.sim, config, jnp.asarray(40))
+        one = jax.tree.map(lambda x: x[None], scene)  # a batch of one
+        alone, present = humans_without_robot(one, study.sim, config, jnp.asarray(40))
+        alone, present = alone[0], present[0]
         free = WorldConfig(num_steps=40, freeze_when_done=False)
         state = initial_state(far)
 
@@ -182,15 +184,21 @@ def test_an_absent_robot_is_a_robot_out_of_everyone_s_reach():
     assert np.abs(alone[-1] - alone[0]).max() > 1.0  # they walked
 
 
-def test_the_counterfactual_stops_at_its_bound():
+def test_the_counterfactual_runs_a_batch_in_lockstep_to_its_bound():
+    """Two scenes in one loop: each is the scene run alone, and nothing is run past the bound."""
     config = WorldConfig(num_steps=20)
     study = StudyParams()
-    scene, _ = scene_and_key(jax.random.key(0), jnp.asarray(0), study, TrialConfig(world=config))
-    positions, present = jax.jit(humans_without_robot, static_argnums=2)(
-        scene, SimParams(), config, jnp.asarray(7)
-    )
-    assert present[:7].all() and not present[7:].any()
-    np.testing.assert_array_equal(positions[7:], 0.0)
+    trial = TrialConfig(world=config)
+    scenes = [scene_and_key(jax.random.key(k), jnp.asarray(0), study, trial)[0] for k in (0, 1)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *scenes)
+    run = jax.jit(humans_without_robot, static_argnums=2)
+    positions, present = run(batch, SimParams(), config, jnp.asarray(7))
+    assert positions.shape == (2, 20, 3, 2)
+    assert present[:, :7].all() and not present[:, 7:].any()
+    np.testing.assert_array_equal(positions[:, 7:], 0.0)
+    alone, _ = run(jax.tree.map(lambda x: x[None], scenes[1]), SimParams(), config, 7)
+    np.testing.assert_allclose(positions[1], alone[0], atol=1e-6)
+    assert np.abs(positions[0, 6] - positions[1, 6]).max() > 1e-3  # two different scenes
 
 
 CONFIG = TrialConfig(world=WorldConfig(num_steps=88))  # test_rollout's trials (one compile)

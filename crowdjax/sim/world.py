@@ -277,34 +277,36 @@ def world_step(
 
 
 def humans_without_robot(
-    scene: Scene, params: SimParams, config: WorldConfig, num_steps: jax.Array
+    scenes: Scene, params: SimParams, config: WorldConfig, num_steps: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
-    """The scene's humans with the robot absent (``WorldConfig.robot_absent``): the robot-free
-    counterfactual of a trial, from the same scene, so the pairing with the trial is exact.
+    """The scenes' humans with the robot absent (``WorldConfig.robot_absent``): the robot-free
+    counterfactual of a batch of trials, from the same scenes, so the pairing with each trial
+    is exact.
 
-    Runs ``num_steps`` control steps (a traced bound, at most ``config.num_steps``: the trial's
-    own length; under ``vmap`` the batch's longest) and never freezes. Model walkers keep their
-    initial velocity here (no crowd model runs). Returns ``positions (T, N, 2)`` metres after
-    each step and ``present (T, N)`` bool, ``T = config.num_steps``; entries past
-    ``num_steps`` are zeros (positions) and false (present)."""
+    ``scenes`` has a leading batch axis ``P``; they run in lockstep (one loop, the ``vmap``
+    over scenes inside it, as :func:`crowdjax.rollout.run_trials` runs trials) for ``num_steps``
+    control steps (a traced scalar, at most ``config.num_steps``: the batch's longest trial)
+    and never freeze. Model walkers keep their initial velocity here (no crowd model runs).
+    Returns ``positions (P, T, N, 2)`` metres after each step and ``present (P, T, N)`` bool,
+    ``T = config.num_steps``; entries past ``num_steps`` are zeros (positions) and false."""
     alone = dataclasses.replace(
         config, robot_absent=True, freeze_when_done=False, end_on_collision=False
     )
-    num_humans = scene.human_valid.shape[0]
-    positions = jnp.zeros((config.num_steps, num_humans, 2), scene.human_position.dtype)
-    present = jnp.zeros((config.num_steps, num_humans), bool)
-    command = jnp.zeros_like(scene.robot_position)
+    batch, num_humans = scenes.human_valid.shape
+    positions = jnp.zeros((config.num_steps, batch, num_humans, 2), scenes.human_position.dtype)
+    present = jnp.zeros((config.num_steps, batch, num_humans), bool)
+    command = jnp.zeros_like(scenes.robot_position[0])
+    step_all = jax.vmap(lambda scene, state: world_step(scene, state, command, params, alone))
 
     def body(carry):
-        step, state, positions, present = carry
-        state, output = world_step(scene, state, command, params, alone)
-        positions = positions.at[step].set(output.human_positions)
-        present = present.at[step].set(output.human_present)
-        return step + 1, state, positions, present
+        step, states, positions, present = carry
+        states, output = step_all(scenes, states)
+        positions = jax.lax.dynamic_update_index_in_dim(positions, output.human_positions, step, 0)
+        present = jax.lax.dynamic_update_index_in_dim(present, output.human_present, step, 0)
+        return step + 1, states, positions, present
 
     with jax.named_scope("humans_without_robot"):
-        carry = (jnp.asarray(0, jnp.int32), initial_state(scene), positions, present)
-        _, _, positions, present = jax.lax.while_loop(
-            lambda carry: carry[0] < jnp.minimum(num_steps, config.num_steps), body, carry
-        )
-    return positions, present
+        bound = jnp.minimum(num_steps, config.num_steps)
+        carry = (jnp.asarray(0, jnp.int32), jax.vmap(initial_state)(scenes), positions, present)
+        _, _, positions, present = jax.lax.while_loop(lambda c: c[0] < bound, body, carry)
+    return jnp.moveaxis(positions, 0, 1), jnp.moveaxis(present, 0, 1)
