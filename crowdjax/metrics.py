@@ -155,6 +155,15 @@ class TrialMetrics(NamedTuple):
     snapshot: Any = None  # a :class:`Snapshot` (set by the batch, for the scene figure)
     # A :class:`Trajectory` (set by the batch where ``TrialConfig.keep_trajectories``)
     trajectory: Any = None
+    # With a static map (``Scene.obstacles``), else None (an open floor: no such columns):
+    # ``wall_collision`` () bool, the robot came closer than its radius to a wall (its own
+    # flag: ``collision`` stays the robot-human contact that Safety and the paired tests are
+    # about; under ``end_on_collision`` a wall collision ends the trial too, neither success
+    # nor timeout); ``wall_clearance`` () metres, ``min_t c(r(t)) - ρ_r`` over the active steps
+    # with ``c`` the distance from the robot's centre to the nearest wall edge (negative: inside
+    # a wall's reach; ``inf`` for a scene whose map is empty, as Safety is without humans).
+    wall_collision: Any = None
+    wall_clearance: Any = None
 
 
 class Trajectory(NamedTuple):
@@ -384,6 +393,20 @@ def trial_metrics(
         prediction_ade=human_summary["prediction_ade"][:, 1:],
         prediction_valid=human_summary["prediction_valid"][:, 1:],
         finite=jnp.all(world.finite),
+        **wall_metrics(record, robot_radius),
+    )
+
+
+def wall_metrics(record, robot_radius) -> dict:
+    """``wall_collision`` and ``wall_clearance`` of :class:`TrialMetrics` (an empty dict for a
+    record without a map)."""
+    world = record.control.world
+    if world.wall_collided is None:
+        return {}
+    clearance = jnp.min(jnp.where(world.active, world.wall_clearance, jnp.inf))
+    return dict(
+        wall_collision=jnp.any(world.wall_collided & world.active),
+        wall_clearance=clearance - robot_radius,
     )
 
 

@@ -141,6 +141,9 @@ SOCIAL_METRICS = [
     "human_detour",
 ]
 SOCIAL_FLAGS = ["robot_at_fault"]
+# The robot against the static map (crowdjax.metrics.TrialMetrics; only where scenes have one)
+WALL_FLAGS = ["wall_collision"]
+WALL_METRICS = ["wall_clearance"]
 TRIAL_COLUMNS = [
     *FLAGS,
     "safety",
@@ -153,6 +156,8 @@ TRIAL_COLUMNS = [
     "finite",
     *SOCIAL_METRICS,
     *SOCIAL_FLAGS,
+    *WALL_FLAGS,
+    *WALL_METRICS,
 ]
 
 
@@ -253,7 +258,7 @@ def summary_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     keys = ["condition", "predictor", "weights"]
     for group, frame in trials.groupby(keys, sort=False):
         row = dict(zip(keys, group), n_trials=len(frame))
-        for flag in FLAGS + [f for f in SOCIAL_FLAGS if f in frame]:
+        for flag in FLAGS + [f for f in SOCIAL_FLAGS + WALL_FLAGS if f in frame]:
             row[f"{flag}_rate"] = frame[flag].mean()
         social = [metric for metric in SOCIAL_METRICS if metric in frame]
         for metric in NAVIGATION_METRICS + PREDICTION_METRICS + social:
@@ -853,12 +858,13 @@ def latex_tables(summary: pd.DataFrame) -> str:
 
 
 def rates_frame(trials: pd.DataFrame, confidence: float = 0.95) -> pd.DataFrame:
-    """Success, collision and timeout rates per condition x predictor with Wilson intervals
+    """Success, collision and timeout rates (and wall collisions where the trials have a map)
+    per condition x predictor with Wilson intervals
     (:func:`crowdjax.stats.wilson_interval`, inside ``[0, 1]``). Columns ``condition,
     predictor, outcome, rate, low, high, n_trials``."""
     rows = []
     for (condition, predictor), frame in trials.groupby(["condition", "predictor"], sort=False):
-        for outcome in FLAGS:
+        for outcome in FLAGS + [f for f in WALL_FLAGS if f in frame]:
             flags = frame[outcome].to_numpy(float)
             flags = flags[np.isfinite(flags)]
             low, high = stats.wilson_interval(flags.sum(), flags.size, confidence)
