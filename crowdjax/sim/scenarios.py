@@ -27,6 +27,7 @@ condition ids batches the three conditions in one compile.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -37,6 +38,7 @@ from flax import struct
 from crowdjax.geometry import rotate
 from crowdjax.registry import Registry
 from crowdjax.sim import behaviours
+from crowdjax.sim.obstacles import Obstacles, obstacles_from_polygons, pad_obstacles
 from crowdjax.sim.world import WorldConfig
 from crowdjax.types import BehaviourParams, Scene
 
@@ -65,17 +67,37 @@ class Condition(NamedTuple):
     max_humans: int  # humans its scenes need (the batch is padded to the largest)
     reactive: bool  # some of its humans run ORCA (react to the robot)
     summary: str
+    # Its static map: polygons (vertices counter-clockwise, metres; two vertices: a wall
+    # segment) that :func:`make_scene` gives every scene of it; None: an open floor
+    walls: tuple | None = None
+    # (V, D) vertex slots and tree depth its maps need (from ``walls``, or declared by a
+    # generator that makes its own maps); None: no map. A batch pads every map to the largest.
+    obstacle_slots: tuple[int, int] | None = None
 
 
 CONDITION_REGISTRY = Registry("condition")  # name -> Condition
 FIRST_REGISTERED = 16  # id of the first condition registered after the built-ins
 
 
-def register_condition(name: str, *, max_humans: int, reactive: bool = True):
+def register_condition(
+    name: str,
+    *,
+    max_humans: int,
+    reactive: bool = True,
+    walls=None,
+    obstacle_slots: tuple[int, int] | None = None,
+):
     """Decorator: register a scene generator ``generator(key, params, config) -> Scene`` as
     condition ``name``: ``max_humans`` humans at most (padded to ``config.max_humans`` with
     ``human_valid`` false: use :func:`agents_scene`), ``reactive`` if some run ORCA. Its key
-    is the trial's scene key folded with the condition's id, the same for every predictor."""
+    is the trial's scene key folded with the condition's id, the same for every predictor.
+
+    ``walls``: the condition's static map, polygons as :func:`~crowdjax.sim.obstacles.
+    obstacles_from_polygons` takes them (checked here, a bad polygon raises ``ValueError``);
+    :func:`make_scene` sets it on every scene whose ``obstacles`` the generator left None. A
+    generator that makes its own maps (``scene.replace(obstacles=...)``) declares the
+    ``obstacle_slots (V, D)`` they fit instead. Either way every scene of a batch that
+    generates a walled condition carries a map of one padded size (open floors an empty one)."""
 
     def decorate(generator):
         summary = (generator.__doc__ or "").strip().split("\n")[0]
@@ -86,6 +108,8 @@ def register_condition(name: str, *, max_humans: int, reactive: bool = True):
             summary=summary,
             module=generator.__module__,
             generator=generator,
+            walls=walls,
+            obstacle_slots=obstacle_slots,
         )
         return generator
 
@@ -100,12 +124,31 @@ def add_condition(
     summary: str,
     module: str,
     generator: Callable[..., Scene] | None = None,
+    walls=None,
+    obstacle_slots: tuple[int, int] | None = None,
 ) -> Condition:
     """Register condition ``name`` with the next free id: a ``generator``'s
     (:func:`register_condition`), or one whose scenes come from data (``generator`` None: a
     scene file's, :mod:`crowdjax.episodes`)."""
     identity = FIRST_REGISTERED + len(CONDITION_REGISTRY.names()) - len(CONDITIONS)
-    entry = Condition(identity, generator, int(max_humans), bool(reactive), summary)
+    if walls is not None:
+        walls = tuple(tuple((float(x), float(y)) for x, y in polygon) for polygon in walls)
+        ancestor = obstacles_from_polygons(walls).ancestor
+        own = tuple(int(size) for size in ancestor.shape)
+        if obstacle_slots is not None:
+            own = tuple(max(a, b) for a, b in zip(own, obstacle_slots))
+        obstacle_slots = own
+    elif obstacle_slots is not None:
+        obstacle_slots = (int(obstacle_slots[0]), int(obstacle_slots[1]))
+    entry = Condition(
+        identity,
+        generator,
+        int(max_humans),
+        bool(reactive),
+        summary,
+        walls,
+        obstacle_slots,
+    )
     CONDITION_REGISTRY.add(name, entry, module)
     return entry
 
@@ -377,6 +420,10 @@ def make_scene(
     (:func:`register_condition`; their crowds must fit ``config.max_humans``), the replay generator only where ``params.replay`` holds
     recorded windows, and the episodes of a scene file (``params.episodes``: trial ``trial``
     runs episode ``trial // repeats``, :func:`episode_scene`).
+
+    Where some of them has a static map (:func:`scene_obstacle_slots`), every scene carries
+    one, padded to the same ``(V, D)`` (an empty map on an open floor), so that the scenes
+    stack; otherwise ``Scene.obstacles`` stays None and nothing changes.
     """
     cooperative_key, aggressive_key, distracted_key = jax.random.split(key, 3)
     scenes = [
@@ -386,10 +433,13 @@ def make_scene(
         model_crowd(jax.random.fold_in(key, MODEL_CROWD), params, config),
     ]
     ids = [COOPERATIVE, AGGRESSIVE, DISTRACTED, MODEL_CROWD]
+    slots = scene_obstacle_slots(config, params)
     for entry in CONDITION_REGISTRY:
         registered = CONDITION_REGISTRY.get(entry)
         if registered.generator is not None and registered.id in config.generated:
             scene = registered.generator(jax.random.fold_in(key, registered.id), params, config)
+            if registered.walls is not None and scene.obstacles is None:
+                scene = scene.replace(obstacles=obstacles_from_polygons(registered.walls))
             scenes.append(scene.replace(condition=jnp.asarray(registered.id, jnp.int32)))
             ids.append(registered.id)
     if params.episodes is not None:
@@ -399,6 +449,8 @@ def make_scene(
     if params.replay is not None:
         replay_key = jax.random.fold_in(key, FIRST_REPLAY)
         scenes.append(replay(replay_key, condition - FIRST_REPLAY, params, config))
+    if slots is not None:
+        scenes = [_padded_map(scene, slots) for scene in scenes]
     index = jnp.argmax(ids == condition)
     if params.replay is not None:
         index = jnp.where(
@@ -407,6 +459,39 @@ def make_scene(
             index,
         )
     return jax.tree.map(lambda *leaves: jnp.stack(leaves)[index], *scenes)
+
+
+def scene_obstacle_slots(
+    config: WorldConfig, params: ScenarioParams | None = None
+) -> tuple[int, int] | None:
+    """The ``(V, D)`` every scene's map is padded to in a batch that generates
+    ``config.generated`` (and the scene file of ``params.episodes``): the largest of their
+    maps; None when none of them has a map (an open floor, ``Scene.obstacles`` None)."""
+    sizes = [
+        registered.obstacle_slots
+        for registered in map(CONDITION_REGISTRY.get, CONDITION_REGISTRY)
+        if registered.generator is not None
+        and registered.id in config.generated
+        and registered.obstacle_slots is not None
+    ]
+    episodes = None if params is None else params.episodes
+    if episodes is not None and getattr(episodes, "obstacles", None) is not None:
+        sizes.append(tuple(episodes.obstacles.ancestor.shape[-2:]))
+    if not sizes:
+        return None
+    return max(size[0] for size in sizes), max(size[1] for size in sizes)
+
+
+def empty_obstacles(slots: tuple[int, int]) -> Obstacles:
+    """The map of an open floor with ``slots = (V, D)`` padded slots (every one invalid)."""
+    return obstacles_from_polygons([], max_vertices=slots[0], max_depth=slots[1])
+
+
+def _padded_map(scene: Scene, slots: tuple[int, int]) -> Scene:
+    """``scene`` with its map (an empty one where it has none) padded to ``slots``."""
+    if scene.obstacles is None:
+        return scene.replace(obstacles=empty_obstacles(slots))
+    return scene.replace(obstacles=pad_obstacles(scene.obstacles, *slots))
 
 
 def trial_keys(key: jax.Array, num_trials: int) -> jax.Array:
@@ -460,13 +545,15 @@ def scene_from_agents(
     for name, value in given.items():
         if value.shape[0] != count:
             raise ValueError(f"{count} human starts but {value.shape[0]} human {name}")
-    turn_point = jnp.where((kinds == behaviours.DISTRACTED_WALKER)[:, None], goals, starts)
-    scene = _scene(
-        condition, kinds, starts, goals, turn_point, speeds, count, ScenarioParams(), config
-    )
-    scene = scene.replace(
-        robot_position=jnp.asarray(robot_start, jnp.float32).reshape(2),
-        robot_goal=jnp.asarray(robot_goal, jnp.float32).reshape(2),
+    scene = agents_scene(
+        condition,
+        jnp.asarray(robot_start, jnp.float32).reshape(2),
+        jnp.asarray(robot_goal, jnp.float32).reshape(2),
+        starts,
+        goals,
+        speeds,
+        config,
+        human_kind=kinds,
     )
     if radii is not None:
         radii = jnp.pad(radii, (0, config.max_humans - count))
@@ -490,8 +577,9 @@ def agents_scene(
     """The scene of given agents: the robot from ``robot_start (2,)`` to ``robot_goal (2,)``,
     ``M <= config.max_humans`` humans starting at rest at ``human_start (M, 2)`` and walking to
     ``human_goal (M, 2)`` at ``human_speed (M,)`` m/s, with behaviours ``human_kind (M,)``
-    (default ORCA goal seekers) where ``human_valid (M,)`` (default all); padded to
-    ``config.max_humans``."""
+    (default ORCA goal seekers; a distracted walker turns back at its goal) where
+    ``human_valid (M,)`` (default all); padded to ``config.max_humans``. Traceable (the
+    host-side, checked form with radii: :func:`scene_from_agents`)."""
     n, m = config.max_humans, human_start.shape[0]
     if m > n:
         raise ValueError(f"{m} humans do not fit a world of max_humans={n}")
@@ -503,12 +591,13 @@ def agents_scene(
         return jnp.pad(x, [(0, n - m)] + [(0, 0)] * (x.ndim - 1), constant_values=fill)
 
     start = pad(human_start).astype(jnp.float32)
+    goal = pad(human_goal).astype(jnp.float32)
     frames = jnp.arange(config.replay_length) >= config.past_frames  # no past: from step 0
     behaviour = BehaviourParams(
         kind=pad(kind, behaviours.GOAL_SEEKER).astype(jnp.int32),
         start=start,
-        goal=pad(human_goal).astype(jnp.float32),
-        turn_point=start,
+        goal=goal,
+        turn_point=jnp.where((pad(kind) == behaviours.DISTRACTED_WALKER)[:, None], goal, start),
         preferred_speed=pad(human_speed).astype(jnp.float32),
         trajectory=jnp.broadcast_to(start[:, None], (n, config.replay_length, 2)),
         present=jnp.broadcast_to(frames, (n, config.replay_length)),
@@ -680,3 +769,96 @@ def square_crossing(count: int):
 for _count in (5, 10):
     register_condition(f"circle-crossing-{_count}", max_humans=_count)(circle_crossing(_count))
     register_condition(f"square-crossing-{_count}", max_humans=_count)(square_crossing(_count))
+
+
+# --- conditions with walls (ORCA humans avoid them, RVO2's obstacle lines) -----------------
+#
+# ORCA plans no path: a human whose preferred velocity points straight into a wall face stops
+# there for good. Each scene keeps every human's straight line to its goal clear of the walls
+# (parallel to a corridor, through a doorway's opening, past a pillar's side), so that a human
+# pushed against a wall slides along it towards its goal.
+
+CORRIDOR_LENGTH = 10.0  # m, the corridor runs along x from 0 to this
+CORRIDOR_WIDTH = 2.5  # m, its walls are y = 0 and y = CORRIDOR_WIDTH
+CORRIDOR_WALLS = (
+    ((0.0, 0.0), (CORRIDOR_LENGTH, 0.0)),
+    ((CORRIDOR_LENGTH, CORRIDOR_WIDTH), (0.0, CORRIDOR_WIDTH)),
+)
+DOOR_WIDTH = 1.0  # m, the doorway's opening in the wall x = 0, centred on y = 0
+DOOR_WALL_LENGTH = 4.0  # m, the wall reaches y = +-(DOOR_WIDTH / 2 + this)
+DOORWAY_WALLS = (
+    ((0.0, 0.5 * DOOR_WIDTH), (0.0, 0.5 * DOOR_WIDTH + DOOR_WALL_LENGTH)),
+    ((0.0, -0.5 * DOOR_WIDTH - DOOR_WALL_LENGTH), (0.0, -0.5 * DOOR_WIDTH)),
+)
+PILLAR_RADIUS = 0.4  # m, circumradius of the octagonal column at the origin
+PILLAR_WALLS = (
+    tuple(
+        (
+            PILLAR_RADIUS * math.cos(2 * math.pi * (k + 0.5) / 8),
+            PILLAR_RADIUS * math.sin(2 * math.pi * (k + 0.5) / 8),
+        )
+        for k in range(8)
+    ),
+)
+# A pillar human's goal is the opposite point turned by this (either way): its straight line
+# passes CIRCLE_RADIUS sin(angle / 2) = 0.5 m from the column's centre, so it meets the column
+# (with its radius) obliquely and slides around it instead of stopping on its face.
+PILLAR_GOAL_TURN = 2 * math.asin(0.5 / CIRCLE_RADIUS)  # radians
+
+
+def _slots(key: jax.Array, slots, jitter: float) -> jax.Array:
+    """Fixed start slots ``(M, 2)`` moved by ``U[-jitter, jitter]^2`` each."""
+    slots = jnp.asarray(slots, jnp.float32)
+    return slots + _jitter(key, slots.shape, jitter)
+
+
+@register_condition("corridor", max_humans=4, walls=CORRIDOR_WALLS)
+def corridor(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+    """A 2.5 m wide, 10 m long corridor: the robot along its middle from (1, 1.25) to
+    (9, 1.25), 2 ORCA humans towards it and 2 slower ones ahead of it walking its way."""
+    start_key, lane_key, speed_key = jax.random.split(key, 3)
+    start = _slots(
+        start_key, [[7.5, 0.8], [9.0, 1.7], [3.5, 1.7], [5.0, 0.8]], 0.2
+    )  # two oncoming, two the robot's way
+    lane = start[:, 1] + _jitter(lane_key, (4,), 0.1)  # each walks its lane, along the walls
+    goal_x = jnp.array([-1.5, -1.5, CORRIDOR_LENGTH + 1.5, CORRIDOR_LENGTH + 1.5])
+    goal = jnp.stack([goal_x, lane], axis=-1)
+    speed = _speeds(speed_key, 4, params) * jnp.array([1.0, 1.0, 0.6, 0.6])
+    half = 0.5 * CORRIDOR_WIDTH
+    return agents_scene(
+        0, jnp.array([1.0, half]), jnp.array([9.0, half]), start, goal, speed, config
+    )
+
+
+@register_condition("doorway", max_humans=4, walls=DOORWAY_WALLS)
+def doorway(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+    """A wall at x = 0 with a 1 m opening: the robot from (-3, 0) to (3, 0) through it, 3 ORCA
+    humans in single file through it the other way and 1 going the robot's way ahead of it."""
+    start_key, goal_key, speed_key = jax.random.split(key, 3)
+    # Those coming the other way start 2 m apart in file (one reaches the opening every
+    # ~2.5 s; the robot gets there between the first and the second); the one going the
+    # robot's way is through before the first comes.
+    start = _slots(start_key, [[3.0, 0.0], [5.0, 0.0], [7.0, 0.0], [-1.2, 0.0]], 0.2)
+    # Each goal is beyond the wall at a height inside the opening (|y| <= 0.2 m): from anywhere
+    # on its side, a human pressed against the wall slides towards the opening. The goals are
+    # 1 m apart along x, so that nobody's goal is taken by one who arrived before.
+    goal_x = jnp.array([-4.5, -5.5, -6.5, 4.5])
+    goal = jnp.stack([goal_x, _jitter(goal_key, (4,), 0.2)], axis=-1)
+    # The file walks at one speed (a faster one behind would catch up and jam the opening).
+    speed = _speeds(speed_key, 2, params)[jnp.array([0, 0, 0, 1])]
+    return agents_scene(
+        0, jnp.array([-3.0, 0.0]), jnp.array([3.0, 0.0]), start, goal, speed, config
+    )
+
+
+@register_condition("pillar", max_humans=5, walls=PILLAR_WALLS)
+def pillar(key: jax.Array, params: ScenarioParams, config: WorldConfig) -> Scene:
+    """5 ORCA humans crossing a 4 m circle around an octagonal column (0.4 m circumradius) at
+    its centre, each to the opposite point turned by 14 degrees; the robot from (0, -4) to
+    (0, 4), the column in its way."""
+    crossing_key, turn_key = jax.random.split(key)
+    scene = circle_crossing(5)(crossing_key, params, config)
+    turn = jnp.where(jax.random.uniform(turn_key, (config.max_humans,)) < 0.5, -1.0, 1.0)
+    goal = rotate(scene.behaviour.goal, turn * PILLAR_GOAL_TURN)
+    goal = jnp.where(scene.human_valid[:, None], goal, scene.behaviour.goal)
+    return scene.replace(behaviour=scene.behaviour.replace(goal=goal))

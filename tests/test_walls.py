@@ -1,0 +1,140 @@
+"""Walls in the study: the trial record (wall collision, wall clearance), the walled conditions
+(corridor, doorway, pillar) and their batching, the MPC's wall cost, scene files with walls."""
+
+from __future__ import annotations
+
+import types
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from crowdjax import tables
+from crowdjax.metrics import wall_metrics
+from crowdjax.sim import scenarios
+from crowdjax.sim.obstacles import clearance
+from crowdjax.sim.world import WorldConfig
+
+WALLED = ("corridor", "doorway", "pillar")
+
+
+def _record(active, clearance_steps, collided_steps):
+    world = types.SimpleNamespace(
+        active=jnp.asarray(active),
+        wall_clearance=jnp.asarray(clearance_steps, jnp.float32),
+        wall_collided=jnp.asarray(collided_steps),
+    )
+    return types.SimpleNamespace(control=types.SimpleNamespace(world=world))
+
+
+def test_wall_metrics_over_active_steps_only():
+    record = _record([True, True, True, False], [1.0, 0.45, 0.7, 0.1], [False, False, False, True])
+    metrics = wall_metrics(record, 0.3)
+    assert float(metrics["wall_clearance"]) == pytest.approx(0.15)
+    assert not bool(metrics["wall_collision"])  # the touch is after the trial ended
+    touched = wall_metrics(_record([True, True], [0.5, 0.2], [False, True]), 0.3)
+    assert bool(touched["wall_collision"])
+    assert float(touched["wall_clearance"]) == pytest.approx(-0.1)
+    empty = wall_metrics(_record([True], [np.inf], [False]), 0.3)
+    assert float(empty["wall_clearance"]) == np.inf  # an empty map: no wall to be near
+
+
+def test_no_map_no_wall_metrics_no_columns():
+    none = types.SimpleNamespace(
+        control=types.SimpleNamespace(world=types.SimpleNamespace(wall_collided=None))
+    )
+    assert wall_metrics(none, 0.3) == {}
+    host = {"safety": np.zeros((1, 1, 2)), "success": np.ones((1, 1, 2), bool)}
+    frame = tables.trials_frame(host, "cv", ["cooperative"])
+    assert "wall_collision" not in frame and "wall_clearance" not in frame
+    host.update(wall_collision=np.array([[[True, False]]]), wall_clearance=np.ones((1, 1, 2)))
+    frame = tables.trials_frame(host, "cv", ["corridor"])
+    assert list(frame.wall_collision) == [True, False]
+    assert list(frame.columns[-2:]) == ["wall_collision", "wall_clearance"]
+
+
+def _scenes(conditions, generated, num_trials=8, max_humans=5):
+    ids = [scenarios.get_condition(c).id for c in conditions]
+    config = WorldConfig(max_humans=max_humans, generated=tuple(generated))
+    keys = scenarios.trial_keys(jax.random.key(3), num_trials)
+    params = scenarios.ScenarioParams()
+
+    def make(condition):
+        return jax.vmap(lambda k: scenarios.make_scene(k, condition, params, config))(keys)
+
+    return [make(jnp.asarray(i)) for i in ids], config
+
+
+def test_open_floor_batches_have_no_map():
+    crossing = scenarios.get_condition("circle-crossing-5").id
+    (scenes,), _ = _scenes(["cooperative"], [crossing])
+    assert scenes.obstacles is None
+    assert scenarios.scene_obstacle_slots(WorldConfig(generated=(crossing,))) is None
+
+
+def test_walled_batch_pads_every_map_to_one_size():
+    ids = [scenarios.get_condition(c).id for c in WALLED]
+    crossing = scenarios.get_condition("circle-crossing-5").id
+    generated = ids + [crossing]
+    slots = scenarios.scene_obstacle_slots(WorldConfig(generated=tuple(generated)))
+    assert slots == (8, 7)  # the pillar's octagon: 8 edges, a tree 7 deep
+    conditions = ["cooperative", "circle-crossing-5", *WALLED]
+    all_scenes, _ = _scenes(conditions, generated)
+    structure = jax.tree.structure(all_scenes[0])
+    for name, scenes in zip(conditions, all_scenes):
+        assert jax.tree.structure(scenes) == structure, name
+        assert scenes.obstacles.point.shape == (8, 8, 2), name
+        edges = int(np.asarray(scenes.obstacles.valid[0]).sum())
+        own = scenarios.get_condition(name).walls
+        assert edges == (0 if own is None else sum(len(p) for p in own)), name
+    corridor = all_scenes[2]
+    start = corridor.robot_position[0]
+    assert float(clearance(jax.tree.map(lambda x: x[0], corridor.obstacles), start)) == (
+        pytest.approx(1.25)
+    )
+    # The same trial key gives the same corridor scene whatever else the batch generates.
+    (alone,), _ = _scenes(["corridor"], [ids[0]])
+    np.testing.assert_array_equal(alone.human_position, corridor.human_position)
+
+
+def _crosses(a, b, c, d) -> bool:
+    """Segments a-b and c-d intersect (proper or touching)."""
+
+    def side(p, q, r):
+        return np.sign((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+
+    return side(a, b, c) != side(a, b, d) and side(c, d, a) != side(c, d, b)
+
+
+@pytest.mark.parametrize("name", WALLED)
+def test_every_human_line_to_its_goal_misses_the_walls(name):
+    """The scenes are designed so that no ORCA human walks straight into a wall face (ORCA
+    plans no path: it would stop there for good)."""
+    condition = scenarios.get_condition(name)
+    (scenes,), _ = _scenes([name], [condition.id], num_trials=64)
+    edges = [
+        (np.asarray(p[i]), np.asarray(p[(i + 1) % len(p)]))
+        for p in condition.walls
+        for i in range(len(p) if len(p) > 2 else 1)
+    ]
+    start = np.asarray(scenes.human_position)
+    goal = np.asarray(scenes.behaviour.goal)
+    valid = np.asarray(scenes.human_valid)
+    assert valid.sum(axis=1).min() == condition.max_humans
+    for trial, human in zip(*np.nonzero(valid)):
+        for c, d in edges:
+            assert not _crosses(start[trial, human], goal[trial, human], c, d), (trial, human)
+
+
+def test_a_bad_wall_polygon_is_refused_at_registration():
+    with pytest.raises(ValueError, match="clockwise"):
+        scenarios.add_condition(
+            "test-clockwise-walls",
+            max_humans=1,
+            reactive=True,
+            summary="",
+            module=__name__,
+            walls=[[(0, 0), (0, 1), (1, 1), (1, 0)]],
+        )
+    assert "test-clockwise-walls" not in scenarios.condition_names()
