@@ -59,7 +59,7 @@ RELEASED_CHECKPOINT_VARIABLE = "CROWDJAX_RELEASED_CHECKPOINT"  # its path, where
 # How close the released profile is to the authors' code, episode by episode (the parity test).
 RELEASED_PARITY = (
     "Episode parity with the authors' code: `tests/test_p2n_episodes.py` runs the episodes "
-    "recorded step by step from their released loop (`../shared/fixtures/p2n_episodes/`: 20 "
+    "recorded step by step from their released loop (the project's `p2n_episodes` fixtures: 20 "
     "each of CV, CVN and noise-of-ones S-GAN-1; CrowdNav_DSRNN branch `2d_env`, commit "
     "`01b29a7`) through this profile. CV and S-GAN-1 end all 20 episodes on the release's step "
     "(the same time to goal), the robot within 3e-6 m of the release's position at every step; "
