@@ -112,7 +112,7 @@ def test_a_controller_without_a_default_grid_asks_for_grid(recorded, capsys):
         (["--profile", "released", "--danger", "1,2"], "controller 'released-mpc'"),
         (
             ["--plugin", PLUGIN, "--controller", "stop-go", "--danger", "1,2"],
-            "'danger' is not a weight of controller 'stop-go' (predictor 'cv', StopGoWeights): "
+            "'danger' is not a weight of controller 'stop-go' (predictor 'cv', StopAndGoWeights): "
             "its fields are speed, stop_distance",
         ),
         (
@@ -139,7 +139,7 @@ def test_a_plugin_controller_is_swept_by_its_own_fields(recorded):
     )
     assert status == 0
     settings = _settings(request)
-    assert type(settings[0].weights).__name__ == "StopGoWeights"
+    assert type(settings[0].weights).__name__ == "StopAndGoWeights"
     assert [float(s.weights.stop_distance) for s in settings] == [0.5, 1.5]
     assert {float(s.weights.speed) for s in settings} == {0.8}
     # and with no field named: no default grid, name them

@@ -142,6 +142,23 @@ def study_profile(args):
     return profile
 
 
+def request_options(args, profile) -> dict:
+    """The options every study command (``run``, ``sweep``, ``dial``) hands its library
+    function the same way."""
+    return dict(
+        seed=args.seed,
+        checkpoint=args.checkpoint,
+        smoke=args.smoke,
+        progress=StudyProgress(),
+        profile=profile,
+        overwrite=args.overwrite,
+        chunk_trials=args.chunk_trials,
+        data_dir=args.data,
+        scenes=args.scenes,
+        repeats=args.repeats,
+    )
+
+
 def check_scene_file(args, profile):
     """A ``--scenes`` file is read and checked before any work (a bad file: one line with its
     file and line)."""
@@ -186,20 +203,11 @@ def run(args) -> None:
         args.conditions,
         args.predictors,
         args.trials,
-        seed=args.seed,
-        checkpoint=args.checkpoint,
-        smoke=args.smoke,
         weights_override=override,
-        progress=StudyProgress(),
-        profile=profile,
         weights_file=args.weights_file,
-        overwrite=args.overwrite,
-        chunk_trials=args.chunk_trials,
-        data_dir=args.data,
-        scenes=args.scenes,
-        repeats=args.repeats,
         save_trajectories=args.save_trajectories,
         baseline=args.baseline,
+        **request_options(args, profile),
     )
     if _written_elsewhere(out):
         return
@@ -234,18 +242,9 @@ def sweep(args) -> None:
         args.predictors,
         args.trials,
         grid,
-        seed=args.seed,
-        checkpoint=args.checkpoint,
-        smoke=args.smoke,
-        progress=StudyProgress(),
-        profile=profile,
         confirm_seed=args.confirm_seed,
-        overwrite=args.overwrite,
-        chunk_trials=args.chunk_trials,
-        data_dir=args.data,
-        scenes=args.scenes,
-        repeats=args.repeats,
         full_horizon=args.full_horizon,
+        **request_options(args, profile),
     )
     if _written_elsewhere(out):
         return
@@ -258,7 +257,8 @@ def dial(args) -> None:
 
     out = Path(args.out)
     check_replay_data(args.conditions, args.data)
-    episodes = check_scene_file(args, study_profile(args))
+    profile = study_profile(args)
+    episodes = check_scene_file(args, profile)
     if episodes is not None:
         from crowdjax.dial import check_episodes
 
@@ -268,17 +268,8 @@ def dial(args) -> None:
         args.conditions,
         args.levels,
         args.trials,
-        seed=args.seed,
-        profile=study_profile(args),
-        smoke=args.smoke,
         predictors=args.predictors,
-        checkpoint=args.checkpoint,
-        data_dir=args.data,
-        progress=StudyProgress(),
-        overwrite=args.overwrite,
-        chunk_trials=args.chunk_trials,
-        scenes=args.scenes,
-        repeats=args.repeats,
+        **request_options(args, profile),
     )
     if _written_elsewhere(out):
         return
