@@ -1,4 +1,4 @@
-"""Profiles are complete, differ where the authors' code differs, and the README's table is
+"""Profiles are complete, differ where the authors' code differs, and docs/profiles.md's table is
 the generated one."""
 
 import dataclasses
@@ -8,7 +8,7 @@ import pytest
 
 from crowdjax.profiles import PROFILES, differences, differences_markdown, get_profile
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+README = Path(__file__).resolve().parents[1] / "docs" / "profiles.md"
 
 
 def test_readme_table_is_the_generated_one():

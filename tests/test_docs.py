@@ -1,4 +1,4 @@
-"""The README's "Extending crowdjax" examples run as written."""
+"""The examples of README.md and docs/extending.md run as written."""
 
 from __future__ import annotations
 
@@ -10,14 +10,36 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+REPOSITORY = Path(__file__).resolve().parents[1]
+README = REPOSITORY / "README.md"
+EXTENDING = REPOSITORY / "docs" / "extending.md"
+
+
+def python_blocks(path: Path, until: str | None = None) -> list[str]:
+    text = path.read_text()
+    if until is not None:
+        text = text[: text.index(until)]
+    return re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
 
 
 def extending_blocks() -> list[str]:
-    text = README.read_text()
-    section = text[text.index("## Extending crowdjax") :]
-    section = section[: section.index("\n## ", 1)]
-    return re.findall(r"```python\n(.*?)```", section, flags=re.DOTALL)
+    return python_blocks(EXTENDING, until="## Host predictors")
+
+
+def test_the_readme_example_is_a_working_predictor():
+    (block,) = python_blocks(README)
+    check = block + """
+import jax
+predictor = stay(pred_len=3, num_samples=2)
+history = jnp.arange(18.0).reshape(9, 1, 2)
+out = predictor.predict({}, jax.random.key(0), history, jnp.ones(1, bool))
+assert out.shape == (2, 3, 1, 2) and (out == history[-1]).all()
+from crowdjax.predict import available
+assert "stay" in available()
+print("ok")
+"""
+    done = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert done.stdout.strip() == "ok", done.stderr
 
 
 def test_the_extending_examples_register_what_they_say(tmp_path):
