@@ -448,10 +448,8 @@ def _add_study_arguments(command, trials: int, out: str) -> None:
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = Parser(prog="crowdjax", description=__doc__)
-    commands = parser.add_subparsers(dest="command", required=True)
-
+def _add_offline(commands) -> None:
+    """The ``offline`` command's arguments."""
     command = commands.add_parser("offline", help="ADE/FDE benchmark on the ETH/UCY test splits")
     command.add_argument(
         "--predictors",
@@ -490,6 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=offline)
 
+
+def _add_run(commands) -> None:
+    """The ``run`` command's arguments."""
     command = commands.add_parser(
         "run", help="the simulated study: closed-loop trials, tables, tests, figures and a report"
     )
@@ -522,6 +523,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=run)
 
+
+def _add_sweep(commands) -> None:
+    """The ``sweep`` command's arguments."""
     command = commands.add_parser(
         "sweep",
         help="MPC weight grid in one batched call per "
@@ -559,6 +563,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=sweep)
 
+
+def _add_dial(commands) -> None:
+    """The ``dial`` command's arguments."""
     command = commands.add_parser(
         "dial",
         help="how good must prediction be: an oracle blended with CV (every level in one "
@@ -597,6 +604,9 @@ def build_parser() -> argparse.ArgumentParser:
     command.add_argument("--chunk-trials", type=positive_int, default=512, help="as for run")
     command.set_defaults(run=dial)
 
+
+def _add_show(commands) -> None:
+    """The ``show`` command's arguments."""
     command = commands.add_parser(
         "show", help="an animation (GIF or MP4) of one closed-loop trial of crowdjax run"
     )
@@ -656,18 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=show)
 
-    from crowdjax.cli.train import add_train_parser
 
-    add_train_parser(commands).set_defaults(run=train_command)  # arguments defined next to the model
-
-    from crowdjax.cli.evaluate_sgan import add_evaluate_arguments
-
-    command = commands.add_parser(
-        "evaluate-sgan",
-        help="test-split ADE/FDE of the sgan_<scene> checkpoints (or --training: their training)",
-    )
-    add_evaluate_arguments(command).set_defaults(run=evaluate_sgan_command)
-
+def _add_import_sgan(commands) -> None:
+    """The ``import-sgan`` command's arguments."""
     command = commands.add_parser(
         "import-sgan", help="convert a Social-GAN PyTorch checkpoint into a crowdjax checkpoint"
     )
@@ -683,6 +684,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     command.set_defaults(run=import_sgan)
 
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``crowdjax`` parser: one subcommand per command, each with ``--plugin``."""
+    parser = Parser(prog="crowdjax", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_offline, _add_run, _add_sweep, _add_dial, _add_show):
+        add(commands)
+    from crowdjax.cli.train import add_train_parser
+
+    add_train_parser(commands).set_defaults(
+        run=train_command
+    )  # arguments defined next to the model
+
+    from crowdjax.cli.evaluate_sgan import add_evaluate_arguments
+
+    command = commands.add_parser(
+        "evaluate-sgan",
+        help="test-split ADE/FDE of the sgan_<scene> checkpoints (or --training: their training)",
+    )
+    add_evaluate_arguments(command).set_defaults(run=evaluate_sgan_command)
+    _add_import_sgan(commands)
     command = commands.add_parser(
         "plugins",
         help="list every registered predictor, controller, profile and condition, and the "
