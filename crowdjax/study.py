@@ -438,35 +438,15 @@ def run_study(
         episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
     prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
     batch, notes = request_batch(
-        profile,
-        conditions,
-        predictors,
-        num_trials,
-        checkpoint,
-        smoke,
-        seed,
-        data_dir,
-        chunks,
-        progress,
-        memory_budget_bytes,
-        chunk_trials,
-        episodes,
-        repeats,
-    )
+        profile, conditions, predictors, num_trials, checkpoint, smoke, seed, data_dir, chunks,
+        progress, memory_budget_bytes, chunk_trials, episodes, repeats,
+    )  # fmt: skip
     batch = dataclasses.replace(batch, save_trajectories=save_trajectories)
     announce(batch, [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
     hosts, weights, sources = {}, {}, {}
     for name, predictor in prepared:
         weights[name] = chosen.get(name, profile.wiring(name).weights)
-        sources[name] = (
-            "--weights"
-            if name in (weights_override or {})
-            else f"from `{Path(weights_file).name}`"
-            if name in from_file
-            else "the profile's committed setting"
-            if profile.listed(name)
-            else "the profile's default wiring"
-        )
+        sources[name] = _weights_source(profile, name, weights_override, weights_file, from_file)
         hosts[name] = _run_predictor(batch, name, predictor, weights[name], seed)
     timeout = profile.trial_config(name, smoke).world.timeout  # the last predictor's
     results = _study_results(batch, hosts, weights, seed, timeout, baseline)
@@ -477,16 +457,7 @@ def run_study(
     with results_folder(final, overwrite) as partial:
         report = write_study(partial, results, setup)
         if save_trajectories:
-            trials = np.arange(num_trials)
-            write_trajectories(
-                partial / "trajectories.npz",
-                batch.trajectory_folder(),
-                predictors,
-                conditions,
-                trials,
-                profile.world.dt,
-                None if episodes is None else batch.episode_ids(trials),
-            )
+            _write_trajectories(partial / "trajectories.npz", batch, predictors, num_trials)
     shutil.rmtree(chunks, ignore_errors=True)
     return dict(
         trials=results.trials,
@@ -494,6 +465,32 @@ def run_study(
         tests=results.tests,
         correlations=results.correlations,
         report=report,
+    )
+
+
+def _weights_source(profile, name, weights_override, weights_file, from_file) -> str:
+    """Where predictor ``name``'s weights came from, for the report."""
+    if name in (weights_override or {}):
+        return "--weights"
+    if name in from_file:
+        return f"from `{Path(weights_file).name}`"
+    if profile.listed(name):
+        return "the profile's committed setting"
+    return "the profile's default wiring"
+
+
+def _write_trajectories(path: Path, batch: Batch, predictors, num_trials: int) -> None:
+    """``trajectories.npz`` of a run (:mod:`crowdjax.trajectories`) from its kept chunks."""
+    trials = np.arange(num_trials)
+    episodes = None if batch.episodes is None else batch.episode_ids(trials)
+    write_trajectories(
+        path,
+        batch.trajectory_folder(),
+        predictors,
+        batch.conditions,
+        trials,
+        batch.profile.world.dt,
+        episodes,
     )
 
 
