@@ -48,3 +48,7 @@ class CostParams:
     sigma_front: jnp.ndarray | float = 1.0  # personal space ahead of a human
     sigma_side: jnp.ndarray | float = 0.66
     sigma_rear: jnp.ndarray | float = 0.33
+    # The wall term ``a_w J_w`` (:func:`crowdjax.mpc.costs.wall_cost`), added only where the
+    # scene has a static map (no map, no term: open-floor results never depend on these).
+    wall: jnp.ndarray | float = 2.0  # a_w, multiplies J_w (dimensionless)
+    wall_scale: jnp.ndarray | float = 0.05  # sigma_w of J_w (metres)

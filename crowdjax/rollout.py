@@ -340,6 +340,8 @@ def _tick(
         if predictor.needs_velocity:
             velocity = jnp.concatenate([loop.world.robot_velocity[None], loop.world.human_velocity])
             extra["velocity"] = velocity * config.grid_seconds
+        if predictor.needs_map:  # the static map (None on an open floor)
+            extra["obstacles"] = scene.obstacles
         # An oracle is given what is known of the humans' future, not the robot's.
         if predictor.needs_future:
             future, known = known_future(
@@ -370,6 +372,7 @@ def _tick(
             ego_samples=futures[:, :, 0],
             robot_radius=jnp.asarray(sim_params.robot_radius, jnp.float32),
             human_radius=jnp.asarray(sim_params.human_radius, jnp.float32),
+            obstacles=scene.obstacles,
         )
         decision = controller.plan(weights, cost_params, inputs)
         command = jnp.where(state.done, 0.0, decision.velocity)

@@ -110,6 +110,9 @@ class ControllerInput(NamedTuple):
     ego_samples: jax.Array  # (M, H, 2) predicted robot (ego-prediction) at the rollout times
     robot_radius: jax.Array  # ()
     human_radius: jax.Array  # () or (N,)
+    # The scene's static map (``Scene.obstacles``: a ``crowdjax.sim.obstacles.Obstacles``), or
+    # None on an open floor; a controller may score its rollouts against it
+    obstacles: Any = None
 
 
 class Decision(NamedTuple):

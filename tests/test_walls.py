@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import types
 
 import jax
@@ -13,7 +14,7 @@ import pytest
 from crowdjax import tables
 from crowdjax.metrics import wall_metrics
 from crowdjax.sim import scenarios
-from crowdjax.sim.obstacles import clearance
+from crowdjax.sim.obstacles import clearance, obstacles_from_polygons
 from crowdjax.sim.world import WorldConfig
 
 WALLED = ("corridor", "doorway", "pillar")
@@ -138,3 +139,72 @@ def test_a_bad_wall_polygon_is_refused_at_registration():
             walls=[[(0, 0), (0, 1), (1, 1), (1, 0)]],
         )
     assert "test-clockwise-walls" not in scenarios.condition_names()
+
+
+def test_wall_cost_is_one_at_contact_and_zero_on_an_empty_map():
+    from crowdjax.mpc.costs import wall_cost
+
+    wall = obstacles_from_polygons([[(0.0, 1.0), (5.0, 1.0)]], max_vertices=4, max_depth=2)
+    rollouts = jnp.array([[[1.0, 0.0], [1.0, 0.7]], [[1.0, 0.0], [1.0, -0.5]]])
+    cost = wall_cost(rollouts, wall, 0.3, 0.05)
+    np.testing.assert_allclose(cost, [1.0, np.exp(-(1.0 - 0.3) / 0.05)], rtol=1e-5)
+    empty = scenarios.empty_obstacles((4, 2))
+    np.testing.assert_array_equal(wall_cost(rollouts, empty, 0.3, 0.05), [0.0, 0.0])
+
+
+def _plan_inputs():
+    position, goal = jnp.zeros(2), jnp.array([4.0, 0.0])
+    humans = jnp.full((1, 10, 1, 2), 50.0)  # one far-away human
+    return position, goal, humans, jnp.full((1, 2), 50.0), jnp.zeros((1, 10, 2)), jnp.ones(1, bool)
+
+
+def test_the_sampling_mpc_turns_away_from_a_wall_across_its_way():
+    from crowdjax.config import CostParams, MpcConfig, MpcWeights
+    from crowdjax.mpc.plan import plan
+
+    args = (*_plan_inputs(), MpcWeights(consistency=0.0), MpcConfig(), CostParams())
+    free = plan(*args)
+    assert int(free.choice) == 0 and free.terms.wall is None  # straight at the goal
+    wall = obstacles_from_polygons([[(0.5, -2.0), (0.5, 2.0)]])
+    walled = plan(*args, obstacles=wall, robot_radius=0.3)
+    assert int(walled.choice) != 0
+    # The straight rollout's steps of 8 cm pass the wall at x = 0.5 within 2 cm of its line.
+    nearest = np.min(np.abs(np.asarray(walled.candidates.rollouts[0, :, 0]) - 0.5))
+    np.testing.assert_allclose(walled.terms.wall[0], np.exp(-(nearest - 0.3) / 0.05), rtol=1e-4)
+    assert float(walled.terms.wall[0]) > 1.0  # deeper than contact
+    # An empty map changes nothing (its term is 0 everywhere).
+    empty = plan(*args, obstacles=scenarios.empty_obstacles((4, 2)), robot_radius=0.3)
+    np.testing.assert_array_equal(empty.total, free.total)
+
+
+def test_the_released_mpc_has_no_wall_term_unless_asked():
+    from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights, released_plan
+
+    position, goal, humans, start, _, valid = _plan_inputs()
+    config = ReleasedMpcConfig(headings_around="goal")
+    humans = humans[:, : config.steps + 1]
+    wall = obstacles_from_polygons([[(0.5, -2.0), (0.5, 2.0)]])
+
+    def choose(config, obstacles):
+        return released_plan(
+            position,
+            jnp.zeros(2),
+            goal,
+            humans,
+            start,
+            jnp.zeros((1, 2)),
+            0.3,
+            0.3,
+            None,
+            valid,
+            ReleasedWeights(),
+            config,
+            obstacles=obstacles,
+        )
+
+    free, ignored = choose(config, None), choose(config, wall)
+    np.testing.assert_array_equal(free.total, ignored.total)  # wall_weight 0: as released
+    asked = choose(dataclasses.replace(config, wall_weight=10.0), wall)
+    assert int(asked.choice) != int(free.choice)
+    candidates = free.candidates[int(free.choice), :, :2]
+    assert float(jnp.min(jax.vmap(lambda p: clearance(wall, p))(candidates))) < 0.3

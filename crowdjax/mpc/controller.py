@@ -75,6 +75,8 @@ def _sampling_plan(config: MpcConfig, weights: MpcWeights, cost_params, inputs: 
         weights,
         config,
         cost_params,
+        inputs.obstacles,
+        inputs.robot_radius,
     )
     return Decision(decision.velocity, decision.choice.astype(jnp.int32), decision.total)
 
@@ -119,6 +121,7 @@ def _released_plan(config, weights, cost_params, inputs: ControllerInput) -> Dec
         inputs.human_valid,
         weights,
         config,
+        obstacles=inputs.obstacles,
     )
     return Decision(plan.velocity, plan.choice.astype(jnp.int32), plan.total)
 

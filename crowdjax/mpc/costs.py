@@ -19,6 +19,12 @@ forms, which the paper leaves open, are:
   position in human ``i``'s predicted frame (x along its predicted heading), ``σ_x = 1.0`` m in
   front, ``0.33`` m behind, ``σ_y = 0.66`` m to the side (released values); counted in steps.
 * consistency ``J_c = (mean_h ||s[h] - ê[h]||)²`` (m²; the released code's squared mean).
+* walls ``J_w = max_h exp(-(c(s[h]) - ρ) / σ_w)``, ``c`` the distance from a point to the
+  nearest edge of the scene's static map (:func:`crowdjax.sim.obstacles.clearance`), ``ρ`` the
+  robot's radius, ``σ_w = 0.05`` m: 1 at contact with a wall, as ``J_d`` is with a person, 0 on
+  an empty map (dimensionless; one value per candidate, the map is known). Added as
+  ``a_w J_w`` (``CostParams.wall``) only where the scene has a map, so the open-floor cost
+  is the paper's.
 
 Each term takes every candidate ``rollouts (K, H, 2)`` and every sample ``humans (M, H, N, 2)``
 at once and returns ``(K, M)``. Inside, x and y are kept apart and laid out ``(H, N, K, M)``
@@ -34,6 +40,7 @@ from jax.custom_batching import custom_vmap
 
 from crowdjax.config import CostParams
 from crowdjax.geometry import safe_norm
+from crowdjax.sim.obstacles import clearance
 
 
 def offsets(rollouts: jax.Array, humans: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -61,6 +68,15 @@ def _per_human(values: jax.Array) -> jax.Array:
 def goal_cost(rollouts: jax.Array, goal: jax.Array, rollout_length: float) -> jax.Array:
     """``J_g (K,)``: remaining distance to ``goal`` after each rollout over its length."""
     return safe_norm(rollouts[:, -1] - goal) / rollout_length
+
+
+def wall_cost(rollouts: jax.Array, obstacles, robot_radius, scale) -> jax.Array:
+    """``J_w (K,) = max_h exp(-(c(s[h]) - ρ) / σ_w)`` of ``rollouts (K, H, 2)`` against the
+    map ``obstacles`` (:class:`crowdjax.sim.obstacles.Obstacles`), ``robot_radius ρ`` and
+    ``scale σ_w`` in metres; 0 for an empty map (every clearance ``inf``)."""
+    distance = jax.vmap(jax.vmap(lambda point: clearance(obstacles, point)))(rollouts)
+    nearest = jnp.min(distance, axis=1)  # (K,)
+    return jnp.exp(-(nearest - robot_radius) / scale)
 
 
 def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:

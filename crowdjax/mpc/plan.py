@@ -1,8 +1,9 @@
 """One MPC decision: score every candidate rollout under every prediction sample, pick the best.
 
 ``plan`` evaluates ``J[k] = a_g J_g[k] + mean_m (a_d J_d[k, m] + a_p J_p[k, m] + a_c J_c[k, m])``
-(:mod:`crowdjax.mpc.costs`, every candidate ``k`` and sample ``m`` at once), and
-returns the velocity of ``argmin_k J`` for one control step (receding horizon).
+(:mod:`crowdjax.mpc.costs`, every candidate ``k`` and sample ``m`` at once), plus ``a_w J_w[k]``
+where the scene has a static map, and returns the velocity of ``argmin_k J`` for one control
+step (receding horizon).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class CostTerms(NamedTuple):
     danger: jax.Array
     personal_space: jax.Array
     consistency: jax.Array
+    wall: jax.Array | None = None  # J_w, where the scene has a map (added as a_w J_w)
 
 
 class Plan(NamedTuple):
@@ -81,13 +83,21 @@ def plan(
     weights: MpcWeights,
     config: MpcConfig,
     params: CostParams,
+    obstacles=None,
+    robot_radius: jax.Array | float = 0.3,
 ) -> Plan:
     """Choose the robot's velocity for the next control step (shapes as in
-    :func:`expected_costs`; predictions on the control grid ``t + dt .. t + H dt``)."""
+    :func:`expected_costs`; predictions on the control grid ``t + dt .. t + H dt``).
+    ``obstacles``: the scene's static map (None: an open floor, no wall term), scored for a
+    robot of ``robot_radius`` metres."""
     candidates = candidate_rollouts(position, goal, config)
     terms = expected_costs(
         candidates.rollouts, goal, human_samples, human_start, ego_samples, valid, config, params
     )
     total = total_cost(terms, weights)
+    if obstacles is not None:
+        wall = costs.wall_cost(candidates.rollouts, obstacles, robot_radius, params.wall_scale)
+        terms = terms._replace(wall=wall)
+        total = total + params.wall * wall
     choice = jnp.argmin(total)
     return Plan(candidates.velocities[choice], choice, total, terms, candidates)

@@ -49,6 +49,7 @@ import numpy as np
 from flax import struct
 
 from crowdjax.geometry import masked_mean, safe_norm
+from crowdjax.mpc.costs import wall_cost
 
 # Normalisations of the released weights (its ``set_params``; "empirically found").
 OBSTACLE_NORM = 0.5**2  # Q_obs = q_obs / 0.5^2
@@ -84,6 +85,11 @@ class ReleasedMpcConfig:
     obstacle_form: Literal["released", "corrected"] = "released"
     headings_around: Literal["current", "goal"] = "current"
     heading_at_rest: Literal["zero", "goal"] = "goal"
+    # Not in the release, which knows no walls: ``wall_weight > 0`` adds ``wall_weight J_w`` to
+    # every candidate's cost where the scene has a static map (:func:`crowdjax.mpc.costs.
+    # wall_cost` of its positions, ``wall_scale`` m); 0 (the default): the released cost.
+    wall_weight: float = 0.0
+    wall_scale: float = 0.1  # m
 
     def __post_init__(self):
         if self.discrete_cost not in ("winding", "entropy"):
@@ -473,6 +479,7 @@ def released_plan(
     weights: ReleasedWeights,
     config: ReleasedMpcConfig,
     sample_velocities: jax.Array | None = None,
+    obstacles=None,
 ) -> ReleasedPlan:
     """Choose the robot's velocity for the next control step with the released MPC.
 
@@ -484,7 +491,8 @@ def released_plan(
     ``ego_samples (S, T, 2)`` the ego-prediction (may be ``None`` without ``use_deviation``);
     ``valid (H,)`` bool. ``sample_velocities (S, T, H, 2)``: the predicted velocities; by
     default :func:`prediction_velocities` of ``human_samples`` (exact when ``T + 1`` steps are
-    given). Returns the velocity of ``argmin_a mean_s c[a, s]``.
+    given). ``obstacles``: the scene's static map, scored only where ``config.wall_weight > 0``
+    (:class:`ReleasedMpcConfig`). Returns the velocity of ``argmin_a mean_s c[a, s]``.
     """
     steps = config.steps
     if sample_velocities is None:
@@ -514,6 +522,9 @@ def released_plan(
     if config.use_deviation:
         per_sample = per_sample + terms.deviation
     total = jnp.mean(per_sample, axis=1)
+    if obstacles is not None and config.wall_weight > 0:
+        wall = wall_cost(candidates[..., :2], obstacles, robot_radius, config.wall_scale)
+        total = total + config.wall_weight * wall
     choice = jnp.argmin(total)
     return ReleasedPlan(
         velocity=candidates[choice, 0, 2:],

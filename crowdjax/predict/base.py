@@ -45,6 +45,14 @@ Two static flags (``NamedTuple`` defaults, so a predictor built without them has
   with ``velocity (N, 2)`` in metres per step of the predictor's grid (the velocity in m/s
   times the grid's step, so that it adds to positions like a history displacement); after
   ``future, known`` where ``needs_future`` too.
+* ``needs_map``: the predictor is also given the scene's static map (walls, pillars)::
+
+      futures = predictor.predict(params, key, history, valid, obstacles=obstacles)
+
+  with ``obstacles`` a :class:`crowdjax.sim.obstacles.Obstacles` (``V`` padded edges; its
+  ``valid`` marks the real ones, :func:`crowdjax.sim.obstacles.clearance` measures distances)
+  or None on an open floor; keyword, beside ``velocity=`` where ``needs_velocity`` too. CV,
+  CVN and S-GAN do not ask for it.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ class Predictor(NamedTuple):
     per_setting_params: bool = False  # params carry a leading (W,) axis, one per setting
     needs_future: bool = False  # predict also takes (future, known)
     needs_velocity: bool = False  # predict also takes velocity= (N, 2), metres per grid step
+    needs_map: bool = False  # predict also takes obstacles= (the static map, or None)
 
 
 PREDICTORS = Registry("predictor")  # name -> factory(**options) -> Predictor
