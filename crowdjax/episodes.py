@@ -20,6 +20,19 @@ column, an unknown behaviour, a NaN, an episode without a robot, two agents whos
 overlap). The file becomes one condition, named after the file (``FILE.csv`` -> ``FILE``);
 trial ``b`` runs episode ``b // repeats`` (``--repeats K``: K trials per episode, for
 stochastic predictors; the trial keys are the study's, so every predictor sees the same noise).
+
+Walls (optional): a second file beside it, ``FILE.walls.csv``, is the static map every episode
+of ``FILE.csv`` shares (the ORCA humans avoid it, the robot touching it is a wall collision,
+the MPC scores its rollouts against it), one row per polygon vertex::
+
+    polygon,vertex,x,y
+
+* ``polygon``: the polygon's id (any text; polygons in the order they first appear);
+* ``vertex``: an integer, the vertices' order in the polygon (counter-clockwise, as RVO2 takes
+  them; the free space is outside); ``x, y`` metres. Two vertices make a wall segment.
+
+A bad polygon is a :class:`~crowdjax.data.DataError` naming the walls file and the line of its
+first vertex (fewer than two vertices, clockwise) or of the bad row (a NaN, a vertex twice).
 """
 
 from __future__ import annotations
@@ -34,6 +47,7 @@ import numpy as np
 
 from crowdjax.data import DataError
 from crowdjax.sim import behaviours
+from crowdjax.sim.obstacles import check_polygon, obstacles_from_polygons
 from crowdjax.sim.scenarios import (
     CONDITION_REGISTRY,
     EpisodeData,
@@ -42,6 +56,7 @@ from crowdjax.sim.scenarios import (
 )
 
 REQUIRED = ("episode", "agent", "start_x", "start_y", "goal_x", "goal_y", "preferred_speed")
+WALL_COLUMNS = ("polygon", "vertex", "x", "y")
 OPTIONAL = ("radius", "behaviour")
 BEHAVIOURS = {"orca": behaviours.GOAL_SEEKER, "straight": behaviours.STRAIGHT_WALKER}
 
@@ -62,6 +77,8 @@ class Episodes:
     human_kind: np.ndarray  # (E, N) int32 behaviour ids
     start_lines: np.ndarray  # (E, 1 + N) the file line of each agent (robot first; 0: none)
     human_radius: float | None  # metres, the file's radius column, if given
+    # The walls file's polygons (``(n, 2)`` metres each, counter-clockwise), or None
+    walls: tuple | None = None
 
     @property
     def max_humans(self) -> int:
@@ -83,6 +100,7 @@ class Episodes:
             human_goal=jnp.asarray(self.human_goal, jnp.float32),
             human_speed=jnp.asarray(self.human_speed, jnp.float32),
             human_kind=jnp.asarray(self.human_kind, jnp.int32),
+            obstacles=None if self.walls is None else obstacles_from_polygons(self.walls),
         )
 
     def check_overlaps(self, robot_radius: float, human_radius: float) -> None:
@@ -119,24 +137,24 @@ def _number(text: str, column: str, where: str, positive: bool = False) -> float
     return value
 
 
-def _rows(path: Path):
+def _rows(path: Path, required=REQUIRED, optional=OPTIONAL, kind="scene file"):
     try:
         handle = path.open(newline="")
     except OSError as error:
-        raise DataError(f"{path}: cannot read the scene file: {error.strerror}") from None
+        raise DataError(f"{path}: cannot read the {kind}: {error.strerror}") from None
     with handle:
         reader = csv.reader(handle)
         header = next(reader, None)
         if header is None:
-            raise DataError(f"{path}:1: empty scene file; expected the columns {','.join(REQUIRED)}")
+            raise DataError(f"{path}:1: empty {kind}; expected the columns {','.join(required)}")
         header = [name.strip() for name in header]
-        missing = [name for name in REQUIRED if name not in header]
+        missing = [name for name in required if name not in header]
         if missing:
+            columns = ",".join(required) + (f"[,{','.join(optional)}]" if optional else "")
             raise DataError(
-                f"{path}:1: missing column {missing[0]!r}; a scene file has the columns "
-                f"{','.join(REQUIRED)}[,{','.join(OPTIONAL)}]"
+                f"{path}:1: missing column {missing[0]!r}; a {kind} has the columns {columns}"
             )
-        unknown = [name for name in header if name not in REQUIRED + OPTIONAL]
+        unknown = [name for name in header if name not in required + optional]
         if unknown:
             raise DataError(f"{path}:1: unknown column {unknown[0]!r}")
         for number, row in enumerate(reader, start=2):
@@ -194,7 +212,51 @@ def read_episodes(path: str | Path) -> Episodes:
         agents[agent] = (line, start, goal, speed, kind)
     if not episodes:
         raise DataError(f"{path}: the scene file holds no episode")
-    return _pack(path, episodes, None if radius_seen is None else radius_seen[0])
+    packed = _pack(path, episodes, None if radius_seen is None else radius_seen[0])
+    walls = walls_path(path)
+    if walls.exists():
+        packed = dataclasses.replace(packed, walls=read_walls(walls))
+    return packed
+
+
+def walls_path(path: str | Path) -> Path:
+    """The walls file of scene file ``path``: ``FILE.walls.csv`` beside ``FILE.csv``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.walls.csv")
+
+
+def read_walls(path: str | Path) -> tuple:
+    """Read and check a walls file (module docstring): its polygons, ``(n, 2)`` float32."""
+    path = Path(path)
+    polygons: dict[str, dict[int, tuple]] = {}
+    for line, row in _rows(path, WALL_COLUMNS, (), "walls file"):
+        where = f"{path}:{line}"
+        if not row["polygon"]:
+            raise DataError(f"{where}: empty polygon id")
+        try:
+            vertex = int(row["vertex"])
+        except ValueError:
+            raise DataError(f"{where}: vertex {row['vertex']!r} is not an integer") from None
+        point = [_number(row[c], c, where) for c in ("x", "y")]
+        vertices = polygons.setdefault(row["polygon"], {})
+        if vertex in vertices:
+            raise DataError(
+                f"{where}: polygon {row['polygon']!r} has vertex {vertex} twice "
+                f"(also line {vertices[vertex][0]})"
+            )
+        vertices[vertex] = (line, point)
+    if not polygons:
+        raise DataError(f"{path}: the walls file holds no polygon")
+    checked = []
+    for index, (name, vertices) in enumerate(polygons.items()):
+        first = min(line for line, _ in vertices.values())
+        points = [vertices[v][1] for v in sorted(vertices)]
+        try:
+            checked.append(check_polygon(index, points))
+        except ValueError as error:
+            reason = str(error).split(": ", 1)[1]
+            raise DataError(f"{path}:{first}: polygon {name!r}: {reason}") from None
+    return tuple(checked)
 
 
 def _pack(path: Path, episodes: dict, radius: float | None) -> Episodes:

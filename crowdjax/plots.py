@@ -654,7 +654,8 @@ def _animation_update(artists, frames, f: int) -> None:
 def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int = 80) -> None:
     """An animation of one closed-loop trial (:class:`crowdjax.show.TrialFrames`, one frame
     each) drawn on ``frames.extent`` (the dashed workspace only where ``frames.draw_workspace``):
-    the robot (dark disc; its path dotted) with its goal, each present human (a coloured disc)
+    the static map's walls (thick dark lines, where the scene has them), the robot (dark disc;
+    its path dotted) with its goal, each present human (a coloured disc)
     with its recent track and the samples of the latest prediction (thin lines), the
     controller's candidate rollouts (grey) and the chosen one (black), the time, Safety so far
     and success / collision once they happen. ``path``: ``.gif`` (Pillow) or ``.mp4``
@@ -678,6 +679,8 @@ def trial_animation(frames, path, fps: float = 10.0, size=(4.4, 5.0), dpi: int =
     if frames.draw_workspace:
         width, height = frames.workspace
         axis.add_patch(plt.Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, ec="0.5"))
+    for start, end in frames.walls if frames.walls is not None else ():
+        axis.plot(*np.stack([start, end]).T, color="0.2", lw=3, solid_capstyle="round", zorder=2)
     axis.plot(*frames.goal, marker="*", color="gold", mec="k", ms=14, zorder=3, label="goal")
     axis.set_title(frames.title, fontsize=9)
     artists = _animation_artists(axis, frames)

@@ -83,6 +83,18 @@ class TrialFrames(NamedTuple):
     outcome: str  # how it ended: "success", "timeout", "collision" (that ended it), or
     # "success after a collision" / "timeout after a collision"
     title: str  # condition, predictor, trial
+    walls: np.ndarray | None = None  # (E, 2, 2) the static map's edges, start and end (E = 0: none)
+
+
+def wall_segments(obstacles) -> np.ndarray:
+    """The edges ``(E, 2, 2)`` (start, end; metres) of a scene's static map
+    (:class:`crowdjax.sim.obstacles.Obstacles`, host or device), ``(0, 2, 2)`` for None."""
+    if obstacles is None:
+        return np.zeros((0, 2, 2))
+    valid = np.asarray(obstacles.valid, bool)
+    point = np.asarray(obstacles.point, float)
+    end = point[np.asarray(obstacles.next_vertex)]
+    return np.stack([point[valid], end[valid]], axis=1)
 
 
 class TrialData(NamedTuple):
@@ -280,6 +292,7 @@ def frames_of(
         draw_workspace=route_margin is None,
         outcome=outcome,
         title=f"{condition}, {predictor}, trial {trial}",
+        walls=wall_segments(scene.obstacles),
     )
 
 

@@ -208,3 +208,66 @@ def test_the_released_mpc_has_no_wall_term_unless_asked():
     assert int(asked.choice) != int(free.choice)
     candidates = free.candidates[int(free.choice), :, :2]
     assert float(jnp.min(jax.vmap(lambda p: clearance(wall, p))(candidates))) < 0.3
+
+
+SCENE_FILE = """episode,agent,start_x,start_y,goal_x,goal_y,preferred_speed
+a,0,-3,0,3,0,0.8
+a,1,3,0.2,-3,0.2,1.0
+"""
+DOOR = """polygon,vertex,x,y
+upper,0,0,0.5
+upper,1,0,4
+lower,0,0,-4
+lower,1,0,-0.5
+post,0,1,1
+post,1,1.5,1
+post,2,1.5,1.5
+"""
+
+
+def _scene_file(tmp_path, walls):
+    path = tmp_path / "door.csv"
+    path.write_text(SCENE_FILE)
+    if walls is not None:
+        (tmp_path / "door.walls.csv").write_text(walls)
+    return path
+
+
+def test_a_walls_file_beside_a_scene_file_is_every_episodes_map(tmp_path):
+    from crowdjax.episodes import read_episodes
+
+    assert read_episodes(_scene_file(tmp_path, None)).walls is None
+    episodes = read_episodes(_scene_file(tmp_path, DOOR))
+    assert [len(p) for p in episodes.walls] == [2, 2, 3]
+    data = episodes.data(scenarios.FIRST_REGISTERED + 90, 1)
+    config = WorldConfig(max_humans=3)
+    params = scenarios.ScenarioParams(episodes=data)
+    assert scenarios.scene_obstacle_slots(config, params) == tuple(data.obstacles.ancestor.shape)
+    scene = scenarios.make_scene(jax.random.key(0), data.condition, params, config)
+    assert int(np.asarray(scene.obstacles.valid).sum()) == 7
+    assert float(clearance(scene.obstacles, jnp.array([-0.5, 0.5]))) == pytest.approx(0.5)
+    from crowdjax.show import wall_segments
+
+    segments = wall_segments(scene.obstacles)
+    assert segments.shape == (7, 2, 2)
+    assert [0.0, 0.5] in segments[:, 0].tolist()
+
+
+@pytest.mark.parametrize(
+    "rows, line, message",
+    [
+        ("a,0,0,0\nb,0,1,1\nb,1,2,2\n", 2, "fewer than two vertices"),
+        ("a,0,0,0\na,1,0,1\na,2,1,1\n", 2, "clockwise"),
+        ("a,0,0,0\na,1,nan,1\n", 3, "not a finite number"),
+        ("a,0,0,0\na,0,1,1\n", 3, "vertex 0 twice"),
+    ],
+)
+def test_a_bad_polygon_is_one_line_naming_the_walls_file_and_line(tmp_path, rows, line, message):
+    from crowdjax.data import DataError
+    from crowdjax.episodes import read_episodes
+
+    with pytest.raises(DataError) as error:
+        read_episodes(_scene_file(tmp_path, "polygon,vertex,x,y\n" + rows))
+    text = str(error.value)
+    assert text.startswith(f"{tmp_path / 'door.walls.csv'}:{line}: ") and message in text
+    assert "\n" not in text

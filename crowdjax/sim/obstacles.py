@@ -113,6 +113,12 @@ def _left_of_np(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.float32:
     return _det_np(a - c, b - a)
 
 
+def check_polygon(index: int, polygon) -> np.ndarray:
+    """``polygon`` as float32 ``(n, 2)`` vertices; ``ValueError`` naming ``polygon {index}``
+    when it has fewer than two vertices, a vertex that is not finite, or runs clockwise."""
+    return _check_polygon(index, polygon)
+
+
 def _check_polygon(index: int, polygon) -> np.ndarray:
     vertices = np.asarray(polygon, dtype=np.float64)
     if vertices.ndim != 2 or vertices.shape[-1] != 2:

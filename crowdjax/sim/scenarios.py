@@ -191,6 +191,7 @@ class EpisodeData:
     human_goal: jax.Array  # (E, N, 2) metres
     human_speed: jax.Array  # (E, N) m/s, preferred
     human_kind: jax.Array  # (E, N) int32 behaviour ids (GOAL_SEEKER or STRAIGHT_WALKER)
+    obstacles: Obstacles | None = None  # the file's static map, every episode's (None: none)
 
 
 @struct.dataclass
@@ -618,7 +619,7 @@ def episode_scene(episodes: EpisodeData, trial: jax.Array | int, config: WorldCo
     episode for a trial past the end, e.g. a chunk's padding)."""
     count = episodes.robot_start.shape[0]
     e = jnp.minimum(jnp.asarray(trial) // episodes.repeats, count - 1)
-    return agents_scene(
+    scene = agents_scene(
         episodes.condition,
         episodes.robot_start[e],
         episodes.robot_goal[e],
@@ -629,6 +630,7 @@ def episode_scene(episodes: EpisodeData, trial: jax.Array | int, config: WorldCo
         episodes.human_valid[e],
         episodes.human_kind[e],
     )
+    return scene.replace(obstacles=episodes.obstacles)
 
 
 for _name in CONDITIONS:  # the built-ins, made by make_scene itself; ids are their indices
