@@ -365,7 +365,8 @@ def _mpc_episode(env, params, scene_key, predictor_key, wiring, predictor, confi
     return jax.lax.scan(body, carry, jnp.arange(world.num_steps))[1]
 
 
-@pytest.mark.parametrize("end_on_collision", [True, pytest.param(False, marks=pytest.mark.slow)])
+@pytest.mark.slow  # two closed loops compiled (run_trials and the env's): about 40 s of CPU
+@pytest.mark.parametrize("end_on_collision", [True, False])
 def test_the_mpc_in_the_env_gives_the_trials_of_run_trials(end_on_collision):
     """The profile's cv wiring (predictor + sampling MPC + its weights) driving the env gives
     run_trials' outcome, steps and robot positions for the same scenes and keys."""
