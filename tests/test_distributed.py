@@ -7,10 +7,19 @@ import sys
 
 import pytest
 
+from pathlib import Path
+
 ARGV = [
     sys.executable, "-m", "crowdjax.cli", "run", "--smoke", "--trials", "5",
-    "--predictors", "cv", "--conditions", "cooperative,aggressive", "--chunk-trials", "2",
+    "--conditions", "cooperative,aggressive", "--chunk-trials", "2",
 ]  # fmt: skip
+# A host predictor (a PyTorch model called back from the compiled loop) runs on each process.
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+TORCH_LINEAR = EXAMPLES / "torch_predictor" / "torch_linear.py"
+PREDICTORS = {
+    "cv": ["--predictors", "cv"],
+    "host": ["--plugin", str(TORCH_LINEAR), "--predictors", "torch-linear"],
+}
 
 
 def _free_port() -> int:
@@ -20,11 +29,14 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_two_processes_give_the_one_process_trials(tmp_path):
+@pytest.mark.parametrize("predictors", list(PREDICTORS))
+def test_two_processes_give_the_one_process_trials(tmp_path, predictors):
     """Each process has one CPU device: a global mesh of two, chunks split between the
-    processes, gathered to every process; process 0 alone writes the results."""
+    processes, gathered to every process; process 0 alone writes the results. A host predictor
+    is called by each process for its own chunks, with the same results."""
+    argv = ARGV + PREDICTORS[predictors]
     alone = subprocess.run(
-        ARGV + ["--out", str(tmp_path / "alone")], capture_output=True, text=True, timeout=600
+        argv + ["--out", str(tmp_path / "alone")], capture_output=True, text=True, timeout=600
     )
     assert alone.returncode == 0, alone.stderr[-2000:]
     address = f"localhost:{_free_port()}"
@@ -39,11 +51,12 @@ def test_two_processes_give_the_one_process_trials(tmp_path):
         )
         out = tmp_path / "together"
         processes.append(
-            subprocess.Popen(ARGV + ["--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
+            subprocess.Popen(argv + ["--out", str(out)], env=env, stderr=subprocess.PIPE, text=True)
         )
     errors = [process.communicate(timeout=600)[1] for process in processes]
     assert [process.returncode for process in processes] == [0, 0], [e[-2000:] for e in errors]
     assert "on 2 cpu devices in 2 processes" in errors[0]
     expected = (tmp_path / "alone" / "trials.csv").read_bytes()
     assert (tmp_path / "together" / "trials.csv").read_bytes() == expected
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["alone", "together"]  # nothing else
+    left = sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock"))
+    assert left == ["alone", "together"]  # nothing else (the output locks stay, empty)
