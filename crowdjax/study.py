@@ -402,14 +402,15 @@ def run_study(
     scenes: str | Path | None = None,
     repeats: int = 1,
     save_trajectories: bool = False,
-    baseline: str = "cv",
+    baseline: str | None = None,
 ) -> dict[str, pd.DataFrame]:
     """Run every predictor on ``num_trials`` trials of every condition; write the outputs.
 
     ``scenes``: a scene file (:mod:`crowdjax.episodes`) instead of ``conditions`` and
     ``num_trials``: its episodes, ``repeats`` trials each, as one condition named after the
     file. ``save_trajectories``: also write ``trajectories.npz`` (:mod:`crowdjax.trajectories`).
-    ``baseline``: the predictor the report compares every other with (one of ``predictors``).
+    ``baseline``: the predictor the report compares every other with (one of ``predictors``;
+    default ``cv`` where it runs, else the first predictor).
 
     ``replay-<scene>`` conditions replay ETH/UCY test windows from ``data_dir``
     (:mod:`crowdjax.replay`); S-GAN runs each of them with the model trained without that
@@ -431,6 +432,8 @@ def run_study(
     from_file = load_weights_file(weights_file, profile) if weights_file else {}
     chosen = {**from_file, **(weights_override or {})}
     chunks = chunks_folder(final)
+    if baseline is None:
+        baseline = "cv" if "cv" in predictors else predictors[0]
     if baseline not in predictors:
         raise ValueError(f"baseline {baseline!r} is not one of the predictors {list(predictors)}")
     episodes = None

@@ -299,3 +299,21 @@ def test_a_crowdnav_condition_runs_beside_the_papers_without_changing_them(tmp_p
     np.testing.assert_allclose(paper.safety, one.safety, rtol=1e-4)
     np.testing.assert_allclose(paper.path_length, one.path_length, rtol=1e-4)
 
+
+
+def test_importing_and_parsing_never_start_jax():
+    """The command line builds its parser and loads plugins before it sets the CPU device count
+    and joins jax.distributed, both of which must come before JAX starts its backends: nothing
+    that runs at import (a condition's walls are checked when registered) may start them.
+    (crowdjax.env is left out: gymnax starts JAX when it is imported.)"""
+    import subprocess
+    import sys
+
+    check = (
+        "import crowdjax.cli, crowdjax.episodes, crowdjax.plugins, crowdjax.study\n"
+        "crowdjax.cli.build_parser()\n"
+        "from jax._src import xla_bridge\n"
+        "print(bool(xla_bridge._backends))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True)
+    assert done.stdout.strip() == "False", done.stderr

@@ -179,7 +179,7 @@ def run(args) -> None:
     check_scene_file(args, profile)
     for name in args.predictors:  # a bad name is one line before any work
         profile.wiring(name)
-    if args.baseline not in args.predictors:
+    if args.baseline is not None and args.baseline not in args.predictors:
         raise ValueError(
             f"--baseline {args.baseline} is not one of --predictors {','.join(args.predictors)}"
         )
@@ -511,9 +511,9 @@ def _add_run(commands) -> None:
     )
     command.add_argument(
         "--baseline",
-        default="cv",
+        default=None,
         help="the predictor every other is compared with in the report (H1-H3, the pairwise "
-        "tests; default: cv, one of --predictors)",
+        "tests), one of --predictors (default: cv where it runs, else the first predictor)",
     )
     command.add_argument(
         "--save-trajectories",

@@ -238,13 +238,23 @@ def obstacles_from_polygons(
     max_vertices: int | None = None,
     max_depth: int | None = None,
 ) -> Obstacles:
+    """:func:`host_obstacles` as a pytree of device arrays."""
+    return jax.tree.map(jnp.asarray, host_obstacles(polygons, max_vertices, max_depth))
+
+
+def host_obstacles(
+    polygons: Sequence,
+    max_vertices: int | None = None,
+    max_depth: int | None = None,
+) -> Obstacles:
     """The processed map of ``polygons`` (each ``(n, 2)`` metres, counter-clockwise, ``n >= 2``;
     two vertices: a wall segment), as RVO2's ``addObstacle`` for each then ``processObstacles``.
 
     ``max_vertices`` / ``max_depth`` pad the vertex slots ``V`` (polygon vertices plus the tree's
     splits) and the tree depth ``D`` (default: what this map needs, at least 1); a map that needs
     more raises ``ValueError``. Raises ``ValueError`` on a bad polygon (fewer than two vertices,
-    clockwise, not finite). Host side (numpy); the result is a pytree of device arrays.
+    clockwise, not finite). Host side: the leaves are NumPy arrays and nothing starts JAX
+    (a condition's map is checked when it is registered, at import).
     """
     world = _Map()
     for index, polygon in enumerate(polygons):
@@ -290,15 +300,15 @@ def obstacles_from_polygons(
             ancestor[vertex, level] = node
             in_left[vertex, level] = is_left
     return Obstacles(
-        point=jnp.asarray(point),
-        unit_direction=jnp.asarray(unit_direction),
-        is_convex=jnp.asarray(is_convex),
-        next_vertex=jnp.asarray(next_vertex),
-        previous_vertex=jnp.asarray(previous_vertex),
-        valid=jnp.asarray(np.arange(num_vertices) < count),
-        ancestor=jnp.asarray(ancestor),
-        in_left=jnp.asarray(in_left),
-        depth=jnp.asarray(depth),
+        point=point,
+        unit_direction=unit_direction,
+        is_convex=is_convex,
+        next_vertex=next_vertex,
+        previous_vertex=previous_vertex,
+        valid=np.arange(num_vertices) < count,
+        ancestor=ancestor,
+        in_left=in_left,
+        depth=depth,
     )
 
 

@@ -38,7 +38,12 @@ from flax import struct
 from crowdjax.geometry import rotate
 from crowdjax.registry import Registry
 from crowdjax.sim import behaviours
-from crowdjax.sim.obstacles import Obstacles, obstacles_from_polygons, pad_obstacles
+from crowdjax.sim.obstacles import (
+    Obstacles,
+    host_obstacles,
+    obstacles_from_polygons,
+    pad_obstacles,
+)
 from crowdjax.sim.world import WorldConfig
 from crowdjax.types import BehaviourParams, Scene
 
@@ -133,7 +138,7 @@ def add_condition(
     identity = FIRST_REGISTERED + len(CONDITION_REGISTRY.names()) - len(CONDITIONS)
     if walls is not None:
         walls = tuple(tuple((float(x), float(y)) for x, y in polygon) for polygon in walls)
-        ancestor = obstacles_from_polygons(walls).ancestor
+        ancestor = host_obstacles(walls).ancestor  # NumPy: registering never starts JAX
         own = tuple(int(size) for size in ancestor.shape)
         if obstacle_slots is not None:
             own = tuple(max(a, b) for a, b in zip(own, obstacle_slots))
