@@ -271,7 +271,7 @@ def test_replay_setup_is_the_runs(data_dir):
         (["--condition", "nowhere", "--predictor", "cv"], "unknown condition 'nowhere'"),
         (["--condition", "cooperative", "--predictor", "lstm"], "unknown predictor 'lstm'"),
         (["--condition", "cooperative", "--predictor", "cv", "--trial", "-1"], "--trial"),
-        (["--condition", "cooperative,aggressive", "--predictor", "cv"], "one name each"),
+        (["--condition", "cooperative,aggressive", "--predictor", "cv"], "takes one name"),
         (["--condition", "cooperative", "--predictor", "cv", "--every", "0"], "--every"),
         (["--condition", "cooperative", "--predictor", "cv", "--out", "x.png"], "a .gif or"),
         (["--condition", "cooperative", "--predictor", "cv", "--out", "/proc/no/x.gif"], "cannot"),

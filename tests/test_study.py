@@ -196,7 +196,7 @@ def test_a_setting_that_never_arrives_does_not_set_the_collision_bar():
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--predictors", "oracle"], "unknown predictor 'oracle'"),
+        (["--predictors", "lstm"], "unknown predictor 'lstm'"),
         (["--conditions", "crowded"], "unknown condition 'crowded'"),
         (["--predictors", "sgan-20", "--checkpoint", "/nowhere"], "checkpoint not found"),
         (["--trials", "0"], "--trials"),
