@@ -13,6 +13,7 @@ Host side; imports nothing else of crowdjax.
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import io
 import json
@@ -110,6 +111,18 @@ def lock_output(out: Path) -> None:
             "or choose another --out"
         ) from None
     _LOCKS[key] = handle
+    atexit.register(_unlock, key)
+
+
+def _unlock(key: Path) -> None:
+    """Remove the lock file while still holding it (at exit), so that no ``.<out>.lock`` stays
+    beside the results; a command that opened it meanwhile still finds it locked."""
+    handle = _LOCKS.pop(key, None)
+    if handle is None:
+        return
+    with contextlib.suppress(OSError):
+        os.unlink(handle.name)
+    handle.close()
 
 
 def _writable_place(out: Path) -> None:
@@ -167,5 +180,6 @@ def results_folder(out: Path, overwrite: bool):
         shutil.rmtree(old, ignore_errors=True)
     else:
         partial.replace(out)
+    _unlock(Path(os.path.abspath(out)))  # the folder is complete: the next command may write
 
 

@@ -58,5 +58,4 @@ def test_two_processes_give_the_one_process_trials(tmp_path, predictors):
     assert "on 2 cpu devices in 2 processes" in errors[0]
     expected = (tmp_path / "alone" / "trials.csv").read_bytes()
     assert (tmp_path / "together" / "trials.csv").read_bytes() == expected
-    left = sorted(p.name for p in tmp_path.iterdir() if not p.name.endswith(".lock"))
-    assert left == ["alone", "together"]  # nothing else (the output locks stay, empty)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["alone", "together"]  # nothing else
