@@ -4,10 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
-import os
 import platform
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from without_fma import run_without_fma
 
 from crowdjax.sim import orca
 from crowdjax.sim.orca import Lines, OrcaParams, orca_step, orca_velocities
@@ -389,21 +387,8 @@ def test_parity_with_rvo2():
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"), reason="x86 ISA flag")
 def test_parity_with_rvo2_is_exact_without_fma():
     """With FMA off (``--xla_cpu_max_isa=AVX``) float32 arithmetic is RVO2's, op for op."""
-    code = (
-        "import json, sys; sys.path.insert(0, sys.argv[1]); import test_orca as t;"
-        "print(json.dumps(t.parity_errors(t.parity_scenes() + t.SYMMETRIC_SCENES)))"
-    )
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=AVX", JAX_PLATFORMS="cpu")
-    result = subprocess.run(
-        [sys.executable, "-c", code, os.path.dirname(__file__)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    errors = json.loads(result.stdout.strip().splitlines()[-1])
+    expression = "t.parity_errors(t.parity_scenes() + t.SYMMETRIC_SCENES)"
+    errors = run_without_fma("test_orca", expression, timeout=300)
     print("parity errors without FMA (m):", json.dumps(errors))
     assert max(errors.values()) <= 1e-6, errors
 

@@ -4,15 +4,13 @@ invariants, and parity with RVO2 (pyrvo) on corridors, pillars and doorways."""
 from __future__ import annotations
 
 import json
-import os
 import platform
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from without_fma import run_without_fma
 
 from crowdjax.sim import obstacles as obstacles_module
 from crowdjax.sim.obstacles import obstacles_from_polygons, stack_obstacles
@@ -390,21 +388,10 @@ def test_parity_is_exact_without_fma():
     clip of RVO2's over-speed rounding (within an ulp of it clipped in NumPy); 100 steps give
     RVO2's positions bit for bit in every scene where that clip never acts (within 1e-6 m where
     it does)."""
-    code = (
-        "import json, sys; sys.path.insert(0, sys.argv[1]); import test_orca_obstacles as t;"
-        "print(json.dumps([t.parity_errors(), t.one_step_errors()]))"
+    expression = "[t.parity_errors(), t.one_step_errors()]"
+    (free_running, _, over_speed), one_step = run_without_fma(
+        "test_orca_obstacles", expression, timeout=600
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_max_isa=AVX", JAX_PLATFORMS="cpu")
-    result = subprocess.run(
-        [sys.executable, "-c", code, os.path.dirname(__file__)],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    (free_running, _, over_speed), one_step = json.loads(result.stdout.strip().splitlines()[-1])
     print("without FMA: positions (m)", json.dumps(free_running), "clip acted in", over_speed)
     print("without FMA: one-step velocities (m/s)", json.dumps(one_step))
     assert len(over_speed) < len(free_running)
