@@ -3,7 +3,7 @@ in the closed-loop study beside the MPCs.
 
     pip install -e ".[rl]"
     python examples/ppo_rejax/main.py --workdir runs/ppo [--minutes 4] [--timesteps 3000000]
-    python examples/ppo_rejax/main.py --smoke --workdir /tmp/ppo     # tiny, for CI
+    python examples/ppo_rejax/main.py --smoke --workdir out/ppo     # tiny, for CI
 
 Writes ``policy.msgpack`` and ``config.json`` (the policy and what rebuilds it) and
 ``results.json`` (success, collision, timeout, time to goal per controller and condition) in
