@@ -219,7 +219,8 @@ def sweep(args) -> None:
     from crowdjax.sweep import check_grid, run_sweep
 
     check_replay_data(args.conditions, args.data)
-    check_scene_file(args, study_profile(args))
+    profile = study_profile(args)
+    check_scene_file(args, profile)
     grid = {}  # only the fields named vary; none named: each controller's default grid
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
@@ -233,7 +234,6 @@ def sweep(args) -> None:
         if field in grid:
             raise ValueError(f"--grid {field}: the field is named twice")
         grid[field] = tuple(number(v, f"--grid {field}") for v in csv_list(values))
-    profile = study_profile(args)
     check_grid(profile, args.predictors, grid)  # a bad field is one line before any work
     out = Path(args.out)
     run_sweep(
