@@ -33,7 +33,7 @@ from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.predict.sgan.model import folded_decode
 from crowdjax.profiles import get_profile
 from crowdjax.study import build_predictor, default_checkpoint
-from crowdjax.types import ControllerInput
+from crowdjax.types import ControllerInput, ControllerParams
 
 REPO = Path(__file__).resolve().parents[1]
 GOALS = {"sgan-20": 150, "cvn": 300, "sgan-1": 1000}  # trials/s (issue 9)
@@ -104,7 +104,8 @@ def plan_part(predictor, config, weights, trials: int, rng) -> tuple[float, floa
         robot_radius=jnp.full((trials,), 0.3),
         human_radius=jnp.full((trials,), 0.3),
     )
-    call = jax.jit(jax.vmap(lambda x: controller.plan(weights, CostParams(), x).velocity))
+    params = ControllerParams(weights, CostParams())
+    call = jax.jit(jax.vmap(lambda x: controller.plan(params, x, None, ())[0].velocity))
     return timed(call, inputs)
 
 

@@ -684,27 +684,31 @@ def tick_costs(arm: Arm, batch: int) -> dict:
     from crowdjax.profiles import get_profile
     from crowdjax.rollout import _initial_loop, _tick
     from crowdjax.study import study_params
+    from crowdjax.types import ControllerParams
 
     config, predictor = arm.config, arm.predictor
     study = study_params(get_profile(PROFILE))
     condition = condition_ids([CONDITION])[0]
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(batch))
     scenes, predictor_keys = jax.vmap(lambda k: scene_and_key(k, condition, study, config))(keys)
-    loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
     weights = jax.tree.map(
         lambda w: jnp.broadcast_to(jnp.asarray(w, jnp.float32), (batch,)), arm.weights
     )
+    controller_params = ControllerParams(weights, study.cost)
+    controller_axes = ControllerParams(0, None)
+    initial = functools.partial(_initial_loop, config=config)
+    loop = jax.vmap(initial, in_axes=(0, controller_axes))(scenes, controller_params)
 
     def tick():  # a fresh function per variant: jit's trace cache must not serve the other
         per_trial = functools.partial(
-            _tick, study.sim, study.cost, arm.params, predictor=predictor, config=config
+            _tick, study.sim, arm.params, predictor=predictor, config=config
         )
-        return jax.jit(jax.vmap(per_trial, in_axes=(None, 0, 0, 0, 0)))
+        return jax.jit(jax.vmap(per_trial, in_axes=(None, 0, 0, 0, controller_axes)))
 
     def predict():
         return jax.jit(jax.vmap(functools.partial(predictor.predict, arm.params)))
 
-    tick_args = (jnp.asarray(0), loop, predictor_keys, scenes, weights)
+    tick_args = (jnp.asarray(0), loop, predictor_keys, scenes, controller_params)
     history = loop.buffer[:, :: config.history_stride]
     agents = jnp.concatenate([jnp.ones((batch, 1), bool), scenes.human_valid], axis=1)
     valid = loop.observed[:, :: config.history_stride] & agents[:, None, :]  # (B, T, 1 + N)

@@ -30,6 +30,15 @@ writes its records in place at one slot shared by the batch. A trial that is ove
 state and records; the records keep their full length, later steps marked inactive.
 Predictions are recorded every ``record_every`` ticks (one per history step: the online error
 is scored on the history grid).
+
+The controller plans with one parameter pytree, ``ControllerParams(weights, cost)``, built here
+from the trial's swept weights and the profile's fixed cost scales, a fresh key every control
+step and a state of its own carried in the loop (``LoopState.controller``: its
+``init_state(params, scene)`` at the start, then what each ``plan`` returns). Random streams of
+trial ``p`` (key ``k = keys[p]``) at tick ``τ`` and control step ``t = τ S + s`` (``S =
+steps_per_prediction``, ``0 <= s < S``): the predictor's ``k_τ = fold_in(k, τ)``, the crowd
+model's ``fold_in(k_τ, CROWD_STREAM)``, the controller's ``fold_in(fold_in(k_τ,
+CONTROLLER_STREAM), s)``.
 """
 
 from __future__ import annotations
@@ -50,6 +59,7 @@ from crowdjax.sim.future import known_future
 from crowdjax.sim.world import SimParams, WorldConfig, humans_present, initial_state, world_step
 from crowdjax.types import (
     ControllerInput,
+    ControllerParams,
     ControlRecord,
     LoopState,
     Scene,
@@ -140,22 +150,27 @@ def run_trials(
 
     ``keys (P,)``, ``scenes`` and ``weights`` have a leading trial axis ``P``; the records too
     (:class:`TrialRecord` with ``(P, ...)`` leaves); ``predictor_params`` too where
-    ``predictor.per_setting_params``. Trial ``p``'s predictor uses
-    ``fold_in(keys[p], τ)`` at tick ``τ``. The tick loop is outside the ``vmap`` over trials:
+    ``predictor.per_setting_params``; ``cost_params`` is shared by the batch. The controller
+    plans with ``ControllerParams(weights[p], cost_params)``. Trial ``p``'s predictor uses
+    ``fold_in(keys[p], τ)`` at tick ``τ`` (module docstring). The tick loop is outside the ``vmap`` over trials:
     its predicate is one scalar (a trial is still running), the ticks write their records at
     one shared slot, and a trial that is over keeps its state and records (every result is the
     one of a trial run alone, :func:`run_trial`).
     """
     # params (P, ...) where per_setting_params: trial p's setting's, like its weights
     params_axis = 0 if predictor.per_setting_params else None
+    # The controller's one parameter pytree: trial p's weights, the batch's cost scales.
+    controller_params = ControllerParams(weights, cost_params)
+    controller_axes = ControllerParams(0, None)
     per_trial = functools.partial(_tick, predictor=predictor, config=config)
-    mapped = jax.vmap(per_trial, in_axes=(None, None, params_axis, None, 0, 0, 0, 0))
+    mapped = jax.vmap(per_trial, in_axes=(None, params_axis, None, 0, 0, 0, controller_axes))
     # Jitted (and inlined) so that its trace serves both the records' shapes and the loop.
     mapped = jax.jit(mapped, inline=True)
-    tick = functools.partial(mapped, sim_params, cost_params, predictor_params)
-    loop = jax.vmap(functools.partial(_initial_loop, config=config))(scenes)
+    tick = functools.partial(mapped, sim_params, predictor_params)
+    initial = functools.partial(_initial_loop, config=config)
+    loop = jax.vmap(initial, in_axes=(0, controller_axes))(scenes, controller_params)
     ticks, control = _empty_records(
-        jax.eval_shape(tick, jnp.asarray(0), loop, keys, scenes, weights)[1:], config
+        jax.eval_shape(tick, jnp.asarray(0), loop, keys, scenes, controller_params)[1:], config
     )
 
     def still_running(carry):
@@ -165,7 +180,9 @@ def run_trials(
     def body(carry):
         tick_index, loop, ticks, control = carry
         running = ~loop.world.done  # (P,)
-        updated, tick_record, control_record = tick(tick_index, loop, keys, scenes, weights)
+        updated, tick_record, control_record = tick(
+            tick_index, loop, keys, scenes, controller_params
+        )
         loop = _where(running, updated, loop)
         slot = tick_index // config.record_every
         keep = running & ((tick_index % config.record_every) == 0)
@@ -251,9 +268,10 @@ def _write_steps(buffer, steps, begin, running):
     return jax.lax.dynamic_update_slice_in_dim(buffer, new, begin, axis=0)
 
 
-def _initial_loop(scene: Scene, *, config: TrialConfig) -> LoopState:
+def _initial_loop(scene: Scene, params: ControllerParams, *, config: TrialConfig) -> LoopState:
     """The loop's start: the history buffer holds the scene's recorded past (control steps
-    ``1 - buffer_length .. 0``, observed where the human was present) and the start."""
+    ``1 - buffer_length .. 0``, observed where the human was present) and the start; the
+    controller's state is its ``init_state(params, scene)``."""
     world = initial_state(scene)
     steps = jnp.arange(1 - config.buffer_length, 1)
     past = jax.vmap(
@@ -269,6 +287,7 @@ def _initial_loop(scene: Scene, *, config: TrialConfig) -> LoopState:
         world,
         jnp.concatenate([robot[:, None], humans], axis=1),
         jnp.concatenate([robot_seen[:, None], seen], axis=1),
+        config.controller.init_state(params, scene),
     )
 
 
@@ -293,6 +312,9 @@ def _empty_records(shapes, config: TrialConfig):
 
 
 CROWD_STREAM = 1  # the crowd model's key at tick τ: fold_in(fold_in(key, τ), CROWD_STREAM)
+# The controller's key at control step s of tick τ:
+# fold_in(fold_in(fold_in(key, τ), CONTROLLER_STREAM), s)
+CONTROLLER_STREAM = 2
 
 
 def _crowd_walks(crowd_params, key, loop: LoopState, scene: Scene, history, observed, config):
@@ -309,20 +331,60 @@ def _crowd_walks(crowd_params, key, loop: LoopState, scene: Scene, history, obse
     return loop._replace(world=world)
 
 
+def _predict(
+    predictor_params, key, loop: LoopState, scene: Scene, history, observed, predictor, config
+) -> jax.Array:
+    """The predictor's samples ``(K, pred_len, 1 + N, 2)`` from ``history (T, 1 + N, 2)``."""
+    # The current velocities (the robot's: its last command), per grid step.
+    extra = {}
+    if predictor.needs_velocity:
+        velocity = jnp.concatenate([loop.world.robot_velocity[None], loop.world.human_velocity])
+        extra["velocity"] = velocity * config.grid_seconds
+    if predictor.needs_map:  # the static map (None on an open floor)
+        extra["obstacles"] = scene.obstacles
+    # An oracle is given what is known of the humans' future, not the robot's.
+    if predictor.needs_future:
+        future, known = known_future(
+            scene, loop.world, predictor.pred_len, config.history_stride, config.world
+        )
+        future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
+        known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
+        return predictor.predict(predictor_params, key, history, observed, future, known, **extra)
+    return predictor.predict(predictor_params, key, history, observed, **extra)
+
+
+def _controller_input(scene: Scene, state, futures, sim_params: SimParams, config):
+    """What the controller sees at this control step; ``futures (K, H, 1 + N, 2)`` the
+    predictions at its rollout times (agent 0 the robot)."""
+    return ControllerInput(
+        robot_position=state.robot_position,
+        robot_velocity=state.robot_velocity,
+        goal=scene.robot_goal,
+        human_position=state.human_position,
+        human_velocity=state.human_velocity,
+        human_valid=humans_present(scene, state.step, config.world),
+        human_samples=futures[:, :, 1:],
+        ego_samples=futures[:, :, 0],
+        robot_radius=jnp.asarray(sim_params.robot_radius, jnp.float32),
+        human_radius=jnp.asarray(sim_params.human_radius, jnp.float32),
+        obstacles=scene.obstacles,
+    )
+
+
 def _tick(
     sim_params: SimParams,
-    cost_params: Any,
     predictor_params: Any,
     tick_index: jax.Array,
     loop: LoopState,
     key: jax.Array,
     scene: Scene,
-    weights: Any,
+    controller_params: ControllerParams,
     *,
     predictor: Predictor,
     config: TrialConfig,
 ):
-    """One tick of one trial: predict once, then ``steps_per_prediction`` control steps."""
+    """One tick of one trial: predict once, then ``steps_per_prediction`` control steps
+    (random streams: module docstring)."""
     controller = config.controller
     dt = config.world.dt
     rollout_times = jnp.asarray(controller.rollout_times, jnp.float32)
@@ -330,30 +392,15 @@ def _tick(
     history = loop.buffer[:: config.history_stride]  # (history_length, 1 + N, 2)
     observed = loop.observed[:: config.history_stride]  # (history_length, 1 + N)
     predictor_key = jax.random.fold_in(key, tick_index)
+    controller_key = jax.random.fold_in(predictor_key, CONTROLLER_STREAM)
     if config.crowd is not None:
         crowd_key = jax.random.fold_in(predictor_key, CROWD_STREAM)
         with jax.named_scope("crowd_model"):
             loop = _crowd_walks(sim_params.crowd, crowd_key, loop, scene, history, observed, config)
     with jax.named_scope("predict"):
-        # The current velocities (the robot's: its last command), per grid step.
-        extra = {}
-        if predictor.needs_velocity:
-            velocity = jnp.concatenate([loop.world.robot_velocity[None], loop.world.human_velocity])
-            extra["velocity"] = velocity * config.grid_seconds
-        if predictor.needs_map:  # the static map (None on an open floor)
-            extra["obstacles"] = scene.obstacles
-        # An oracle is given what is known of the humans' future, not the robot's.
-        if predictor.needs_future:
-            future, known = known_future(
-                scene, loop.world, predictor.pred_len, config.history_stride, config.world
-            )
-            future = jnp.concatenate([jnp.zeros_like(future[:, :1]), future], axis=1)
-            known = jnp.concatenate([jnp.zeros_like(known[:, :1]), known], axis=1)
-            samples = predictor.predict(
-                predictor_params, predictor_key, history, observed, future, known, **extra
-            )
-        else:
-            samples = predictor.predict(predictor_params, predictor_key, history, observed, **extra)
+        samples = _predict(
+            predictor_params, predictor_key, loop, scene, history, observed, predictor, config
+        )
 
     def control_step(loop: LoopState, offset):
         state = loop.world
@@ -361,21 +408,16 @@ def _tick(
             futures = resample_samples(
                 now, samples, config.grid_seconds, offset * dt + rollout_times
             )  # (K, H, 1 + N, 2)
-        inputs = ControllerInput(
-            robot_position=state.robot_position,
-            robot_velocity=state.robot_velocity,
-            goal=scene.robot_goal,
-            human_position=state.human_position,
-            human_velocity=state.human_velocity,
-            human_valid=humans_present(scene, state.step, config.world),
-            human_samples=futures[:, :, 1:],
-            ego_samples=futures[:, :, 0],
-            robot_radius=jnp.asarray(sim_params.robot_radius, jnp.float32),
-            human_radius=jnp.asarray(sim_params.human_radius, jnp.float32),
-            obstacles=scene.obstacles,
+        inputs = _controller_input(scene, state, futures, sim_params, config)
+        step_key = jax.random.fold_in(controller_key, offset)
+        decision, controller_state = controller.plan(
+            controller_params, inputs, step_key, loop.controller
         )
-        decision = controller.plan(weights, cost_params, inputs)
         command = jnp.where(state.done, 0.0, decision.velocity)
+        # A trial that is over keeps its controller's state, as it keeps its world's.
+        controller_state = jax.tree.map(
+            lambda new, old: jnp.where(state.done, old, new), controller_state, loop.controller
+        )
         state, output = world_step(scene, state, command, sim_params, config.world)
         loop = LoopState(
             state,
@@ -386,6 +428,7 @@ def _tick(
                     jnp.concatenate([jnp.ones((1,), bool), output.human_present])[None],
                 ]
             ),
+            controller_state,
         )
         return loop, ControlRecord(output, decision.choice.astype(jnp.int32), command)
 

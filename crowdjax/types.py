@@ -7,7 +7,8 @@ All are pytrees (``flax.struct`` dataclasses or ``NamedTuple``), batched with le
 * the crowd: :class:`BehaviourParams` (what each human does), :class:`BehaviourState`;
 * the world: :class:`Scene` (a trial's initial conditions), :class:`WorldState`,
   :class:`StepOutput` (one control step's record);
-* the controller: :class:`ControllerInput` (what it sees), :class:`Decision`;
+* the controller: :class:`ControllerInput` (what it sees), :class:`ControllerParams` (its one
+  parameter pytree), :class:`Decision`;
 * the closed loop: :class:`LoopState` (its carry), :class:`ControlRecord`, :class:`TickRecord`,
   :class:`TrialRecord` (what a trial leaves for the metrics).
 """
@@ -115,6 +116,17 @@ class ControllerInput(NamedTuple):
     obstacles: Any = None
 
 
+class ControllerParams(NamedTuple):
+    """The one parameter pytree a controller plans with, built by the closed loop
+    (:func:`crowdjax.rollout.run_trials`) from the two it is given: ``weights`` varies per
+    trial (a sweep's setting: ``MpcWeights``, ``ReleasedWeights``, ... of the controller's
+    ``weights_type``), ``cost`` is the profile's fixed scales, shared by the batch (``CostParams``;
+    read by the sampling MPC only)."""
+
+    weights: Any  # the controller's swept weights (its ``weights_type``), () leaves
+    cost: Any  # the profile's ``CostParams``, () leaves
+
+
 class Decision(NamedTuple):
     velocity: jax.Array  # (2,) m/s to apply for one control step
     choice: jax.Array  # () int32 index of the chosen candidate
@@ -152,3 +164,6 @@ class LoopState(NamedTuple):
     world: WorldState
     buffer: jax.Array  # (buffer_length, 1 + N, 2) positions of the last control steps
     observed: jax.Array  # (buffer_length, 1 + N) bool: the agent was seen at the buffer step
+    # The controller's state pytree, carried from one control step to the next
+    # (``Controller.init_state``, then ``Controller.plan``); () for a stateless controller
+    controller: Any = ()

@@ -60,6 +60,14 @@ history = jnp.arange(18.0).reshape(9, 1, 2)
 assert (stay.predict({}, None, history, jnp.ones(1, bool)) == history[-1]).all()
 creep = get_controller("creep")
 assert creep.weights_type().speed == 0.3 and creep.default_grid[0][0] == "speed"
+from crowdjax.types import ControllerInput, ControllerParams
+z = jnp.zeros(2)
+inputs = ControllerInput(z, z, jnp.array([3.0, 4.0]), jnp.zeros((1, 2)), jnp.zeros((1, 2)),
+                         jnp.ones(1, bool), jnp.zeros((1, 10, 1, 2)), jnp.zeros((1, 10, 2)),
+                         jnp.asarray(0.3), jnp.asarray(0.3))
+params = ControllerParams(creep.weights_type(), None)
+decision, state = creep.plan(params, inputs, jax.random.key(0), creep.init_state(params, None))
+assert state == () and jnp.allclose(decision.velocity, jnp.array([0.18, 0.24]))
 assert get_condition("head-on").max_humans == 1
 assert get_profile("long-horizon").world.num_steps == 600
 print("ok")

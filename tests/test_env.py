@@ -18,10 +18,10 @@ from crowdjax import env as crowd_env
 from crowdjax.predict import get_predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.profiles import get_profile
-from crowdjax.rollout import run_trials
+from crowdjax.rollout import CONTROLLER_STREAM, run_trials
 from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, get_condition, make_scene
 from crowdjax.sim.world import humans_present
-from crowdjax.types import ControllerInput
+from crowdjax.types import ControllerInput, ControllerParams
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 
@@ -316,15 +316,18 @@ def _mpc_episode(env, params, scene_key, predictor_key, wiring, predictor, confi
     )
     observed = jnp.concatenate([(steps == 0)[:, None], seen], axis=1)
     samples = jnp.zeros((predictor.num_samples, predictor.pred_len, buffer.shape[1], 2))
-    carry = (state, buffer, observed, agents(state.world), samples)
+    controller_params = ControllerParams(weights, cost)
+    plan_state = controller.init_state(controller_params, scene)
+    carry = (state, buffer, observed, agents(state.world), samples, plan_state)
 
     def body(carry, step):
-        state, buffer, observed, now, samples = carry
+        state, buffer, observed, now, samples, plan_state = carry
         offset = step % config.steps_per_prediction
         tick = step // config.steps_per_prediction
+        tick_key = jax.random.fold_in(predictor_key, tick)
         fresh = predictor.predict(
             {},
-            jax.random.fold_in(predictor_key, tick),
+            tick_key,
             buffer[:: config.history_stride],
             observed[:: config.history_stride],
         )
@@ -345,7 +348,9 @@ def _mpc_episode(env, params, scene_key, predictor_key, wiring, predictor, confi
             robot_radius=jnp.asarray(params.sim.robot_radius, jnp.float32),
             human_radius=jnp.asarray(params.sim.human_radius, jnp.float32),
         )
-        command = controller.plan(weights, cost, inputs).velocity
+        plan_key = jax.random.fold_in(jax.random.fold_in(tick_key, CONTROLLER_STREAM), offset)
+        decision, plan_state = controller.plan(controller_params, inputs, plan_key, plan_state)
+        command = decision.velocity
         obs, new, reward, terminated, truncated, info = env.step(
             jax.random.fold_in(scene_key, step), state, command, params
         )
@@ -360,7 +365,7 @@ def _mpc_episode(env, params, scene_key, predictor_key, wiring, predictor, confi
             truncated=truncated,
             robot_position=info["final_observation"][0:2],
         )
-        return (new, buffer, observed, now, samples), out
+        return (new, buffer, observed, now, samples, plan_state), out
 
     return jax.lax.scan(body, carry, jnp.arange(world.num_steps))[1]
 

@@ -22,7 +22,7 @@ sys.path.insert(0, str(EXAMPLE))  # the plugin importable in this process, as --
 import crowdjax_kf  # noqa: E402, F401  (registers kf and stop-and-go)
 
 from crowdjax.predict import get_predictor  # noqa: E402
-from crowdjax.types import ControllerInput  # noqa: E402
+from crowdjax.types import ControllerInput, ControllerParams  # noqa: E402
 
 
 def _line_history(steps: int = 9):
@@ -79,9 +79,8 @@ def test_stop_and_go_stops_only_for_a_predicted_person_on_its_path():
     times = jnp.asarray(controller.rollout_times)
     far = jnp.broadcast_to(jnp.array([10.0, 10.0]), (1, 10, 1, 2))
     crossing = jnp.zeros((2, 10, 1, 2)).at[1, :, 0, 0].set(0.8 * times)  # sample 1 on the path
-    weights = StopAndGoWeights()
-    go = controller.plan(weights, None, _inputs(far))
-    stop = controller.plan(weights, None, _inputs(crossing))
+    params = ControllerParams(StopAndGoWeights(), None)
+    (go, _), (stop, _) = (controller.plan(params, _inputs(h), None, ()) for h in (far, crossing))
     np.testing.assert_allclose(go.velocity, [0.8, 0.0], atol=1e-6)
     np.testing.assert_array_equal(stop.velocity, [0.0, 0.0])
 

@@ -5,6 +5,7 @@ import numpy as np
 from crowdjax.config import CostParams, MpcConfig, MpcWeights
 from crowdjax.mpc import candidate_rollouts, costs, plan
 from crowdjax.predict.resample import resample_future
+from crowdjax.types import ControllerParams
 
 CONFIG = MpcConfig()
 PARAMS = CostParams()
@@ -140,14 +141,21 @@ def test_straight_to_goal_ignores_predictions_and_lands_on_the_goal():
 
     controller = straight_to_goal()
     assert controller is straight_to_goal()  # cached: one compiled batch per config
-    weights = StraightToGoalWeights(speed=0.5)
-    far = controller.plan(weights, None, _straight_inputs([0.0, 0.0]))
+    params = ControllerParams(StraightToGoalWeights(speed=0.5), PARAMS)
+    assert controller.init_state(params, None) == ()  # stateless
+
+    def decide(inputs):
+        decision, state = controller.plan(params, inputs, jax.random.key(0), ())
+        assert state == ()
+        return decision
+
+    far = decide(_straight_inputs([0.0, 0.0]))
     np.testing.assert_allclose(far.velocity, [0.3, 0.4], rtol=1e-6)  # 0.5 m/s at the goal
-    moved = controller.plan(weights, None, _straight_inputs([0.0, 0.0], humans_offset=-1.2))
+    moved = decide(_straight_inputs([0.0, 0.0], humans_offset=-1.2))
     np.testing.assert_array_equal(moved.velocity, far.velocity)  # predictions change nothing
-    near = controller.plan(weights, None, _straight_inputs([2.985, 3.98]))  # 2.5 cm away
+    near = decide(_straight_inputs([2.985, 3.98]))  # 2.5 cm away
     np.testing.assert_allclose(near.velocity, [0.15, 0.2], rtol=1e-3)  # lands in arrival_time
-    on = controller.plan(weights, None, _straight_inputs([3.0, 4.0]))
+    on = decide(_straight_inputs([3.0, 4.0]))
     np.testing.assert_array_equal(on.velocity, [0.0, 0.0])
     rollouts = controller.rollouts(_straight_inputs([0.0, 0.0]))
     assert rollouts.shape == (1, len(controller.rollout_times), 2)

@@ -1,17 +1,33 @@
-"""The robot controller as a plug-in of the closed loop: a named, static pair of pure functions.
+"""The robot controller as a plug-in of the closed loop: a named, static set of pure functions.
 
-A controller plans one control step from what the robot sees and the predictor's samples::
+A controller plans one control step from what the robot sees and the predictor's samples,
+carrying a state of its own from one control step to the next (optax's ``init``/``update``
+shape)::
 
-    decision = controller.plan(weights, cost_params, inputs)       # Decision
+    state = controller.init_state(params, scene)                    # a trial's start
+    decision, state = controller.plan(params, inputs, key, state)   # (Decision, state)
     rollouts = controller.rollouts(inputs)                          # (K, H, 2), for figures
 
 ``inputs`` (:class:`ControllerInput`) carries the predictions already resampled to the
 controller's own rollout times ``controller.rollout_times`` (seconds after now), so the loop
-(:mod:`crowdjax.rollout`) never needs to know which MPC runs. ``weights`` is the swept pytree of
-that controller (``MpcWeights`` for the sampling MPC of this package, ``ReleasedWeights`` for
-the authors' released MPC, ``StraightToGoalWeights`` for the straight-to-goal robot that ignores
-predictions); ``cost_params`` the fixed scales (``CostParams``; unused by the released MPC, whose
-scales are part of its weights, and by the straight-to-goal robot).
+(:mod:`crowdjax.rollout`) never needs to know which MPC runs.
+
+``params`` is one pytree, :class:`ControllerParams` ``(weights, cost)``, built in one place, the
+loop (:func:`crowdjax.rollout.run_trials`), from the two it is given: ``weights`` is the swept
+pytree of that controller (``MpcWeights`` for the sampling MPC of this package,
+``ReleasedWeights`` for the authors' released MPC, ``StraightToGoalWeights`` for the
+straight-to-goal robot that ignores predictions; one per trial, a sweep's setting) and ``cost``
+the profile's fixed scales (``CostParams``, shared by the batch; read by the sampling MPC only,
+the released MPC's scales being part of its weights). The weights keep their own types, fields,
+files and sweep grids; a controller reads ``params.weights`` and, if it wants them,
+``params.cost``.
+
+``key`` is a fresh PRNG key every control step, derived from the trial's key
+(``crowdjax.rollout.CONTROLLER_STREAM``), for a sampling controller (CEM, MPPI); ``state`` is
+any pytree (its warm start: the previous plan, shifted), of the same shapes and dtypes at every
+step: what ``init_state(params, scene)`` gives for the trial's :class:`Scene` (its start), then
+what ``plan`` returns. A stateless controller keeps :func:`no_state` (``()``) and hands the state
+back unchanged; the built-in controllers are stateless and ignore the key.
 
 Controllers are built by cached factories from frozen configs, so the same config gives the
 same (hashable) controller and a compiled batch is reused.
@@ -32,7 +48,13 @@ from crowdjax.config import MpcConfig, MpcWeights
 from crowdjax.mpc.candidates import candidate_rollouts
 from crowdjax.mpc.plan import plan
 from crowdjax.registry import Registry
-from crowdjax.types import ControllerInput, Decision
+from crowdjax.types import ControllerInput, ControllerParams, Decision, Scene
+
+
+def no_state(params: ControllerParams, scene: Scene) -> tuple:
+    """The initial state of a stateless controller: ``()``, an empty pytree."""
+    del params, scene
+    return ()
 
 
 class Controller(NamedTuple):
@@ -40,7 +62,8 @@ class Controller(NamedTuple):
 
     name: str
     rollout_times: tuple[float, ...]  # (H,) seconds after now at which predictions are needed
-    plan: Callable[[Any, Any, ControllerInput], Decision]
+    # plan(params, inputs, key, state) -> (Decision, state), one control step (module docstring)
+    plan: Callable[[ControllerParams, ControllerInput, jax.Array, Any], tuple[Decision, Any]]
     rollouts: Callable[[ControllerInput], jax.Array]
     weights_type: type  # the pytree class of ``weights``
     config: Any  # the frozen config it was built from (for tables of settings)
@@ -48,6 +71,8 @@ class Controller(NamedTuple):
     # What ``crowdjax sweep`` varies when no field is named: (field of ``weights_type``,
     # values) pairs; () for none (then the fields to sweep must be named, ``--grid``).
     default_grid: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    # init_state(params, scene) -> state: the state of a trial's first control step
+    init_state: Callable[[ControllerParams, Scene], Any] = no_state
 
 
 # The default sweep grids of the two MPCs (field -> values; every combination is a setting).
@@ -64,7 +89,10 @@ RELEASED_GRID = (
 )
 
 
-def _sampling_plan(config: MpcConfig, weights: MpcWeights, cost_params, inputs: ControllerInput):
+def _sampling_plan(
+    config: MpcConfig, params: ControllerParams, inputs: ControllerInput, key, state
+) -> tuple[Decision, tuple]:
+    del key  # deterministic
     decision = plan(
         inputs.robot_position,
         inputs.goal,
@@ -72,13 +100,13 @@ def _sampling_plan(config: MpcConfig, weights: MpcWeights, cost_params, inputs: 
         inputs.human_position,
         inputs.ego_samples,
         inputs.human_valid,
-        weights,
+        params.weights,
         config,
-        cost_params,
+        params.cost,
         inputs.obstacles,
         inputs.robot_radius,
     )
-    return Decision(decision.velocity, decision.choice.astype(jnp.int32), decision.total)
+    return Decision(decision.velocity, decision.choice.astype(jnp.int32), decision.total), state
 
 
 def _sampling_rollouts(config: MpcConfig, inputs: ControllerInput) -> jax.Array:
@@ -104,10 +132,12 @@ def sampling_mpc(config: MpcConfig | None = None) -> Controller:
     )
 
 
-def _released_plan(config, weights, cost_params, inputs: ControllerInput) -> Decision:
+def _released_plan(
+    config, params: ControllerParams, inputs: ControllerInput, key, state
+) -> tuple[Decision, tuple]:
     from crowdjax.mpc.released import released_plan
 
-    del cost_params  # the released scales are part of its weights
+    del key  # deterministic; params.cost unused: the released scales are part of its weights
     plan = released_plan(
         inputs.robot_position,
         inputs.robot_velocity,
@@ -119,11 +149,11 @@ def _released_plan(config, weights, cost_params, inputs: ControllerInput) -> Dec
         inputs.human_radius,
         inputs.ego_samples,
         inputs.human_valid,
-        weights,
+        params.weights,
         config,
         obstacles=inputs.obstacles,
     )
-    return Decision(plan.velocity, plan.choice.astype(jnp.int32), plan.total)
+    return Decision(plan.velocity, plan.choice.astype(jnp.int32), plan.total), state
 
 
 def _released_rollouts(config, inputs: ControllerInput) -> jax.Array:
@@ -176,15 +206,16 @@ class StraightToGoalWeights:
     arrival_time: jax.Array | float = 0.1  # () s: slows down to reach the goal in this time
 
 
-def _straight_plan(weights: StraightToGoalWeights, cost_params, inputs: ControllerInput):
+def _straight_plan(params: ControllerParams, inputs: ControllerInput, key, state):
     """Towards the goal at ``min(speed, distance / arrival_time)`` (zero on the goal)."""
-    del cost_params
+    del key
+    weights: StraightToGoalWeights = params.weights
     offset = inputs.goal - inputs.robot_position
     distance_sq = jnp.sum(offset * offset)
     distance = jnp.sqrt(jnp.where(distance_sq > 0, distance_sq, 1.0))
     gain = jnp.minimum(weights.speed / distance, 1.0 / weights.arrival_time)
     velocity = jnp.where(distance_sq > 0, offset * gain, 0.0)
-    return Decision(velocity, jnp.asarray(0, jnp.int32), jnp.zeros((1,), velocity.dtype))
+    return Decision(velocity, jnp.asarray(0, jnp.int32), jnp.zeros((1,), velocity.dtype)), state
 
 
 def _straight_rollouts(config: StraightToGoalConfig, inputs: ControllerInput) -> jax.Array:

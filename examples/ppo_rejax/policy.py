@@ -70,10 +70,11 @@ def policy_velocity(config: PolicyConfig, weights: PolicyWeights, observation: j
     return jnp.clip(mean, -config.max_speed, config.max_speed)
 
 
-def _plan(config: PolicyConfig, weights: PolicyWeights, cost_params, inputs: ControllerInput):
-    del cost_params
-    velocity = policy_velocity(config, weights, observation_from_inputs(inputs))
-    return Decision(velocity, jnp.asarray(0, jnp.int32), jnp.zeros((1,), velocity.dtype))
+def _plan(config: PolicyConfig, params, inputs: ControllerInput, key, state):
+    """One control step, ``(Decision, state)``: the actor's mean (deterministic, stateless)."""
+    del key
+    velocity = policy_velocity(config, params.weights, observation_from_inputs(inputs))
+    return Decision(velocity, jnp.asarray(0, jnp.int32), jnp.zeros((1,), velocity.dtype)), state
 
 
 def _rollouts(config: PolicyConfig, inputs: ControllerInput) -> jax.Array:

@@ -41,13 +41,16 @@ def _path(config: StopAndGoConfig, weights, inputs: ControllerInput) -> tuple:
     return velocity, inputs.robot_position + times[:, None] * velocity  # (2,), (H, 2)
 
 
-def _plan(config: StopAndGoConfig, weights, cost_params, inputs: ControllerInput) -> Decision:
-    del cost_params
+def _plan(config: StopAndGoConfig, params, inputs: ControllerInput, key, state):
+    """One control step: ``(Decision, state)``; stateless (``state`` is ``()``), no sampling."""
+    del key
+    weights = params.weights  # StopAndGoWeights
     velocity, path = _path(config, weights, inputs)
     gaps = jnp.linalg.norm(inputs.human_samples - path[None, :, None], axis=-1)  # (M, H, N)
     blocked = jnp.any(inputs.human_valid[None, None] & (gaps < weights.stop_distance))
     velocity = jnp.where(blocked, 0.0, velocity)
-    return Decision(velocity, blocked.astype(jnp.int32), jnp.stack([~blocked, blocked]) * 1.0)
+    decision = Decision(velocity, blocked.astype(jnp.int32), jnp.stack([~blocked, blocked]) * 1.0)
+    return decision, state
 
 
 def _rollouts(config: StopAndGoConfig, inputs: ControllerInput) -> jax.Array:
