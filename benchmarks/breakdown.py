@@ -105,7 +105,7 @@ def breakdown(name: str, args) -> dict:
 
     from crowdjax.evaluate import condition_ids, make_device_batch, stack_weights
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import study_params
 
     arm = tp.build_arm(name, args.smoke, args.checkpoint)
     call = tp.evaluate_call(arm, args.trials, args.chunk_trials)

@@ -6,7 +6,7 @@ import jax, jax.numpy as jnp, numpy as np
 import crowdjax.evaluate as ev
 from crowdjax.evaluate import condition_ids, stack_weights
 from crowdjax.profiles import get_profile
-from crowdjax.study import build_predictor, study_params
+from crowdjax.request import build_predictor, study_params
 
 trials = int(sys.argv[1]); names = sys.argv[2].split(",")
 profile = get_profile("crowdjax"); study = study_params(profile)

@@ -62,7 +62,7 @@ def main() -> None:
     from crowdjax.evaluate import evaluate
     from crowdjax.predict import get_predictor
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import study_params
 
     spec = importlib.util.spec_from_file_location(
         "sgan_torch", REPOSITORY / "examples" / "torch_predictor" / "sgan_torch.py"

@@ -25,7 +25,7 @@ import jax
 
 from crowdjax.evaluate import evaluate, stack_weights
 from crowdjax.profiles import get_profile
-from crowdjax.study import Batch, build_predictor, leave_one_out_checkpoints, replay_setup
+from crowdjax.request import Batch, build_predictor, leave_one_out_checkpoints, replay_setup
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")

@@ -38,7 +38,7 @@ def measure(name: str, trials: int, settings: int, repeats: int, condition: str)
 
     from crowdjax.evaluate import evaluate, stack_weights
     from crowdjax.profiles import get_profile
-    from crowdjax.study import Batch, build_predictor
+    from crowdjax.request import Batch, build_predictor
     from crowdjax.sweep import plan_predictor, predictor_grid
 
     profile = get_profile("crowdjax")

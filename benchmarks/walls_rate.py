@@ -28,10 +28,10 @@ import jax.numpy as jnp
 
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
+from crowdjax.request import study_params
 from crowdjax.rollout import run_trials
 from crowdjax.sim.obstacles import obstacles_from_polygons
 from crowdjax.sim.scenarios import agents_scene, trial_keys
-from crowdjax.study import study_params
 
 LENGTH, WIDTH, PIECES = 20.0, 2.5, 4
 

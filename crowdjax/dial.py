@@ -20,8 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import shutil
-from collections.abc import Callable, Sequence
-from pathlib import Path
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -29,20 +28,13 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import plots, stats, tables
-from crowdjax.io import check_output_folder, chunks_folder, results_folder
+from crowdjax.io import check_output_folder, results_folder
 from crowdjax.predict import get_predictor
-from crowdjax.profiles import Profile, get_profile
+from crowdjax.profiles import Profile
 from crowdjax.report import weights_label
+from crowdjax.request import Batch, Request, prepare, scene_file
 from crowdjax.sim.scenarios import is_replay
-from crowdjax.study import (
-    Batch,
-    announce,
-    arms,
-    evaluate_settings,
-    prepare,
-    request_batch,
-    scene_file,
-)
+from crowdjax.study import announce, arms, evaluate_settings
 
 DIAL = "oracle-blend"
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-20")
@@ -101,66 +93,57 @@ def check_episodes(episodes) -> None:
         )
 
 
-def run_dial(
-    out: Path,
-    conditions: Sequence[str],
-    levels: Sequence[float],
-    num_trials: int,
-    seed: int = 0,
-    profile: Profile | str = "crowdjax",
-    smoke: bool = False,
-    predictors: Sequence[str] = DEFAULT_PREDICTORS,
-    checkpoint: str | None = None,
-    data_dir: str | None = None,
-    progress: Callable[[str, int, int], None] | None = None,
-    overwrite: bool = False,
-    memory_budget_bytes: int = 2 * 2**30,
-    chunk_trials: int = 512,
-    scenes: str | Path | None = None,
-    repeats: int = 1,
-) -> pd.DataFrame:
-    """Run the dial (every level in one batched call) and ``predictors`` on the same
-    ``num_trials`` trials of every condition; write ``out``; return the dial frame.
+def run_dial(request: Request, levels: Sequence[float]) -> pd.DataFrame:
+    """Run the dial (every level in one batched call) and ``request.predictors`` on the same
+    ``num_trials`` trials of every condition; write ``request.out``; return the dial frame.
 
     Files in ``out`` (appearing together when the run ends, :func:`crowdjax.io.results_folder`):
     ``dial.csv`` (:func:`dial_frame`), ``dial.md`` (the same, readable, with the run's setup),
     ``trials.csv`` (one row per trial, as ``crowdjax run``'s) and ``dial.png``
     (:func:`crowdjax.plots.dial_curves`). Replay conditions read ETH/UCY windows from
-    ``data_dir`` (:mod:`crowdjax.replay`); S-GAN runs them with its leave-one-out models unless
+    ``data_dir`` (:mod:`crowdjax.request`); S-GAN runs them with its leave-one-out models unless
     ``checkpoint`` names one."""
     levels = check_levels(levels)
-    profile = dial_profile(get_profile(profile) if isinstance(profile, str) else profile)
-    episodes = None
-    if scenes is not None:  # given episodes: their people must ignore the robot
-        episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
-        check_episodes(episodes)
-    else:
-        check_conditions(conditions)
-    final = Path(out)
-    check_output_folder(final, overwrite)
-    prepared = prepare(profile, list(predictors), conditions, num_trials, checkpoint)
-    batch, notes = request_batch(
-        profile,
-        conditions,
-        predictors,
-        num_trials,
-        checkpoint,
-        smoke,
-        seed,
-        data_dir,
-        chunks_folder(final),
-        progress,
-        memory_budget_bytes,
-        chunk_trials,
-        episodes,
-        repeats,
-    )
+    request = request.replace(profile=dial_profile(request.profile))
+    check_request(request)
+    check_output_folder(request.out, request.overwrite)
+    batch = prepare(request)
     planned = arms(batch, DIAL, _dial_predictor(batch), len(levels), label="dial")
-    announce(batch, planned + [arm for name, p in prepared for arm in arms(batch, name, p, 1)])
+    announce(batch, planned + [arm for n, p in batch.predictors for arm in arms(batch, n, p, 1)])
+    hosts, labels = _dial_hosts(batch, levels, request.seed)
+    trials = pd.concat(
+        [tables.trials_frame(h, n, batch.conditions, labels[n]) for n, h in hosts.items()],
+        ignore_index=True,
+    )
+    trials.insert(3, "level", trials.weights.map(dict(zip(labels[DIAL], levels))))
+    trials.loc[trials.predictor != DIAL, "level"] = np.nan
+    frame = dial_frame(trials, request.seed)
+    with results_folder(request.out, request.overwrite) as partial:
+        frame.to_csv(partial / "dial.csv", index=False)
+        trials.to_csv(partial / "trials.csv", index=False)
+        markdown = _markdown(frame, batch, levels, request.seed)
+        (partial / "dial.md").write_text(markdown)
+        plots.dial_curves(frame, partial / "dial.png")
+    shutil.rmtree(batch.chunks, ignore_errors=True)
+    return frame
+
+
+def check_request(request: Request) -> None:
+    """The dial's conditions, or its scene file's people, have a future known without the
+    robot (:func:`check_conditions`, :func:`check_episodes`)."""
+    if request.scenes is not None:  # given episodes: their people must ignore the robot
+        check_episodes(scene_file(request.scenes, request.repeats, request.profile)[0])
+    else:
+        check_conditions(request.conditions)
+
+
+def _dial_hosts(batch: Batch, levels: tuple[float, ...], seed: int) -> tuple[dict, dict]:
+    """Host arrays of the dial's levels and of every predictor (its committed weights), and
+    the setting labels of each; a non-finite state in any trial is an error."""
     hosts = {DIAL: _run_dial(batch, levels, seed)}
     labels = {DIAL: [level_label(level) for level in levels]}
-    for name, predictor in prepared:
-        weights = profile.wiring(name).weights
+    for name, predictor in batch.predictors:
+        weights = batch.profile.wiring(name).weights
         params = predictor.init(jax.random.key(seed))
         hosts[name] = evaluate_settings(batch, name, predictor, params, [weights], seed)
         labels[name] = [weights_label(weights)]
@@ -169,20 +152,7 @@ def run_dial(
             raise FloatingPointError(
                 f"{name}: non-finite state in {int((~host['finite']).sum())} trials"
             )
-    trials = pd.concat(
-        [tables.trials_frame(h, n, conditions, labels[n]) for n, h in hosts.items()],
-        ignore_index=True,
-    )
-    trials.insert(3, "level", trials.weights.map(dict(zip(labels[DIAL], levels))))
-    trials.loc[trials.predictor != DIAL, "level"] = np.nan
-    frame = dial_frame(trials, seed)
-    with results_folder(final, overwrite) as partial:
-        frame.to_csv(partial / "dial.csv", index=False)
-        trials.to_csv(partial / "trials.csv", index=False)
-        (partial / "dial.md").write_text(_markdown(frame, profile, levels, num_trials, seed, notes))
-        plots.dial_curves(frame, partial / "dial.png")
-    shutil.rmtree(batch.chunks, ignore_errors=True)
-    return frame
+    return hosts, labels
 
 
 def _dial_predictor(batch: Batch):
@@ -219,7 +189,8 @@ def dial_frame(trials: pd.DataFrame, seed: int = 0) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=DIAL_COLUMNS)
 
 
-def _markdown(frame, profile, levels, num_trials, seed, notes) -> str:
+def _markdown(frame, batch: Batch, levels, seed: int) -> str:
+    profile, num_trials, notes = batch.profile, batch.num_trials, batch.notes
     shown = frame.drop(columns="weights").copy()
     for metric in DIAL_METRICS:
         shown[metric] = tables.interval_cells(frame, metric, 3 if "ade" in metric else 2)

@@ -314,7 +314,7 @@ def _check_replay(conditions: Sequence[str], data) -> None:
         if data is None or int(data.count[index]) == 0:
             raise ValueError(
                 f"{name}: no recorded windows of its scene in the study (replay conditions need "
-                "ETH/UCY data: crowdjax.replay.load, or --data DIR / $CROWDJAX_DATA)"
+                "ETH/UCY data: crowdjax.request.load_replay, or --data DIR / $CROWDJAX_DATA)"
             )
 
 

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 from crowdjax.data import OBS_LEN, PRED_LEN, SCENES, WindowSet, bucketed_batches, load_split
 from crowdjax.metrics import DisplacementErrors, displacement_errors
 from crowdjax.predict import Predictor, get_predictor
+from crowdjax.request import Request
 
 
 class OfflineResult(NamedTuple):
@@ -88,24 +89,28 @@ def evaluate_windows(
 
 
 def run_offline(
-    data_dir,
-    predictors: Iterable[str] = ("cv", "cvn"),
+    request: Request,
     scenes: Iterable[str] = SCENES,
-    seed: int = 0,
     checkpoint_root: str = "checkpoints",
     batch_size: int = 128,
-    progress: Callable[[str, int, int], None] | None = None,
-    checkpoint=None,
     pred_len: int | None = None,
 ) -> list[OfflineResult]:
-    """Evaluate every predictor on every scene's test split.
+    """Evaluate every predictor of ``request`` on every scene's test split (ETH/UCY from
+    ``request.data_dir``, keys from ``request.seed``).
 
     ``sgan-*`` predictors load ``{checkpoint_root}/sgan_{scene}`` (the model that did not see
-    the scene) or, if given, ``checkpoint`` (a checkpoint directory or a Social-GAN ``.pt``) for
-    every scene. ``pred_len``: predicted steps (windows of ``8 + pred_len`` frames); default
-    ``checkpoint``'s own pred_len if given, else 12. ``progress(label, done_windows,
-    total_windows)`` is called after every batch.
+    the scene) or, if given, ``request.checkpoint`` (a checkpoint directory or a Social-GAN
+    ``.pt``) for every scene. ``pred_len``: predicted steps (windows of ``8 + pred_len``
+    frames); default the checkpoint's own pred_len if given, else 12.
+    ``request.progress(label, done_windows, total_windows)`` is called after every batch.
     """
+    data_dir, seed, checkpoint, progress = (
+        request.data_dir,
+        request.seed,
+        request.checkpoint,
+        request.progress,
+    )
+    predictors = request.predictors
     predictors, scenes = list(predictors), list(scenes)
     for scene in scenes:
         if scene not in SCENES:

@@ -5,10 +5,11 @@ Trial ``trial`` of seed ``seed`` is the trial of that index in ``crowdjax run``'
 ``fold_in(key(seed), trial)`` (:mod:`crowdjax.evaluate`) and it runs through the same closed loop
 (:func:`crowdjax.evaluate.trial_record`; a trial run alone gives the lockstep batch's result).
 The trial's config, study parameters and predictor parameters are built as ``crowdjax run``
-with ``--conditions <the condition>`` builds them (:mod:`crowdjax.study`): a ``replay-<scene>``
-condition's recorded windows (``--data``, :func:`crowdjax.study.replay_setup`) and, for S-GAN,
-its leave-one-out checkpoint (:func:`crowdjax.study.leave_one_out_checkpoints`); the
-``sgan-crowd`` condition's crowd model (:func:`crowdjax.study.crowd_setup`). A replayed scene
+with ``--conditions <the condition>`` builds them (:func:`crowdjax.request.prepare` of the same
+:class:`~crowdjax.request.Request`): a ``replay-<scene>`` condition's recorded windows
+(``--data``, :func:`crowdjax.request.replay_setup`) and, for S-GAN, its leave-one-out checkpoint
+(:func:`crowdjax.request.leave_one_out_checkpoints`); the ``sgan-crowd`` condition's crowd model
+(:func:`crowdjax.request.crowd_setup`). A replayed scene
 is padded to its own number of slots, not to the largest of a run's scenes: the trial (window,
 route, people) is the same, only the masked padding differs.
 
@@ -46,10 +47,9 @@ import numpy as np
 
 from crowdjax.evaluate import condition_ids, trial_record
 from crowdjax.predict import Predictor
-from crowdjax.profiles import Profile, get_profile
+from crowdjax.request import Request, build_predictor, prepare
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import is_replay
-from crowdjax.study import build_predictor, request_batch
 from crowdjax.types import ControllerInput
 
 TRACK_SECONDS = 3.2  # past track drawn behind each human (s)
@@ -210,75 +210,40 @@ def frames_of(
         raise ValueError(f"every must be at least 1, got {every}")
     scene, record, rollouts, initial = data
     world = record.control.world
-    dt = config.world.dt
     active = np.asarray(world.active, bool)
     end = int(active.sum())
     steps = np.unique(np.append(np.arange(0, end + 1, every), end))
     valid = np.asarray(scene.human_valid, bool)
     robot = np.concatenate([scene.robot_position[None], world.robot_position])  # (T + 1, 2)
     humans = np.concatenate([scene.human_position[None], world.human_positions])  # (T + 1, N, 2)
-    present = _presence(world, np.asarray(initial, bool), valid)
     radius = float(study.sim.robot_radius)
     human_radius = np.broadcast_to(np.asarray(study.sim.human_radius, float), valid.shape)
     workspace = (float(study.scenario.width), float(study.scenario.height))
-    route = np.concatenate([robot[: end + 1], np.asarray(scene.robot_goal)[None]])
-    shown_steps = present[: end + 1]
-    extent = _extent(
-        route,
-        humans[: end + 1],
-        shown_steps,
-        max(radius, float(np.max(human_radius, initial=0.0))),
-        workspace,
-        route_margin,
-    )
-    if route_margin is not None:  # only the people in (or touching) the extent
-        reach = float(np.max(human_radius, initial=0.0))
-        inside = np.all(
-            (humans >= np.array(extent[:2]) - reach) & (humans <= np.array(extent[2:]) + reach),
-            axis=-1,
-        )
-        present = present & inside
-
-    length = round(TRACK_SECONDS / dt) + 1
-    window = steps[:, None] - np.arange(length)[::-1][None]  # (F, L) steps, oldest first
-    inside = window >= 0
-    track = humans[np.maximum(window, 0)]  # (F, L, N, 2)
-    shown = inside[:, :, None] & present[np.maximum(window, 0)]
-    track = np.where(shown[..., None], track, np.nan)
-
+    present, extent = _shown_humans(
+        scene, robot, humans, _presence(world, np.asarray(initial, bool), valid), end,
+        radius, human_radius, workspace, route_margin,
+    )  # fmt: skip
     path = np.where(
         (np.arange(robot.shape[0])[None] <= steps[:, None])[..., None], robot[None], np.nan
     )
-
-    ticks = record.ticks
-    made = (ticks.step[None] <= steps[:, None]) & (ticks.step[None] < max(end, 1))  # (F, R)
-    latest = np.where(made, np.arange(ticks.step.shape[0])[None], -1).max(axis=1)
-    index = np.maximum(latest, 0)
-    start = ticks.positions[index][:, None, None, 1:]  # (F, 1, 1, N, 2)
-    predicted = ticks.samples[index][:, :, :, 1:]  # (F, M, J, N, 2)
-    start = np.broadcast_to(start, (*predicted.shape[:2], 1, *predicted.shape[3:]))
-    samples = np.concatenate([start, predicted], axis=2)
-    predicted_for = present[ticks.step[index]] & present[steps]  # (F, N): present then and now
-
+    samples, has_prediction = _latest_predictions(record.ticks, steps, end, present)
     planned = steps < end
     plan_step = np.minimum(steps, rollouts.shape[0] - 1)
     safety_steps = np.where(active, world.min_distance, np.inf)
     running = np.minimum.accumulate(np.concatenate([[np.inf], safety_steps]))
     safety = running[steps] - radius - float(np.min(human_radius))
-    success, collided = bool(record.success), bool(record.collided)
-    ending = "success" if success else "timeout" if bool(record.timeout) else "collision"
-    outcome = f"{ending} after a collision" if collided and ending != "collision" else ending
+    success = bool(record.success)
     condition, predictor, trial = (labels.get(k, "") for k in ("condition", "predictor", "trial"))
     return TrialFrames(
-        time=steps * dt,
+        time=steps * config.world.dt,
         step=steps,
         robot_position=robot[steps],
         robot_path=path,
         human_position=humans[steps],
         human_visible=present[steps],
-        human_track=track,
+        human_track=_tracks(humans, present, steps, config.world.dt),
         samples=samples,
-        has_prediction=(latest >= 0)[:, None] & predicted_for,
+        has_prediction=has_prediction,
         rollouts=rollouts[plan_step],
         choice=np.where(planned, record.control.choice[plan_step], -1),
         safety=safety,
@@ -290,117 +255,135 @@ def frames_of(
         workspace=workspace,
         extent=extent,
         draw_workspace=route_margin is None,
-        outcome=outcome,
+        outcome=_outcome(record),
         title=f"{condition}, {predictor}, trial {trial}",
         walls=wall_segments(scene.obstacles),
     )
 
 
-def trial_setup(
-    condition: str,
-    predictor: str,
-    profile: Profile | str = "crowdjax",
-    seed: int = 0,
-    checkpoint: str | None = None,
-    smoke: bool = False,
-    data_dir: str | None = None,
-    episodes=None,
-    repeats: int = 1,
-) -> tuple[Predictor, Any, TrialConfig, Any]:
-    """The predictor, its parameters, the trial config and the study parameters of
-    ``crowdjax run --conditions condition --predictors predictor`` (:mod:`crowdjax.study`: the
-    replay windows from ``data_dir``, the leave-one-out S-GAN checkpoint of a replayed scene,
-    the sgan-crowd crowd model, a scene file's ``episodes``)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    conditions, predictors = [condition], [predictor]
-    condition_ids(conditions)
-    model = build_predictor(predictor, profile, checkpoint)
-    batch, _ = request_batch(
-        profile,
-        conditions,
-        predictors,
-        1,
-        checkpoint,
-        smoke,
-        seed,
-        data_dir,
-        Path("unused"),
-        episodes=episodes,
-        repeats=repeats,
+def _shown_humans(
+    scene, robot, humans, present, end, radius, human_radius, workspace, route_margin
+):
+    """``(T + 1, N)`` the humans drawn after each step (present; with ``route_margin``, only
+    those in or touching the extent) and the extent drawn (:func:`_extent`)."""
+    route = np.concatenate([robot[: end + 1], np.asarray(scene.robot_goal)[None]])
+    reach = float(np.max(human_radius, initial=0.0))
+    extent = _extent(
+        route, humans[: end + 1], present[: end + 1], max(radius, reach), workspace, route_margin
     )
-    own = batch.checkpoint_for(predictor, condition)  # as crowdjax.study.evaluate_settings
+    if route_margin is not None:  # only the people in (or touching) the extent
+        inside = np.all(
+            (humans >= np.array(extent[:2]) - reach) & (humans <= np.array(extent[2:]) + reach),
+            axis=-1,
+        )
+        present = present & inside
+    return present, extent
+
+
+def _tracks(humans: np.ndarray, present: np.ndarray, steps: np.ndarray, dt: float) -> np.ndarray:
+    """``(F, L, N, 2)`` each human's positions over the last ``TRACK_SECONDS`` before each
+    frame, oldest first (NaN where the human was not drawn)."""
+    length = round(TRACK_SECONDS / dt) + 1
+    window = steps[:, None] - np.arange(length)[::-1][None]  # (F, L) steps, oldest first
+    inside = window >= 0
+    track = humans[np.maximum(window, 0)]  # (F, L, N, 2)
+    drawn = inside[:, :, None] & present[np.maximum(window, 0)]
+    return np.where(drawn[..., None], track, np.nan)
+
+
+def _latest_predictions(ticks, steps: np.ndarray, end: int, present: np.ndarray):
+    """The samples ``(F, M, J + 1, N, 2)`` of the latest prediction made at or before each
+    frame's step, from the positions it started at, and ``(F, N)`` whether a human has one to
+    draw (present when it was made and at the frame)."""
+    made = (ticks.step[None] <= steps[:, None]) & (ticks.step[None] < max(end, 1))  # (F, R)
+    latest = np.where(made, np.arange(ticks.step.shape[0])[None], -1).max(axis=1)
+    index = np.maximum(latest, 0)
+    start = ticks.positions[index][:, None, None, 1:]  # (F, 1, 1, N, 2)
+    predicted = ticks.samples[index][:, :, :, 1:]  # (F, M, J, N, 2)
+    start = np.broadcast_to(start, (*predicted.shape[:2], 1, *predicted.shape[3:]))
+    samples = np.concatenate([start, predicted], axis=2)
+    predicted_for = present[ticks.step[index]] & present[steps]  # (F, N): present then and now
+    return samples, (latest >= 0)[:, None] & predicted_for
+
+
+def _outcome(record) -> str:
+    """How a trial ended: ``success``, ``timeout``, ``collision`` (that ended it), or
+    ``success after a collision`` / ``timeout after a collision``."""
+    ending = (
+        "success" if bool(record.success) else "timeout" if bool(record.timeout) else "collision"
+    )
+    collided = bool(record.collided)
+    return f"{ending} after a collision" if collided and ending != "collision" else ending
+
+
+def shown(request: Request) -> tuple[str, str]:
+    """The one condition and the one predictor of a ``show`` request (with a scene file, its
+    condition)."""
+    if len(request.predictors) != 1:
+        raise ValueError(f"show draws one predictor's trial, got {list(request.predictors)}")
+    if request.scenes is not None:
+        return Path(request.scenes).stem, request.predictors[0]
+    if len(request.conditions) != 1:
+        raise ValueError(f"show draws one condition's trial, got {list(request.conditions)}")
+    return request.conditions[0], request.predictors[0]
+
+
+def trial_setup(request: Request) -> tuple[Predictor, Any, TrialConfig, Any]:
+    """The predictor, its parameters, the trial config and the study parameters of
+    ``crowdjax run`` of ``request`` (its one condition and predictor: :func:`prepare`, the
+    replay windows from ``data_dir``, the leave-one-out S-GAN checkpoint of a replayed scene,
+    the sgan-crowd crowd model, a scene file's episodes)."""
+    _, predictor = shown(request)
+    batch = prepare(request)
+    ((_, model),) = batch.predictors
+    own = batch.checkpoint_for(predictor, batch.conditions[0])  # as study.evaluate_settings
     if own is not None:
-        model = build_predictor(predictor, profile, own)
-    params = model.init(jax.random.key(seed))
+        model = build_predictor(predictor, batch.profile, own)
+    params = model.init(jax.random.key(request.seed))
     return model, params, batch.trial_config(predictor), batch.study_params()
 
 
-def trial_host_data(
-    condition: str,
-    predictor: str,
-    trial: int,
-    profile: Profile | str = "crowdjax",
-    seed: int = 0,
-    checkpoint: str | None = None,
-    smoke: bool = False,
-    data_dir: str | None = None,
-    episodes=None,
-    repeats: int = 1,
-) -> tuple[TrialData, TrialConfig, Any]:
-    """Trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (the profile's
-    committed weights, key ``fold_in(key(seed), trial)``; :func:`trial_setup`) as host arrays
-    (one ``device_get``), with its trial config and study parameters."""
+def trial_host_data(request: Request, trial: int) -> tuple[TrialData, TrialConfig, Any]:
+    """Trial ``trial`` of ``crowdjax run`` of ``request``'s condition and predictor (the
+    profile's committed weights, key ``fold_in(key(seed), trial)``; :func:`trial_setup`) as
+    host arrays (one ``device_get``), with its trial config and study parameters."""
     if trial < 0:
         raise ValueError(f"trial must be >= 0, got {trial}")
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    weights = profile.wiring(predictor).weights
-    model, params, config, study = trial_setup(
-        condition, predictor, profile, seed, checkpoint, smoke, data_dir, episodes, repeats
-    )
+    model, params, config, study = trial_setup(request)
+    condition, predictor = shown(request)
+    weights = request.profile.wiring(predictor).weights
     condition_id = condition_ids([condition])[0]
-    key = jax.random.fold_in(jax.random.key(seed), trial)
+    key = jax.random.fold_in(jax.random.key(request.seed), trial)
     data = trial_data(model, config, params, key, condition_id, weights, study, trial)
     return jax.device_get(data), config, study
 
 
-def trial_frames(
-    condition: str,
-    predictor: str,
-    trial: int,
-    profile: Profile | str = "crowdjax",
-    seed: int = 0,
-    checkpoint: str | None = None,
-    every: int = 1,
-    smoke: bool = False,
-    data_dir: str | None = None,
-    episodes=None,
-    repeats: int = 1,
-) -> TrialFrames:
-    """The frames of trial ``trial`` of ``crowdjax run``'s ``condition`` and ``predictor`` (with
-    the profile's committed weights): the trial runs on the device, then one ``device_get``; a
-    replayed scene is drawn around the robot's route (``REPLAY_MARGIN``). With a scene file's
-    ``episodes`` (:mod:`crowdjax.episodes`), ``condition`` is the file's and ``trial`` runs
-    episode ``trial // repeats``."""
+def trial_frames(request: Request, trial: int, every: int = 1) -> TrialFrames:
+    """The frames of trial ``trial`` of ``crowdjax run`` of ``request``'s condition and
+    predictor (with the profile's committed weights): the trial runs on the device, then one
+    ``device_get``; a replayed scene is drawn around the robot's route (``REPLAY_MARGIN``).
+    With a scene file (``request.scenes``, :mod:`crowdjax.episodes`), the condition is the
+    file's and ``trial`` runs episode ``trial // repeats``."""
     if every < 1:
         raise ValueError(f"every must be at least 1, got {every}")
-    data, config, study = trial_host_data(
-        condition, predictor, trial, profile, seed, checkpoint, smoke, data_dir, episodes, repeats
-    )
+    data, config, study = trial_host_data(request, trial)
+    condition, predictor = shown(request)
     margin = REPLAY_MARGIN if is_replay(condition) else None
     return frames_of(
         data, config, study, every, margin, condition=condition, predictor=predictor, trial=trial
     )
 
 
-def show_trial(out: Path, fps: float | None = None, **request) -> TrialFrames:
-    """Write the animation of :func:`trial_frames` (``request``) to ``out`` (``.gif``, or
-    ``.mp4`` with ffmpeg) at ``fps`` frames per second (default: real time); returns the
-    frames."""
+def show_trial(
+    request: Request, trial: int = 0, every: int = 1, fps: float | None = None
+) -> TrialFrames:
+    """Write the animation of :func:`trial_frames` to ``request.out`` (``.gif``, or ``.mp4``
+    with ffmpeg) at ``fps`` frames per second (default: real time); returns the frames."""
     from crowdjax import plots
 
-    plots.check_animation_path(out)
-    frames = trial_frames(**request)
+    plots.check_animation_path(request.out)
+    frames = trial_frames(request, trial, every)
     if fps is None:
         fps = 1.0 / float(np.diff(frames.time[:2])[0]) if len(frames.time) > 1 else 10.0
-    plots.trial_animation(frames, out, fps=fps)
+    plots.trial_animation(frames, request.out, fps=fps)
     return frames

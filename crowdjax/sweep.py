@@ -26,8 +26,7 @@ import itertools
 import json
 import math
 import shutil
-from collections.abc import Callable, Mapping, Sequence
-from pathlib import Path
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -36,25 +35,15 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import plots, tables
-from crowdjax.io import atomic_write, check_output_folder, chunks_folder, results_folder
+from crowdjax.io import atomic_write, check_output_folder, results_folder
 from crowdjax.mpc.controller import RELEASED_GRID as _RELEASED_GRID
 from crowdjax.mpc.controller import SAMPLING_GRID
 from crowdjax.predict import PREDICTORS, Predictor
-from crowdjax.profiles import Profile, get_profile
+from crowdjax.profiles import Profile
 from crowdjax.report import weight_fields, weights_label
+from crowdjax.request import Batch, Request, build_predictor, prepare
 from crowdjax.rollout import TrialConfig
-from crowdjax.sim.scenarios import SIMULATED
-from crowdjax.study import (
-    DEFAULT_PREDICTORS,
-    Batch,
-    announce,
-    arms,
-    build_predictor,
-    evaluate_settings,
-    prepare,
-    request_batch,
-    scene_file,
-)
+from crowdjax.study import announce, arms, evaluate_settings
 
 # The default grids of the sampling MPC and of the released MPC (their controllers' own).
 DEFAULT_GRID = dict(SAMPLING_GRID)
@@ -477,59 +466,30 @@ def plan_predictor(
 
 
 def run_sweep(
-    out: Path,
-    conditions: Sequence[str] = SIMULATED,
-    predictors: Sequence[str] = DEFAULT_PREDICTORS,
-    num_trials: int = 20,
-    grid: dict | None = None,
-    seed: int = 1,
-    checkpoint: str | None = None,
-    smoke: bool = False,
-    progress: Callable[[str, int, int], None] | None = None,
-    profile: Profile | str = "crowdjax",
+    request: Request,
+    grid: Mapping[str, Sequence[float]] | None = None,
     confirm_seed: int | None = None,
     finalists_count: int = 3,
-    overwrite: bool = False,
-    chunk_trials: int = 512,
-    data_dir: str | None = None,
-    scenes: str | Path | None = None,
-    repeats: int = 1,
     full_horizon: bool = False,
 ) -> pd.DataFrame:
-    """Every setting of ``grid`` for every predictor and condition, one batched call per
-    predictor and program (module docstring: ``grid`` names weight fields of each predictor's
-    controller and ``predictor.OPTION`` factory options; None or empty: each controller's
-    default grid). With ``confirm_seed``, the ``finalists_count`` best settings of ``seed`` run
-    again on fresh trials (``confirm_seed``) and the choice is made there (both reported).
-    ``full_horizon``: predictors decode their whole horizon and the full-horizon errors are
-    reported. Writes ``sweep.csv``, ``sweep.md``, ``pareto.png`` and ``chosen_weights.json``
-    (``crowdjax run --weights-file`` reads it)."""
-    profile = get_profile(profile) if isinstance(profile, str) else profile
-    final = Path(out)
-    check_output_folder(final, overwrite)
-    grids = check_grid(profile, predictors, grid)
-    episodes = None
-    if scenes is not None:  # given episodes (a scene file) instead of conditions
-        episodes, conditions, num_trials = scene_file(scenes, repeats, profile)
-    prepared = prepare(profile, predictors, conditions, num_trials, checkpoint)
-    batch, _ = request_batch(
-        profile,
-        conditions,
-        predictors,
-        num_trials,
-        checkpoint,
-        smoke,
-        seed,
-        data_dir,
-        chunks_folder(final),
-        progress,
-        chunk_trials=chunk_trials,
-        episodes=episodes,
-        repeats=repeats,
-    )
+    """Every setting of ``grid`` for every predictor and condition of ``request``, one batched
+    call per predictor and program (module docstring: ``grid`` names weight fields of each
+    predictor's controller and ``predictor.OPTION`` factory options; None or empty: each
+    controller's default grid), on ``request.seed``. With ``confirm_seed``, the
+    ``finalists_count`` best settings run again on fresh trials (``confirm_seed``) and the
+    choice is made there (both reported). ``full_horizon``: predictors decode their whole
+    horizon and the full-horizon errors are reported. Writes ``sweep.csv``, ``sweep.md``,
+    ``pareto.png`` and ``chosen_weights.json`` into ``request.out`` (``crowdjax run
+    --weights-file`` reads it)."""
+    seed, profile = request.seed, request.profile
+    check_output_folder(request.out, request.overwrite)
+    grids = check_grid(profile, request.predictors, grid)
+    batch = prepare(request)
     plans = {
-        name: plan_predictor(batch, name, predictor, grids[name], checkpoint, full_horizon, seed)
-        for name, predictor in prepared
+        name: plan_predictor(
+            batch, name, predictor, grids[name], request.checkpoint, full_horizon, seed
+        )
+        for name, predictor in batch.predictors
     }
     announce(batch, _sweep_arms(plans, seed, confirm_seed, finalists_count))
     choices = {
@@ -539,7 +499,7 @@ def run_sweep(
     confirms = [choice.confirm for choice in choices.values() if choice.confirm is not None]
     frames = [choice.summary for choice in choices.values()] + confirms
     sweep = pd.concat(frames, ignore_index=True)
-    with results_folder(final, overwrite) as partial:
+    with results_folder(request.out, request.overwrite) as partial:
         sweep.to_csv(partial / "sweep.csv", index=False)
         markdown = _sweep_markdown(
             sweep, choices, profile, seed, confirm_seed, finalists_count, full_horizon
@@ -550,7 +510,7 @@ def run_sweep(
         atomic_write(
             partial / "chosen_weights.json", (json.dumps(document, indent=2) + "\n").encode()
         )
-    shutil.rmtree(chunks_folder(final), ignore_errors=True)
+    shutil.rmtree(batch.chunks, ignore_errors=True)
     return sweep
 
 

@@ -20,6 +20,7 @@ import pandas as pd
 
 from crowdjax import tables
 from crowdjax.profiles import Profile, differences, get_profile
+from crowdjax.request import Request
 from crowdjax.stats import wilcoxon_paired
 from crowdjax.study import run_study
 
@@ -199,7 +200,7 @@ def main() -> None:
         for profile in (base, variant):
             key = (profile.name, predictors, checkpoint)
             if key not in done:
-                done[key] = run_study(
+                request = Request(
                     out / profile.name,
                     predictors=predictors,
                     num_trials=args.trials,
@@ -208,7 +209,8 @@ def main() -> None:
                     smoke=args.smoke,
                     profile=profile,
                     overwrite=True,
-                )["trials"]
+                )
+                done[key] = run_study(request)["trials"]
             frames.append(done[key])
         table = pd.DataFrame(_paired(*frames))
         sections.append(f"## {description}\n\nChanged: `{'`, `'.join(changed)}`.\n")

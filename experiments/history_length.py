@@ -22,12 +22,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from crowdjax import replay
 from crowdjax.metrics import online_prediction_errors
 from crowdjax.profiles import get_profile
+from crowdjax.request import (
+    build_predictor,
+    leave_one_out_checkpoints,
+    load_replay,
+    replay_trial_config,
+    study_params,
+)
 from crowdjax.rollout import run_trials
 from crowdjax.sim import scenarios
-from crowdjax.study import build_predictor, leave_one_out_checkpoints, study_params
 
 
 def _hidden_robot(predictor):
@@ -90,8 +95,8 @@ def main(argv=None) -> None:
         predictor = build_predictor(name, profile, own.get(condition))
         params = predictor.init(jax.random.key(0))
         config = profile.trial_config(name)
-        data, _ = replay.load([condition], config.world, args.data)
-        config = replay.trial_config(config, data)
+        data, _ = load_replay([condition], config.world, args.data)
+        config = replay_trial_config(config, data)
         study = study_params(profile, data)
         scene = functools.partial(
             scenarios.make_scene,

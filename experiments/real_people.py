@@ -30,11 +30,17 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from crowdjax import replay
 from crowdjax.evaluate import scene_and_key
 from crowdjax.profiles import get_profile
+from crowdjax.request import (
+    DEFAULT_PREDICTORS,
+    Request,
+    load_replay,
+    replay_trial_config,
+    study_params,
+)
 from crowdjax.sim.scenarios import CONDITIONS
-from crowdjax.study import DEFAULT_PREDICTORS, run_study, study_params
+from crowdjax.study import run_study
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
@@ -93,8 +99,8 @@ def trial_windows(condition: str, num_trials: int, data_dir, seed: int = 0) -> n
     as the run builds them (``crowdjax.evaluate.scene_and_key``)."""
     profile = get_profile("crowdjax")
     config = profile.trial_config("cv")
-    data, (table,) = replay.load([condition], config.world, data_dir)
-    config = replay.trial_config(config, data)
+    data, (table,) = load_replay([condition], config.world, data_dir)
+    config = replay_trial_config(config, data)
     study = study_params(profile, data)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(seed), i))(np.arange(num_trials))
     condition_id = CONDITIONS.index(condition)
@@ -242,18 +248,21 @@ def main(argv=None) -> None:
             record,
             condition,
             lambda condition=condition: run_study(
-                args.work / condition,
-                [condition],
-                DEFAULT_PREDICTORS,
-                args.trials,
-                data_dir=args.data,
-                overwrite=True,
+                Request(
+                    args.work / condition,
+                    conditions=[condition],
+                    predictors=DEFAULT_PREDICTORS,
+                    num_trials=args.trials,
+                    data_dir=args.data,
+                    overwrite=True,
+                )
             ),
         )
         (args.out / condition).mkdir(parents=True, exist_ok=True)
         for name in KEPT:
             shutil.copy(args.work / condition / name, args.out / condition / name)
     if not args.skip_dial:
+        from crowdjax.dial import DEFAULT_PREDICTORS as DIAL_PREDICTORS
         from crowdjax.dial import run_dial
 
         for name, group in DIAL_GROUPS.items():
@@ -261,12 +270,15 @@ def main(argv=None) -> None:
                 record,
                 name,
                 lambda name=name, group=group: run_dial(
-                    args.work / name,
-                    group,
+                    Request(
+                        args.work / name,
+                        conditions=group,
+                        predictors=DIAL_PREDICTORS,
+                        num_trials=args.dial_trials,
+                        data_dir=args.data,
+                        overwrite=True,
+                    ),
                     DIAL_LEVELS,
-                    args.dial_trials,
-                    data_dir=args.data,
-                    overwrite=True,
                 ),
             )
             (args.out / name).mkdir(parents=True, exist_ok=True)

@@ -26,6 +26,7 @@ from pathlib import Path
 import jax
 
 from crowdjax.cli import use_cpu_devices
+from crowdjax.request import Request
 from crowdjax.study import run_study
 
 KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
@@ -44,7 +45,7 @@ def main(argv=None) -> None:
     use_cpu_devices()  # as `crowdjax run` does: one JAX device per core on a CPU
     before = load()
     start = time.perf_counter()
-    run_study(args.work, num_trials=args.trials, overwrite=True)
+    run_study(Request(args.work, num_trials=args.trials, overwrite=True))
     seconds = time.perf_counter() - start
     args.out.mkdir(parents=True, exist_ok=True)
     for name in KEPT:

@@ -42,7 +42,7 @@ def test_the_chunk_program_names_every_part():
 
     from crowdjax.evaluate import condition_ids, make_device_batch, stack_weights
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import study_params
 
     arm = throughput.build_arm("sgan-1", True, None)
     batch = make_device_batch(arm.predictor, arm.config, tuple(jax.devices()[:1]))

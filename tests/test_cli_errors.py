@@ -292,7 +292,7 @@ def test_a_weights_file_fills_the_fields_it_leaves_out_from_the_profile(tmp_path
     import json
 
     from crowdjax.profiles import get_profile
-    from crowdjax.study import load_weights_file
+    from crowdjax.request import load_weights_file
 
     profile = get_profile("crowdjax")
     committed = profile.wiring("cvn").weights

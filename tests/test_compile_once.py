@@ -16,7 +16,7 @@ from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_b
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
 from crowdjax.rates import RateBook
-from crowdjax.study import study_params
+from crowdjax.request import study_params
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 
@@ -86,7 +86,7 @@ def test_a_one_chunk_request_on_two_devices_traces_one_program():
         from crowdjax.evaluate import evaluate, stack_weights
         from crowdjax.predict import get_predictor
         from crowdjax.profiles import get_profile
-        from crowdjax.study import study_params
+        from crowdjax.request import study_params
         traced, tick = [], crowdjax.rollout._tick
         crowdjax.rollout._tick = lambda *a, **k: traced.append(1) or tick(*a, **k)
         profile = get_profile("crowdjax")

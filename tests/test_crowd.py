@@ -5,10 +5,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax import replay
 from crowdjax.evaluate import StudyParams
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.predict import get_predictor
+from crowdjax.request import replay_trial_config
 from crowdjax.rollout import CROWD_STREAM, TrialConfig, run_trials
 from crowdjax.sim import behaviours, scenarios
 from crowdjax.sim.world import WorldConfig
@@ -18,7 +18,7 @@ BASE = TrialConfig(world=WorldConfig(num_steps=40), controller=straight_to_goal(
 
 
 def _crowd_trials(crowd, crowd_params):
-    config = replay.trial_config(BASE, None, crowd._replace(init=None))
+    config = replay_trial_config(BASE, None, crowd._replace(init=None))
     study = StudyParams()
     sim = study.sim.replace(crowd=crowd_params)
     keys = scenarios.trial_keys(jax.random.key(5), NUM_TRIALS)
@@ -60,7 +60,7 @@ def test_a_constant_velocity_crowd_walks_on_from_its_past():
 def test_an_sgan_crowd_walks_to_its_own_sample_every_tick():
     """Every tick, each human ends the tick where one S-GAN sample (key fold_in(fold_in(key,
     tick), CROWD_STREAM)) put it 0.4 s ahead, from everyone's history (the robot's too)."""
-    from crowdjax.study import default_checkpoint
+    from crowdjax.request import default_checkpoint
 
     crowd = get_predictor("sgan-1", checkpoint=default_checkpoint())
     params = crowd.init(jax.random.key(0))

@@ -340,7 +340,7 @@ def released_records(predictor, params, num_trials: int, condition: str):
     """``num_trials`` closed-loop records of the released profile (smoke length) with
     ``predictor``, as evaluate builds its trials."""
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import study_params
 
     profile = get_profile("released")
     config = profile.trial_config("sgan-1", smoke=True)

@@ -278,7 +278,12 @@ def test_run_dial_writes_the_dial_paired_with_the_predictors(tmp_path):
     from crowdjax.dial import DIAL, DIAL_COLUMNS, run_dial
 
     out = tmp_path / "dial"
-    frame = run_dial(out, ["distracted"], [0.0, 1.0], 3, seed=2, smoke=True, predictors=["cv"])
+    from crowdjax.request import Request
+
+    request = Request(
+        out, conditions=["distracted"], predictors=["cv"], num_trials=3, seed=2, smoke=True
+    )
+    frame = run_dial(request, [0.0, 1.0])
     assert {p.name for p in out.iterdir()} == {"dial.csv", "dial.md", "trials.csv", "dial.png"}
     assert list(frame.columns) == DIAL_COLUMNS and len(frame) == 3
     stored = pd.read_csv(out / "dial.csv")
@@ -298,14 +303,13 @@ def test_run_dial_writes_the_dial_paired_with_the_predictors(tmp_path):
 def test_oracle_has_zero_online_error_on_replayed_people(data_dir):
     """Replayed people appear and leave; the oracle knows each while present since the
     prediction, exactly the predictions and steps the online error scores."""
-    from crowdjax import replay
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import load_replay, replay_trial_config, study_params
 
     profile = get_profile("crowdjax")
     base = profile.trial_config("cv", True)
-    data, _ = replay.load(["replay-zara1"], base.world, str(data_dir))
-    config = replay.trial_config(base, data)
+    data, _ = load_replay(["replay-zara1"], base.world, str(data_dir))
+    config = replay_trial_config(base, data)
     trials = jax.device_get(
         evaluate(
             get_predictor("oracle"), {}, 3, ["replay-zara1"], stack_weights([MpcWeights()]),

@@ -83,7 +83,7 @@ class Episode:
 
 
 def _predictor(name: str, profile):
-    from crowdjax.study import build_predictor
+    from crowdjax.request import build_predictor
 
     checkpoint = None
     if name.startswith("sgan"):

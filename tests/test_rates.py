@@ -86,6 +86,7 @@ def test_the_progress_estimates_a_request_from_the_rates_its_last_run_kept(capsy
 @pytest.mark.slow  # a study and a sweep, smoke-sized
 def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
     """The arms a study and a sweep plan are those that run: the same labels and totals."""
+    from crowdjax.request import Request
     from crowdjax.study import run_study
     from crowdjax.sweep import run_sweep
 
@@ -102,18 +103,19 @@ def test_a_request_announces_the_arms_its_progress_then_reports(tmp_path):
 
     request = dict(conditions=["aggressive", "distracted"], predictors=["cv"], num_trials=2)
     study = Recording()
-    run_study(tmp_path / "study", smoke=True, progress=study, **request)
+    run_study(Request(tmp_path / "study", smoke=True, progress=study, **request))
     assert study.planned == [("cv", 4)] and study.reported == {"cv": 4}
     assert study.devices == {1}  # two trials: one chunk, one device
     sweep = Recording()
     # one setting, so the study's compiled program serves the sweep and its confirmation
     grid = dict(goal=(1.0,), danger=(4.0,), personal_space=(0.1,), consistency=(1.0,))
-    run_sweep(tmp_path / "sweep", grid=grid, smoke=True, progress=sweep, confirm_seed=1, **request)
+    swept = Request(tmp_path / "sweep", smoke=True, progress=sweep, seed=1, **request)
+    run_sweep(swept, grid=grid, confirm_seed=1)
     assert sweep.planned == [("cv", 4), ("cv (confirm)", 4)]
     assert sweep.reported == dict(sweep.planned)
     # the sweep's choice run as a study: its report says where the weights came from
     chosen = tmp_path / "sweep" / "chosen_weights.json"
-    run_study(tmp_path / "chosen", smoke=True, weights_file=chosen, **request)
+    run_study(Request(tmp_path / "chosen", smoke=True, weights_file=chosen, **request))
     report = (tmp_path / "chosen" / "report.md").read_text()
     assert (
         "- `cv`: goal=1 danger=4 personal_space=0.1 consistency=1 (from `chosen_weights.json`)"

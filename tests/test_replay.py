@@ -9,13 +9,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax import replay
 from crowdjax.data.eth_ucy import load_split, read_file, split_files
 from crowdjax.evaluate import StudyParams
 from crowdjax.metrics import online_prediction_errors
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.offline import evaluate_windows
 from crowdjax.predict import get_predictor
+from crowdjax.request import load_replay, replay_trial_config
 from crowdjax.rollout import TrialConfig, run_trials
 from crowdjax.sim import scenarios
 from crowdjax.sim.world import WorldConfig
@@ -31,8 +31,8 @@ CV = get_predictor("cv")
 @pytest.fixture(scope="module")
 def replayed(data_dir):
     """Six replay-zara1 trials of the straight-to-goal robot with constant velocity."""
-    data, (table,) = replay.load([f"replay-{SCENE}"], CONFIG.world, str(data_dir))
-    config = replay.trial_config(CONFIG, data)
+    data, (table,) = load_replay([f"replay-{SCENE}"], CONFIG.world, str(data_dir))
+    config = replay_trial_config(CONFIG, data)
     study = StudyParams()
     scenario = study.scenario.replace(replay=data)
     condition = scenarios.CONDITIONS.index(f"replay-{SCENE}")
@@ -204,8 +204,8 @@ def test_replay_needs_its_data():
 def test_the_robot_never_starts_inside_a_person(data_dir):
     """Over 300 trial keys of the densest scene the chosen start keeps the clearance (1 m)
     from everyone present at t = 0, the fallback (the clearest of 16 routes) included."""
-    data, _ = replay.load(["replay-univ"], CONFIG.world, str(data_dir))
-    config = replay.trial_config(CONFIG, data)
+    data, _ = load_replay(["replay-univ"], CONFIG.world, str(data_dir))
+    config = replay_trial_config(CONFIG, data)
     scenario = StudyParams().scenario.replace(replay=data)
     condition = scenarios.CONDITIONS.index("replay-univ")
     keys = scenarios.trial_keys(jax.random.key(0), 300)

@@ -15,6 +15,7 @@ from PIL import Image
 
 from crowdjax import plots
 from crowdjax.cli import main
+from crowdjax.request import Request
 from crowdjax.show import TRACK_SECONDS, frames_of, step_inputs, trial_host_data, trial_setup
 
 EVERY = 3
@@ -24,7 +25,8 @@ TRIAL = 1
 @pytest.fixture(scope="module")
 def shown():
     """Trial 1 of the cooperative condition with CV, the profile's --smoke length (8.8 s)."""
-    data, config, study = trial_host_data("cooperative", "cv", TRIAL, smoke=True)
+    request = Request(conditions=["cooperative"], predictors=["cv"], smoke=True)
+    data, config, study = trial_host_data(request, TRIAL)
     frames = frames_of(data, config, study, EVERY, condition="cooperative", predictor="cv")
     return data, config, study, frames
 
@@ -229,18 +231,20 @@ def _leaves_equal(a, b) -> bool:
 
 
 def test_sgan_crowd_setup_is_the_runs():
-    """sgan-crowd: the trial's crowd model and its parameters, as crowdjax.study builds them
+    """sgan-crowd: the trial's crowd model and its parameters, as crowdjax.request builds them
     (S-GAN-1 of the study's checkpoint, initialised from the seed) and a model past."""
     from crowdjax.data.replay import PAST_FRAMES
     from crowdjax.profiles import get_profile
-    from crowdjax.study import crowd_setup
+    from crowdjax.request import crowd_setup
 
-    _, _, config, study = trial_setup("sgan-crowd", "cv", seed=3, smoke=True)
+    request = Request(conditions=["sgan-crowd"], predictors=["cv"], seed=3, smoke=True)
+    _, _, config, study = trial_setup(request)
     _, params, _ = crowd_setup(get_profile("crowdjax"), ["sgan-crowd"], None, 3)
     assert config.crowd is not None and config.world.past_frames == PAST_FRAMES
     assert _leaves_equal(study.sim.crowd, params)
     assert study.scenario.replay is None
-    _, _, plain, plain_study = trial_setup("cooperative", "cv", smoke=True)
+    plain_request = Request(conditions=["cooperative"], predictors=["cv"], smoke=True)
+    _, _, plain, plain_study = trial_setup(plain_request)
     assert plain.crowd is None and plain_study.sim.crowd is None
 
 
@@ -248,19 +252,19 @@ def test_replay_setup_is_the_runs(data_dir):
     """replay-<scene>: the scene's windows in the study parameters, the world widened to its
     slots, and S-GAN with the scene's leave-one-out checkpoint unless one is given."""
     from crowdjax.profiles import get_profile
-    from crowdjax.study import build_predictor
+    from crowdjax.request import build_predictor
 
     profile = get_profile("crowdjax")
-    args = dict(seed=0, smoke=True, data_dir=str(data_dir))
-    _, _, config, study = trial_setup("replay-zara1", "cv", **args)
+    request = Request(conditions=["replay-zara1"], seed=0, smoke=True, data_dir=str(data_dir))
+    _, _, config, study = trial_setup(request.replace(predictors=["cv"]))
     _, slots, frames, _ = study.scenario.replay.positions.shape
     assert config.world.max_humans == slots and config.world.replay_length == frames
     root = Path(__file__).resolve().parents[1] / "checkpoints"
-    _, params, _, _ = trial_setup("replay-zara1", "sgan-1", **args)
+    _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"]))
     fair = build_predictor("sgan-1", profile, str(root / "sgan_zara1"))
     assert _leaves_equal(params, fair.init(jax.random.key(0)))
     given = str(root / "sgan_eth")
-    _, params, _, _ = trial_setup("replay-zara1", "sgan-1", checkpoint=given, **args)
+    _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"], checkpoint=given))
     assert _leaves_equal(params, build_predictor("sgan-1", profile, given).init(jax.random.key(0)))
     assert not _leaves_equal(params, fair.init(jax.random.key(0)))
 
@@ -326,7 +330,7 @@ def test_show_is_trial_n_of_run(shown, tmp_path, capsys):
     the command prints the path and the outcome."""
     from crowdjax.evaluate import evaluate, stack_weights
     from crowdjax.profiles import get_profile
-    from crowdjax.study import build_predictor, study_params
+    from crowdjax.request import build_predictor, study_params
 
     data, config, study, frames = shown
     profile = get_profile("crowdjax")
@@ -369,9 +373,13 @@ def test_replay_show_is_trial_n_of_run(data_dir, tmp_path, capsys):
     assert main([*run, *common, "--out", str(out)]) == 0
     trials = pd.read_csv(out / "trials.csv")
     for _, row in trials[trials.trial == 2].iterrows():
-        frames = trial_frames(
-            "replay-zara1", row.predictor, 2, every=8, smoke=True, data_dir=str(data_dir)
+        request = Request(
+            conditions=["replay-zara1"],
+            predictors=[row.predictor],
+            smoke=True,
+            data_dir=str(data_dir),
         )
+        frames = trial_frames(request, 2, every=8)
         np.testing.assert_allclose(frames.safety[-1], row.safety, rtol=1e-5)
         assert frames.success[-1] == row.success and frames.collided[-1] == row.collision
         assert (frames.outcome.split()[0] == "timeout") == row.timeout

@@ -258,7 +258,7 @@ def test_report_reading_survives_conditions_where_nobody_arrives():
 
 
 def test_default_checkpoint_is_found_from_any_directory(tmp_path, monkeypatch):
-    from crowdjax.study import default_checkpoint
+    from crowdjax.request import default_checkpoint
 
     monkeypatch.chdir(tmp_path)
     assert Path(default_checkpoint()) == CHECKPOINT
@@ -269,7 +269,7 @@ def test_default_checkpoint_prefers_the_packaged_model_and_names_what_is_missing
 ):
     import importlib.resources
 
-    from crowdjax.study import default_checkpoint
+    from crowdjax.request import default_checkpoint
 
     package = tmp_path / "site-packages" / "crowdjax"
     monkeypatch.setattr(importlib.resources, "files", lambda name: package)
@@ -303,6 +303,7 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
     """A run stopped after its first chunk keeps that chunk; the rerun reuses it and ends with
     the tables of an uninterrupted run."""
     from crowdjax.io import chunks_folder
+    from crowdjax.request import Request
     from crowdjax.study import run_study
 
     request = dict(
@@ -323,7 +324,7 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
 
     out = tmp_path / "study"
     with pytest.raises(Stop):
-        run_study(out, progress=stop_after_two, **request)
+        run_study(Request(out, progress=stop_after_two, **request))
     assert not out.exists()  # nothing half-written
     kept = sorted(p.name for p in chunks_folder(out).rglob("*.npz"))
     assert kept == ["0.npz", "1.npz"]
@@ -336,11 +337,11 @@ def test_an_interrupted_run_resumes_from_its_finished_chunks(tmp_path):
         if done == 4:  # the two kept chunks were loaded, not computed and written again
             reused.append([f.stat().st_mtime_ns for f in files] == written)
 
-    run_study(out, progress=check_reuse, **request)
+    run_study(Request(out, progress=check_reuse, **request))
     # done = 4 twice: the two chunks loaded, then the third one's program compiled
     assert reused == [True, True]
     assert not chunks_folder(out).exists()  # removed once the study is complete
-    run_study(tmp_path / "whole", **request)
+    run_study(Request(tmp_path / "whole", **request))
     for name in ("trials.csv", "summary.csv", "tests.csv"):
         assert (out / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
 

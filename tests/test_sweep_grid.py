@@ -17,7 +17,8 @@ from crowdjax.plugins import load_plugin
 from crowdjax.predict import get_predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.profiles import get_profile
-from crowdjax.study import Batch, build_predictor, evaluate_settings
+from crowdjax.request import Batch, build_predictor
+from crowdjax.study import evaluate_settings
 from crowdjax.sweep import (
     DEFAULT_GRID,
     RELEASED_GRID,
@@ -39,10 +40,11 @@ def recorded(monkeypatch, tmp_path):
 
     calls = []
 
-    def record(out, conditions, predictors, num_trials, grid, **options):
-        calls.append(dict(predictors=predictors, grid=grid, **options))
-        Path(out).mkdir(parents=True)
-        (Path(out) / "chosen_weights.json").write_text("{}")  # what the command prints
+    def record(request, grid, **options):
+        fields = dict(predictors=list(request.predictors), profile=request.profile)
+        calls.append(dict(fields, grid=grid, **options))
+        request.out.mkdir(parents=True)
+        (request.out / "chosen_weights.json").write_text("{}")  # what the command prints
 
     monkeypatch.setattr(crowdjax.sweep, "run_sweep", record)
 

@@ -62,6 +62,44 @@ __all__ = [
 ]
 
 
+# Request field -> the parsed argument that sets it, where a command has that argument.
+REQUEST_ARGUMENTS = dict(
+    conditions="conditions",
+    predictors="predictors",
+    num_trials="trials",
+    seed="seed",
+    checkpoint="checkpoint",
+    smoke="smoke",
+    data_dir="data",
+    scenes="scenes",
+    repeats="repeats",
+    weights_file="weights_file",
+    baseline="baseline",
+    save_trajectories="save_trajectories",
+    overwrite="overwrite",
+    chunk_trials="chunk_trials",
+)
+
+
+def build_request(args, **fields):
+    """The one :class:`crowdjax.request.Request` of a parsed command line: every field its
+    command has an argument for (:data:`REQUEST_ARGUMENTS`), the profile (:func:`study_profile`),
+    ``--weights`` for every predictor, ``--out``; ``fields`` replace what the command makes of
+    its own arguments."""
+    from crowdjax.request import Request
+
+    found = {
+        field: getattr(args, name)
+        for field, name in REQUEST_ARGUMENTS.items()
+        if getattr(args, name, None) is not None
+    }
+    if getattr(args, "weights", None) is not None:
+        found["weights_override"] = {name: args.weights for name in args.predictors}
+    if getattr(args, "out", None) is not None:
+        found["out"] = Path(args.out)
+    return Request(profile=study_profile(args), **(found | fields))
+
+
 def offline(args) -> None:
     from crowdjax import plots, tables
     from crowdjax.offline import run_offline
@@ -77,15 +115,12 @@ def offline(args) -> None:
         bar = bars[label]
         bar.update(done - bar.n)
 
+    request = build_request(args, scenes=None, progress=progress)  # --scenes: ETH/UCY names
     results = run_offline(
-        args.data,
-        args.predictors,
+        request,
         args.scenes,
-        seed=args.seed,
         checkpoint_root=args.checkpoints,
         batch_size=args.batch_size,
-        progress=progress,
-        checkpoint=args.checkpoint,
         pred_len=args.pred_len,
     )
     for bar in bars.values():
@@ -131,41 +166,24 @@ def check_replay_data(conditions, data: str | None, option: str = "--conditions"
 
 
 def study_profile(args):
-    """The profile a command runs: ``--profile``, every predictor driving ``--controller``
-    where one is named."""
+    """The profile a command runs: ``--profile`` (``crowdjax`` for a command without one),
+    every predictor driving ``--controller`` where one is named."""
     from crowdjax.mpc.controller import get_controller
     from crowdjax.profiles import get_profile
 
-    profile = get_profile(args.profile)
+    profile = get_profile(getattr(args, "profile", "crowdjax"))
     if getattr(args, "controller", None):
         profile = profile.with_controller(get_controller(args.controller))
     return profile
 
 
-def request_options(args, profile) -> dict:
-    """The options every study command (``run``, ``sweep``, ``dial``) hands its library
-    function the same way."""
-    return dict(
-        seed=args.seed,
-        checkpoint=args.checkpoint,
-        smoke=args.smoke,
-        progress=StudyProgress(),
-        profile=profile,
-        overwrite=args.overwrite,
-        chunk_trials=args.chunk_trials,
-        data_dir=args.data,
-        scenes=args.scenes,
-        repeats=args.repeats,
-    )
-
-
-def check_scene_file(args, profile):
+def check_scene_file(request):
     """A ``--scenes`` file is read and checked before any work (a bad file: one line with its
     file and line)."""
-    if getattr(args, "scenes", None) is not None:
-        from crowdjax.study import scene_file
+    if request.scenes is not None:
+        from crowdjax.request import scene_file
 
-        return scene_file(args.scenes, args.repeats, profile)[0]
+        return scene_file(request.scenes, request.repeats, request.profile)[0]
     return None
 
 
@@ -173,10 +191,10 @@ def run(args) -> None:
     from crowdjax.config import MpcWeights
     from crowdjax.study import run_study
 
-    out = Path(args.out)
     check_replay_data(args.conditions, args.data)
-    profile = study_profile(args)
-    check_scene_file(args, profile)
+    request = build_request(args, progress=StudyProgress())
+    profile = request.profile
+    check_scene_file(request)
     for name in args.predictors:  # a bad name is one line before any work
         profile.wiring(name)
     if args.baseline is not None and args.baseline not in args.predictors:
@@ -194,34 +212,21 @@ def run(args) -> None:
                 "--weights-file"
             )
     if args.weights_file is not None:  # read now: a bad file is one line before any work
-        from crowdjax.study import load_weights_file
+        from crowdjax.request import load_weights_file
 
         load_weights_file(args.weights_file, profile)
-    override = None if args.weights is None else {name: args.weights for name in args.predictors}
-    run_study(
-        out,
-        args.conditions,
-        args.predictors,
-        args.trials,
-        weights_override=override,
-        weights_file=args.weights_file,
-        save_trajectories=args.save_trajectories,
-        baseline=args.baseline,
-        **request_options(args, profile),
-    )
-    if _written_elsewhere(out):
+    run_study(request)
+    if _written_elsewhere(request.out):
         return
-    print((out / "table_navigation.md").read_text())
-    print(f"wrote {out}/report.md with its tables and figures")
+    print((request.out / "table_navigation.md").read_text())
+    print(f"wrote {request.out}/report.md with its tables and figures")
 
 
-def sweep(args) -> None:
-    from crowdjax.sweep import check_grid, run_sweep
-
-    check_replay_data(args.conditions, args.data)
-    profile = study_profile(args)
-    check_scene_file(args, profile)
-    grid = {}  # only the fields named vary; none named: each controller's default grid
+def sweep_grid(args) -> dict:
+    """The grid of ``crowdjax sweep``: the sampling MPC's fields named by their own options,
+    then every ``--grid FIELD=V1,V2``; only the fields named vary (none: each controller's
+    default grid)."""
+    grid = {}
     for field in ("goal", "danger", "personal_space", "consistency"):
         values = getattr(args, field)
         if values is not None:
@@ -234,95 +239,58 @@ def sweep(args) -> None:
         if field in grid:
             raise ValueError(f"--grid {field}: the field is named twice")
         grid[field] = tuple(number(v, f"--grid {field}") for v in csv_list(values))
-    check_grid(profile, args.predictors, grid)  # a bad field is one line before any work
-    out = Path(args.out)
+    return grid
+
+
+def sweep(args) -> None:
+    from crowdjax.sweep import check_grid, run_sweep
+
+    check_replay_data(args.conditions, args.data)
+    request = build_request(args, progress=StudyProgress())
+    check_scene_file(request)
+    grid = sweep_grid(args)
+    check_grid(request.profile, args.predictors, grid)  # a bad field is one line before any work
     run_sweep(
-        out,
-        args.conditions,
-        args.predictors,
-        args.trials,
+        request,
         grid,
         confirm_seed=args.confirm_seed,
         full_horizon=args.full_horizon,
-        **request_options(args, profile),
     )
-    if _written_elsewhere(out):
+    if _written_elsewhere(request.out):
         return
-    print((out / "chosen_weights.json").read_text())
-    print(f"wrote {out}/sweep.csv, sweep.md, pareto.png")
+    print((request.out / "chosen_weights.json").read_text())
+    print(f"wrote {request.out}/sweep.csv, sweep.md, pareto.png")
 
 
 def dial(args) -> None:
     from crowdjax.dial import run_dial
 
-    out = Path(args.out)
     check_replay_data(args.conditions, args.data)
-    profile = study_profile(args)
-    episodes = check_scene_file(args, profile)
+    request = build_request(args, progress=StudyProgress())
+    episodes = check_scene_file(request)
     if episodes is not None:
         from crowdjax.dial import check_episodes
 
         check_episodes(episodes)
-    run_dial(
-        out,
-        args.conditions,
-        args.levels,
-        args.trials,
-        predictors=args.predictors,
-        **request_options(args, profile),
-    )
-    if _written_elsewhere(out):
+    run_dial(request, args.levels)
+    if _written_elsewhere(request.out):
         return
-    print((out / "dial.md").read_text())
-    print(f"wrote {out}/dial.csv, dial.md, trials.csv, dial.png")
+    print((request.out / "dial.md").read_text())
+    print(f"wrote {request.out}/dial.csv, dial.md, trials.csv, dial.png")
 
 
 def show(args) -> None:
     from crowdjax.show import show_trial
-    from crowdjax.study import scene_file as read_scene_file
 
     if len(args.predictor) != 1:
         raise ValueError("--predictor takes one name")
-    (predictor,), profile = args.predictor, study_profile(args)
-    episodes, trial = None, args.trial
-    if args.scenes is not None:
-        if args.condition is not None:
-            raise ValueError("--scenes FILE is the condition: leave --condition out")
-        episodes, (condition,), _ = read_scene_file(args.scenes, args.repeats, profile)
-        if args.episode is not None:
-            if args.episode not in episodes.ids:
-                raise ValueError(
-                    f"--episode {args.episode!r} is not in {episodes.source} (episodes: "
-                    f"{', '.join(episodes.ids[:8])}{', ...' if len(episodes.ids) > 8 else ''})"
-                )
-            if args.trial >= args.repeats:
-                raise ValueError(f"--trial {args.trial} with --episode: one of its --repeats")
-            trial = episodes.ids.index(args.episode) * args.repeats + args.trial
-        elif trial >= len(episodes.ids) * args.repeats:
-            raise ValueError(f"--trial {trial}: {episodes.source} has {len(episodes.ids)} episodes")
-    elif args.condition is None or len(args.condition) != 1:
-        raise ValueError("--condition takes one name (or give --scenes FILE)")
-    else:
-        (condition,) = args.condition
-        if args.episode is not None:
-            raise ValueError("--episode needs --scenes FILE")
+    (predictor,) = args.predictor
+    request = build_request(args, predictors=(predictor,))
+    condition, trial, episodes = _shown_trial(args, request)
     check_replay_data([condition], args.data, "--condition")
     out = Path(args.out or f"out/show/{condition}_{predictor}_trial{trial}.gif")
-    frames = show_trial(
-        out,
-        fps=args.fps,
-        condition=condition,
-        predictor=predictor,
-        trial=trial,
-        profile=profile,
-        seed=args.seed,
-        checkpoint=args.checkpoint,
-        every=args.every,
-        smoke=args.smoke,
-        data_dir=args.data,
-        episodes=episodes,
-        repeats=args.repeats,
-    )
+    request = request.replace(conditions=(condition,), out=out)
+    frames = show_trial(request, trial, every=args.every, fps=args.fps)
     episode = "" if episodes is None else f" (episode {episodes.ids[trial // args.repeats]})"
     print(
         f"trial {trial}{episode} of {condition}, {predictor} (profile {args.profile}, seed "
@@ -330,6 +298,34 @@ def show(args) -> None:
         f"{frames.safety[-1]:.3f} m"
     )
     print(f"wrote {out} ({len(frames.time)} frames)")
+
+
+def _shown_trial(args, request) -> tuple[str, int, object]:
+    """The condition and trial index ``crowdjax show`` draws, and the scene file's episodes:
+    ``--condition`` and ``--trial`` (no episodes), or with ``--scenes`` the file's condition
+    and ``--episode``'s trial."""
+    if args.scenes is None:
+        if args.condition is None or len(args.condition) != 1:
+            raise ValueError("--condition takes one name (or give --scenes FILE)")
+        if args.episode is not None:
+            raise ValueError("--episode needs --scenes FILE")
+        return args.condition[0], args.trial, None
+    if args.condition is not None:
+        raise ValueError("--scenes FILE is the condition: leave --condition out")
+    episodes = check_scene_file(request)
+    trial = args.trial
+    if args.episode is not None:
+        if args.episode not in episodes.ids:
+            raise ValueError(
+                f"--episode {args.episode!r} is not in {episodes.source} (episodes: "
+                f"{', '.join(episodes.ids[:8])}{', ...' if len(episodes.ids) > 8 else ''})"
+            )
+        if args.trial >= args.repeats:
+            raise ValueError(f"--trial {args.trial} with --episode: one of its --repeats")
+        trial = episodes.ids.index(args.episode) * args.repeats + args.trial
+    elif trial >= len(episodes.ids) * args.repeats:
+        raise ValueError(f"--trial {trial}: {episodes.source} has {len(episodes.ids)} episodes")
+    return episodes.name, trial, episodes
 
 
 def import_sgan(args) -> None:
@@ -392,8 +388,8 @@ def _add_scene_arguments(command) -> None:
 
 
 def _add_study_arguments(command, trials: int, out: str) -> None:
+    from crowdjax.request import DEFAULT_PREDICTORS
     from crowdjax.sim.scenarios import SIMULATED
-    from crowdjax.study import DEFAULT_PREDICTORS
 
     command.add_argument(
         "--conditions",
