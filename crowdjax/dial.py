@@ -11,8 +11,9 @@ S-GAN-20, each with its own committed weights and controller) run on the same tr
 seed: paired). The outputs put Safety, success and Time to goal against the online prediction
 error (ADE at the MPC's horizon): the dial as a curve, the predictors as points on it or off it.
 
-Host side, above :mod:`crowdjax.evaluate` and :mod:`crowdjax.study` (whose batched calls,
-resumable chunks, replay data and results folder it reuses).
+Host side, one function of a :class:`~crowdjax.request.Request` (:func:`run_dial`): its
+prepared batch and replay data (:func:`crowdjax.request.prepare`), the batched calls with
+resumable chunks of :mod:`crowdjax.study`, a results folder that appears complete or not at all.
 """
 
 from __future__ import annotations
