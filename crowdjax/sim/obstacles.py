@@ -69,6 +69,7 @@ velocity exactly on a cut-off centre) gives a zero direction here (a line that n
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -444,12 +445,12 @@ def obstacle_neighbors(
         & (distance_sq < range_sq)
     )
 
-    # Visiting order: lexicographic on the digits; then the stable order by distance.
-    differ = digits[:, None, :] != digits[None, :, :]  # (V, V, D)
-    first = jnp.argmax(differ, axis=-1)
-    digit_i = jnp.take_along_axis(digits[:, None, :], first[..., None], axis=-1)[..., 0]
-    digit_j = jnp.take_along_axis(digits[None, :, :], first[..., None], axis=-1)[..., 0]
-    visited_before = jnp.any(differ, axis=-1) & (digit_i < digit_j)  # [i, j]
+    # Visiting order: lexicographic on the digits, compared as base-3 integers of at most 19
+    # levels each (3^19 < 2^31); then the stable order by distance.
+    # Each vertex's values are materialised before the V x V comparisons (an optimisation
+    # barrier): fused into them, XLA would recompute them, gathers included, V times over.
+    digits, distance_sq, inserted = jax.lax.optimization_barrier((digits, distance_sq, inserted))
+    visited_before = _lexicographic_before(digits)  # [i, j]
     before = inserted[:, None] & (
         (distance_sq[:, None] < distance_sq[None, :])
         | ((distance_sq[:, None] == distance_sq[None, :]) & visited_before)
@@ -457,11 +458,61 @@ def obstacle_neighbors(
     count = jnp.sum(inserted)
     rest = count + jnp.cumsum(~inserted) - 1  # the others after, by index
     rank = jnp.where(inserted, jnp.sum(before, axis=0), rest)
-    order = jnp.zeros(num_vertices, jnp.int32).at[rank].set(index.astype(jnp.int32))
-    return order, index < count
+    order = jnp.sum(jnp.where(rank[None, :] == index[:, None], index[None, :], 0), axis=1)
+    return order.astype(jnp.int32), index < count
+
+
+_LEVELS_PER_KEY = 19  # 3^19 < 2^31: one int32 key per 19 levels of base-3 digits
+
+
+def _lexicographic_before(digits: jax.Array) -> jax.Array:
+    """``[i, j]``: row ``i`` of ``digits (V, D)`` (each 0, 1 or 2) sorts strictly before row
+    ``j`` lexicographically; from base-3 integer keys, ``V x V`` comparisons per key."""
+    before = jnp.zeros((digits.shape[0], digits.shape[0]), bool)
+    equal = jnp.ones_like(before)
+    for begin in range(0, digits.shape[1], _LEVELS_PER_KEY):
+        chunk = digits[:, begin : begin + _LEVELS_PER_KEY]
+        powers = 3 ** np.arange(chunk.shape[1] - 1, -1, -1)
+        key = jnp.sum(chunk * jnp.asarray(powers, jnp.int32), axis=1)
+        before = before | equal & (key[:, None] < key[None, :])
+        equal = equal & (key[:, None] == key[None, :])
+    return before
 
 
 # --- the obstacle ORCA lines --------------------------------------------------------------------
+
+
+class _Edges(NamedTuple):
+    """Each neighbour slot's edge ``o1 -> o2`` (``o2 = next(o1)``), gathered in one go."""
+
+    point_1: jax.Array  # (V, 2) o1
+    point_2: jax.Array  # (V, 2) o2
+    unit_1: jax.Array  # (V, 2) unitDir of o1
+    unit_2: jax.Array  # (V, 2) unitDir of o2
+    unit_before: jax.Array  # (V, 2) unitDir of previous(o1)
+    convex_1: jax.Array  # (V,) bool
+    convex_2: jax.Array  # (V,) bool
+
+
+def _neighbor_edges(obstacles: Obstacles, order: jax.Array) -> _Edges:
+    """The edges of ``order (V,)``: one row gather from a per-vertex table (the vertices'
+    neighbours looked up once per map, not once per agent and field)."""
+    following, before = obstacles.next_vertex, obstacles.previous_vertex
+    unit, convex = obstacles.unit_direction, obstacles.is_convex.astype(jnp.float32)
+    table = jnp.concatenate(
+        [
+            obstacles.point,
+            obstacles.point[following],
+            unit,
+            unit[following],
+            unit[before],
+            convex[:, None],
+            convex[following][:, None],
+        ],
+        axis=1,
+    )[order]
+    columns = [table[:, k : k + 2] for k in range(0, 10, 2)]
+    return _Edges(*columns, table[:, 10] > 0.5, table[:, 11] > 0.5)
 
 
 def obstacle_orca_lines(
@@ -480,74 +531,105 @@ def obstacle_orca_lines(
     """
     range_value = time_horizon_obst * max_speed + radius
     order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    edges = _neighbor_edges(obstacles, order)
     inv_time_horizon = 1.0 / time_horizon_obst
-    radius_sq = radius * radius
-    cutoff_radius = radius * inv_time_horizon
-
-    unit = obstacles.unit_direction
-    convex = obstacles.is_convex
-    first = order  # (V,) obstacle1
-    second = obstacles.next_vertex[first]  # obstacle2
-    relative_1 = obstacles.point[first] - position
-    relative_2 = obstacles.point[second] - position
-    dist_sq_1 = _dot(relative_1, relative_1)
-    dist_sq_2 = _dot(relative_2, relative_2)
-    obstacle_vector = obstacles.point[second] - obstacles.point[first]
+    relative_1 = edges.point_1 - position
+    relative_2 = edges.point_2 - position
+    obstacle_vector = edges.point_2 - edges.point_1
     obstacle_sq = _dot(obstacle_vector, obstacle_vector)
     s = _dot(-relative_1, obstacle_vector) / jnp.where(neighbor, obstacle_sq, 1.0)
     from_line = -relative_1 - _scale(s, obstacle_vector)
-    dist_sq_line = _dot(from_line, from_line)
+    geometry = (relative_1, relative_2, s, _dot(from_line, from_line))
 
-    # Collisions: a line through the origin.
-    hit_first = (s < 0.0) & (dist_sq_1 <= radius_sq)
-    hit_second = ~hit_first & (s > 1.0) & (dist_sq_2 <= radius_sq)
+    collision, collision_line, collision_direction = _collision_lines(edges, geometry, radius)
+    free_line, free_point, free_direction = _leg_lines(
+        edges, geometry, position, velocity, radius, inv_time_horizon
+    )
+    direction = jnp.where(collision[:, None], collision_direction, free_direction)
+    point = jnp.where(collision[:, None], 0.0, free_point)
+    has_line = neighbor & jnp.where(collision, collision_line, free_line)
+    covered = (point, direction, relative_1, relative_2, radius, inv_time_horizon)
+    active = _not_covered(has_line, jnp.sum(neighbor), *covered)
+    return point, direction, active
+
+
+def _collision_lines(edges: _Edges, geometry, radius):
+    """Slots whose edge the agent touches: ``(collision, has_line, direction)``, the line
+    through the origin away from the contact."""
+    relative_1, relative_2, s, dist_sq_line = geometry
+    radius_sq = radius * radius
+    hit_first = (s < 0.0) & (_dot(relative_1, relative_1) <= radius_sq)
+    hit_second = ~hit_first & (s > 1.0) & (_dot(relative_2, relative_2) <= radius_sq)
     hit_segment = ~hit_first & ~hit_second & (s >= 0.0) & (s <= 1.0) & (dist_sq_line <= radius_sq)
     collision = hit_first | hit_second | hit_segment
-    collision_line = (
-        hit_first & convex[first]
-        | hit_second & convex[second] & (_det(relative_2, unit[second]) >= 0.0)
+    has_line = (
+        hit_first & edges.convex_1
+        | hit_second & edges.convex_2 & (_det(relative_2, edges.unit_2) >= 0.0)
         | hit_segment
     )
-    collision_direction = jnp.where(
+    direction = jnp.where(
         hit_first[:, None],
         _normalize(_perpendicular(relative_1)),
-        jnp.where(hit_second[:, None], _normalize(_perpendicular(relative_2)), -unit[first]),
+        jnp.where(hit_second[:, None], _normalize(_perpendicular(relative_2)), -edges.unit_1),
     )
+    return collision, has_line, direction
 
-    # No collision: the legs.
+
+def _legs(relative: jax.Array, dist_sq: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
+    """The left and right legs (tangents) from the agent to the disc of ``radius`` around
+    each vertex at ``relative (V, 2)``."""
+    leg = jnp.sqrt(jnp.maximum(dist_sq - radius * radius, 0.0))
+    x, y = relative[:, 0], relative[:, 1]
+    left = jnp.stack([x * leg - y * radius, x * radius + y * leg], axis=-1)
+    right = jnp.stack([x * leg + y * radius, -x * radius + y * leg], axis=-1)
+    return _divide(left, dist_sq), _divide(right, dist_sq)
+
+
+def _leg_lines(edges: _Edges, geometry, position, velocity, radius, inv_time_horizon):
+    """Slots whose edge the agent does not touch: ``(has_line, point, direction)`` of the line
+    tangent to the velocity obstacle (legs, cut-off segment and circles) nearest ``velocity``."""
+    relative_1, relative_2, s, dist_sq_line = geometry
+    radius_sq = radius * radius
     oblique_first = (s < 0.0) & (dist_sq_line <= radius_sq)
     oblique_second = ~oblique_first & (s > 1.0) & (dist_sq_line <= radius_sq)
-    ignored = oblique_first & ~convex[first] | oblique_second & ~convex[second]
+    ignored = oblique_first & ~edges.convex_1 | oblique_second & ~edges.convex_2
     same = oblique_first | oblique_second
-    obstacle_1 = jnp.where(oblique_second, second, first)
-    obstacle_2 = jnp.where(oblique_first, first, second)
+    first, second = oblique_first[:, None], oblique_second[:, None]
+    # obstacle_1 = o2 when seen obliquely past o2, obstacle_2 = o1 when past o1.
+    point_1 = jnp.where(second, edges.point_2, edges.point_1)
+    point_2 = jnp.where(first, edges.point_1, edges.point_2)
+    convex_1 = jnp.where(oblique_second, edges.convex_2, edges.convex_1)
+    convex_2 = jnp.where(oblique_first, edges.convex_1, edges.convex_2)
+    unit_1 = jnp.where(second, edges.unit_2, edges.unit_1)
+    unit_2 = jnp.where(first, edges.unit_1, edges.unit_2)
+    unit_left_neighbor = jnp.where(second, edges.unit_1, edges.unit_before)  # previous(obstacle_1)
 
-    def legs(relative, dist_sq):
-        leg = jnp.sqrt(jnp.maximum(dist_sq - radius_sq, 0.0))
-        x, y = relative[:, 0], relative[:, 1]
-        left = jnp.stack([x * leg - y * radius, x * radius + y * leg], axis=-1)
-        right = jnp.stack([x * leg + y * radius, -x * radius + y * leg], axis=-1)
-        return _divide(left, dist_sq), _divide(right, dist_sq)
+    left_1, right_1 = _legs(relative_1, _dot(relative_1, relative_1), radius)
+    left_2, right_2 = _legs(relative_2, _dot(relative_2, relative_2), radius)
+    usual_left = jnp.where(edges.convex_1[:, None], left_1, -edges.unit_1)
+    usual_right = jnp.where(edges.convex_2[:, None], right_2, edges.unit_1)
+    left_leg = jnp.where(first, left_1, jnp.where(second, left_2, usual_left))
+    right_leg = jnp.where(first, right_1, jnp.where(second, right_2, usual_right))
+    left_foreign = convex_1 & (_det(left_leg, -unit_left_neighbor) >= 0.0)
+    left_leg = jnp.where(left_foreign[:, None], -unit_left_neighbor, left_leg)
+    right_foreign = convex_2 & (_det(right_leg, unit_2) <= 0.0)
+    right_leg = jnp.where(right_foreign[:, None], unit_2, right_leg)
 
-    left_1, right_1 = legs(relative_1, dist_sq_1)
-    left_2, right_2 = legs(relative_2, dist_sq_2)
-    usual_left = jnp.where(convex[first][:, None], left_1, -unit[first])
-    usual_right = jnp.where(convex[second][:, None], right_2, unit[first])
-    left_leg = jnp.where(
-        oblique_first[:, None], left_1, jnp.where(oblique_second[:, None], left_2, usual_left)
+    left_cutoff = _scale(inv_time_horizon, point_1 - position)
+    right_cutoff = _scale(inv_time_horizon, point_2 - position)
+    return _nearest_boundary(
+        velocity,
+        (left_cutoff, right_cutoff, left_leg, right_leg, unit_1),
+        (same, ignored, left_foreign, right_foreign),
+        radius * inv_time_horizon,
     )
-    right_leg = jnp.where(
-        oblique_first[:, None], right_1, jnp.where(oblique_second[:, None], right_2, usual_right)
-    )
 
-    left_neighbor = obstacles.previous_vertex[obstacle_1]
-    left_foreign = convex[obstacle_1] & (_det(left_leg, -unit[left_neighbor]) >= 0.0)
-    left_leg = jnp.where(left_foreign[:, None], -unit[left_neighbor], left_leg)
-    right_foreign = convex[obstacle_2] & (_det(right_leg, unit[obstacle_2]) <= 0.0)
-    right_leg = jnp.where(right_foreign[:, None], unit[obstacle_2], right_leg)
 
-    left_cutoff = _scale(inv_time_horizon, obstacles.point[obstacle_1] - position)
-    right_cutoff = _scale(inv_time_horizon, obstacles.point[obstacle_2] - position)
+def _nearest_boundary(velocity, lines, flags, cutoff_radius):
+    """``(has_line, point, direction)``: the ORCA line where ``velocity`` projects on the
+    nearest of the cut-off circles, the cut-off segment and the legs (RVO2's order of tests)."""
+    left_cutoff, right_cutoff, left_leg, right_leg, unit_1 = lines
+    same, ignored, left_foreign, right_foreign = flags
     cutoff_vector = right_cutoff - left_cutoff
     cutoff_sq = _dot(cutoff_vector, cutoff_vector)
     from_left = velocity - left_cutoff
@@ -583,35 +665,40 @@ def obstacle_orca_lines(
     on_left = ~on_cutoff & (dist_sq_left <= dist_sq_right)
     on_right = ~on_cutoff & ~on_left
     leg_direction = jnp.where(
-        on_cutoff[:, None], -unit[obstacle_1], jnp.where(on_left[:, None], left_leg, -right_leg)
+        on_cutoff[:, None], -unit_1, jnp.where(on_left[:, None], left_leg, -right_leg)
     )
     leg_point = jnp.where(on_right[:, None], right_cutoff, left_cutoff) + _scale(
         cutoff_radius, _perpendicular(leg_direction)
     )
     leg_line = ~(on_left & left_foreign) & ~(on_right & right_foreign)
-
     on_circle = (on_left_circle | on_right_circle)[:, None]
-    free_direction = jnp.where(on_circle, circle_direction, leg_direction)
-    free_point = jnp.where(on_circle, circle_point, leg_point)
-    free_line = ~ignored & (on_left_circle | on_right_circle | leg_line)
+    direction = jnp.where(on_circle, circle_direction, leg_direction)
+    point = jnp.where(on_circle, circle_point, leg_point)
+    has_line = ~ignored & (on_left_circle | on_right_circle | leg_line)
+    return has_line, point, direction
 
-    direction = jnp.where(collision[:, None], collision_direction, free_direction)
-    point = jnp.where(collision[:, None], 0.0, free_point)
-    has_line = neighbor & jnp.where(collision, collision_line, free_line)
 
-    # Already covered: both cut-off centres beyond an earlier line by r / tau_o (less eps).
+def _not_covered(
+    has_line, count, point, direction, relative_1, relative_2, radius, inv_time_horizon
+):
+    """``active (V,)``: slots with a line whose edge no earlier active line already covers
+    (both cut-off centres beyond that line by ``r / tau_o``, less eps), in slot order; only
+    the first ``count`` slots (the neighbours) can have a line.
+
+    Slot ``k``'s margins are computed in the loop's step ``k``: the lines enter the loop
+    materialised (a ``V x V`` comparison outside it would have XLA fuse, and so recompute, every
+    slot's line ``V`` times)."""
     centre_1 = _scale(inv_time_horizon, relative_1)  # (V, 2), slot k
     centre_2 = _scale(inv_time_horizon, relative_2)
-    margin_1 = _det(centre_1[:, None, :] - point[None, :, :], direction[None, :, :])
-    margin_2 = _det(centre_2[:, None, :] - point[None, :, :], direction[None, :, :])
-    covered_by = (margin_1 - inv_time_horizon * radius >= -RVO_EPSILON) & (
-        margin_2 - inv_time_horizon * radius >= -RVO_EPSILON
-    )  # [k, j]: line j covers edge k
-    slots = jnp.arange(obstacles.num_vertices)
+    slots = jnp.arange(point.shape[0])
 
     def visit(k, pushed):
-        covered = jnp.any(covered_by[k] & pushed & (slots < k))
+        margin_1 = _det(centre_1[k] - point, direction)  # (V,): against every line j
+        margin_2 = _det(centre_2[k] - point, direction)
+        covered_by = (margin_1 - inv_time_horizon * radius >= -RVO_EPSILON) & (
+            margin_2 - inv_time_horizon * radius >= -RVO_EPSILON
+        )
+        covered = jnp.any(covered_by & pushed & (slots < k))
         return pushed.at[k].set(has_line[k] & ~covered)
 
-    active = jax.lax.fori_loop(0, obstacles.num_vertices, visit, jnp.zeros_like(has_line))
-    return point, direction, active
+    return jax.lax.fori_loop(0, count, visit, jnp.zeros_like(has_line))

@@ -370,8 +370,12 @@ def linear_program_3(
         distance = jnp.where(consider, _det(direction_i, point_i - result), distance)
         return result, distance
 
+    # From ``begin_line`` on (no earlier line is considered): batched, the loop runs only as
+    # many steps as the agents that failed need, none when no agent did (begin_line = L).
     upper = num_lines if num_visited is None else num_visited
-    result, _ = jax.lax.fori_loop(0, upper, visit, (result, jnp.asarray(0.0, result.dtype)))
+    lower = jnp.minimum(jnp.asarray(begin_line, jnp.int32), upper)
+    start = (result, jnp.asarray(0.0, result.dtype))
+    result, _ = jax.lax.fori_loop(lower, upper, visit, start)
     return result
 
 
