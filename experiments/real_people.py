@@ -43,7 +43,15 @@ from crowdjax.sim.scenarios import CONDITIONS
 from crowdjax.study import run_study
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
-KEPT = ("report.md", "summary.csv", "tests.csv", "table_navigation.md", "table_prediction.md")
+KEPT = (
+    "report.md",
+    "summary.csv",
+    "tests.csv",
+    "comparisons.csv",
+    "table_navigation.md",
+    "table_prediction.md",
+    "table_social.md",
+)
 DIAL_KEPT = ("dial.csv", "dial.md", "dial.png")
 DIAL_LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)
 OFFLINE = Path(__file__).parent / "offline" / "offline.csv"
