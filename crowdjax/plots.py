@@ -106,112 +106,111 @@ def _draw_track(axis, track, colour, lw, stop, every) -> None:
     _path_arrow(axis, track[: stop + 1] if stop > 1 else track, colour)
 
 
-def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) -> None:
-    """One panel per condition of a simulated trial: paths, starts, goals, the robot.
-
-    ``trials``: list of dicts of host arrays, one per condition: ``name``; ``robot_start (2,)``,
-    ``robot_path (T, 2)``, ``robot_goal (2,)``, ``human_start (N, 2)``, ``human_paths (T, N, 2)``,
-    ``human_valid (N,)``, ``human_kind (N,)`` (``crowdjax.sim.behaviours`` ids),
-    ``human_goal (N, 2)``, ``turn_point (N, 2)``, ``min_distance (T,)`` metres, ``end`` (steps
-    in the trial), ``success``, ``collided``; optional ``robot_radius``, ``human_radius`` (0.3 m).
-    Paths are solid during the trial and faint after it (where the humans would go on); dots mark
-    every second; dotted circles show everyone at the robot's closest approach to a human.
-    """
-    import numpy as np
+def _draw_human(axis, trial, j: int, track, end: int, closest: int, every: int, numbered: bool):
+    """Human ``j`` of a condition panel: its disc at the start, its path ``track (T + 1, 2)``
+    (a distracted walker's return leg drawn a little lower, its turn point marked; any other
+    human's goal marked), its start and its dotted circle at the closest approach. Returns its
+    legend handle."""
     from matplotlib.lines import Line2D
-    from matplotlib.patches import Circle, Rectangle
+    from matplotlib.patches import Circle
+
+    colour = _HUMAN_COLOURS[j % len(_HUMAN_COLOURS)]
+    kind = int(trial["human_kind"][j])
+    human_radius = float(trial.get("human_radius", 0.3))
+    axis.add_patch(Circle(track[0], human_radius, color=colour, alpha=0.2, lw=0))
+    if kind == 2:  # outbound and return legs overlap: draw the return a little lower
+        turn = trial["turn_point"][j]
+        turned = int(np.argmin(np.linalg.norm(track - turn, axis=1)))
+        shifted = track.copy()
+        shifted[turned:] = shifted[turned:] + np.array([0.0, -0.12])
+        _draw_track(axis, shifted[: turned + 1], colour, 1.8, min(end, turned), every)
+        _draw_track(axis, shifted[turned:], colour, 1.8, max(end - turned, 0), every)
+        axis.plot(*turn, marker="v", color=colour, ms=9, ls="")
+        axis.annotate(
+            "turns back",
+            turn,
+            xytext=(-22, 8),
+            textcoords="offset points",
+            fontsize=8,
+            color=colour,
+        )
+    else:
+        _draw_track(axis, track, colour, 1.8, end, every)
+        axis.plot(*trial["human_goal"][j], marker="X", color=colour, ms=9, ls="")
+    axis.plot(*track[0], "o", color=colour, ms=5)
+    axis.add_patch(Circle(track[closest], human_radius, fill=False, color=colour, lw=1.2, ls=":"))
+    label = _BEHAVIOUR_LABELS[kind] + (f" {j + 1}" if numbered else "")
+    return Line2D([], [], color=colour, lw=1.8, label=label)
+
+
+def _draw_robot(axis, trial, robot, end: int, closest: int, every: int, dt: float):
+    """The robot of a condition panel: its goal (0.3 m success circle), its path ``robot (T + 1,
+    2)``, its start and its dotted circle at the closest approach (with the time, ``dt`` s a
+    step). Returns its legend handle."""
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle
+
+    robot_radius = float(trial.get("robot_radius", 0.3))
+    axis.add_patch(Circle(trial["robot_goal"], 0.3, fill=False, color="black", lw=0.8, ls="--"))
+    _draw_track(axis, robot, "black", 2.2, end, every)
+    axis.plot(*robot[0], "s", color="black", ms=7)
+    axis.plot(*trial["robot_goal"], "*", color="gold", mec="black", ms=16)
+    axis.add_patch(Circle(robot[closest], robot_radius, fill=False, color="black", lw=1.2, ls=":"))
+    if end:
+        axis.annotate(
+            f"closest\nt = {closest * dt:.1f} s",
+            robot[closest],
+            xytext=(14, -18),
+            textcoords="offset points",
+            fontsize=7.5,
+        )
+    return Line2D([], [], color="black", lw=2.2, label="robot (straight to goal)")
+
+
+def _condition_panel(axis, trial, dt: float, workspace) -> None:
+    """One panel of :func:`simulated_conditions`: the workspace, every valid human and the
+    robot, the trial's outcome as the title, and the panel's legend below it."""
+    from matplotlib.patches import Rectangle
 
     width, height = workspace
-    figure, axes = plt.subplots(1, len(trials), figsize=(4.1 * len(trials), 5.9), squeeze=False)
     every = max(round(1.0 / dt), 1)
-    for axis, trial in zip(axes[0], trials):
-        end = int(trial["end"])
-        robot = np.concatenate([trial["robot_start"][None], trial["robot_path"]])
-        humans = np.concatenate([trial["human_start"][None], trial["human_paths"]])
-        valid = np.asarray(trial["human_valid"], bool)
-        robot_radius = float(trial.get("robot_radius", 0.3))
-        human_radius = float(trial.get("human_radius", 0.3))
-        distances = np.asarray(trial["min_distance"][:end])
-        closest = int(np.argmin(distances)) + 1 if end else 0
-        axis.add_patch(Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, color="0.6"))
-        handles = []
+    end = int(trial["end"])
+    robot = np.concatenate([trial["robot_start"][None], trial["robot_path"]])
+    humans = np.concatenate([trial["human_start"][None], trial["human_paths"]])
+    valid = np.asarray(trial["human_valid"], bool)
+    distances = np.asarray(trial["min_distance"][:end])
+    closest = int(np.argmin(distances)) + 1 if end else 0
+    axis.add_patch(Rectangle((0, 0), width, height, fill=False, ls="--", lw=0.8, color="0.6"))
+    handles = [
+        _draw_human(axis, trial, j, humans[:, j], end, closest, every, valid.sum() > 1)
+        for j in np.flatnonzero(valid)
+    ]
+    handles.append(_draw_robot(axis, trial, robot, end, closest, every, dt))
+    minimum = float(distances.min()) if end else float("nan")
+    outcome = "reached goal" if trial["success"] else "timeout"
+    outcome += f" at {end * dt:.1f} s; closest {minimum:.2f} m"
+    outcome += " (collision)" if trial["collided"] else ""
+    axis.set_title(f"{trial['name']}\n{outcome}", fontsize=10)
+    axis.set_aspect("equal")
+    axis.set_xlim(-0.7, width + 0.7)
+    axis.set_ylim(-0.7, height + 0.7)
+    axis.set_xlabel("x (m)")
+    axis.grid(alpha=0.2)
+    axis.legend(
+        handles=handles,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.11),
+        ncol=2,
+        fontsize=7.5,
+        frameon=False,
+    )
 
-        def draw(track, colour, lw, stop=end, axis=axis):
-            _draw_track(axis, track, colour, lw, stop, every)
 
-        for j in np.flatnonzero(valid):
-            colour = _HUMAN_COLOURS[j % len(_HUMAN_COLOURS)]
-            kind = int(trial["human_kind"][j])
-            track = humans[:, j]
-            axis.add_patch(Circle(track[0], human_radius, color=colour, alpha=0.2, lw=0))
-            if kind == 2:  # outbound and return legs overlap: draw the return a little lower
-                turn = trial["turn_point"][j]
-                turned = int(np.argmin(np.linalg.norm(track - turn, axis=1)))
-                shifted = track.copy()
-                shifted[turned:] = shifted[turned:] + np.array([0.0, -0.12])
-                draw(shifted[: turned + 1], colour, 1.8, stop=min(end, turned))
-                draw(shifted[turned:], colour, 1.8, stop=max(end - turned, 0))
-                axis.plot(*turn, marker="v", color=colour, ms=9, ls="")
-                axis.annotate(
-                    "turns back",
-                    turn,
-                    xytext=(-22, 8),
-                    textcoords="offset points",
-                    fontsize=8,
-                    color=colour,
-                )
-            else:
-                draw(track, colour, 1.8)
-                axis.plot(*trial["human_goal"][j], marker="X", color=colour, ms=9, ls="")
-            axis.plot(*track[0], "o", color=colour, ms=5)
-            axis.add_patch(
-                Circle(track[closest], human_radius, fill=False, color=colour, lw=1.2, ls=":")
-            )
-            handles.append(
-                Line2D(
-                    [],
-                    [],
-                    color=colour,
-                    lw=1.8,
-                    label=_BEHAVIOUR_LABELS[kind] + (f" {j + 1}" if valid.sum() > 1 else ""),
-                )
-            )
-        axis.add_patch(Circle(trial["robot_goal"], 0.3, fill=False, color="black", lw=0.8, ls="--"))
-        draw(robot, "black", 2.2)
-        axis.plot(*robot[0], "s", color="black", ms=7)
-        axis.plot(*trial["robot_goal"], "*", color="gold", mec="black", ms=16)
-        axis.add_patch(
-            Circle(robot[closest], robot_radius, fill=False, color="black", lw=1.2, ls=":")
-        )
-        if end:
-            axis.annotate(
-                f"closest\nt = {closest * dt:.1f} s",
-                robot[closest],
-                xytext=(14, -18),
-                textcoords="offset points",
-                fontsize=7.5,
-            )
-        handles.append(Line2D([], [], color="black", lw=2.2, label="robot (straight to goal)"))
-        minimum = float(distances.min()) if end else float("nan")
-        outcome = "reached goal" if trial["success"] else "timeout"
-        outcome += f" at {end * dt:.1f} s; closest {minimum:.2f} m"
-        outcome += " (collision)" if trial["collided"] else ""
-        axis.set_title(f"{trial['name']}\n{outcome}", fontsize=10)
-        axis.set_aspect("equal")
-        axis.set_xlim(-0.7, width + 0.7)
-        axis.set_ylim(-0.7, height + 0.7)
-        axis.set_xlabel("x (m)")
-        axis.grid(alpha=0.2)
-        axis.legend(
-            handles=handles,
-            loc="upper center",
-            bbox_to_anchor=(0.5, -0.11),
-            ncol=2,
-            fontsize=7.5,
-            frameon=False,
-        )
-    axes[0, 0].set_ylabel("y (m)")
-    markers = [
+def _condition_markers() -> list:
+    """The legend of the markers every condition panel shares."""
+    from matplotlib.lines import Line2D
+
+    return [
         Line2D([], [], marker="o", color="0.3", ls="", label="human start (disc: radius)"),
         Line2D([], [], marker="X", color="0.3", ls="", label="human goal"),
         Line2D([], [], marker="v", color="0.3", ls="", label="turn point"),
@@ -229,7 +228,26 @@ def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) ->
         Line2D([], [], color="0.3", ls=":", label="everyone at the closest approach"),
         Line2D([], [], color="0.3", alpha=0.3, label="after the trial ended"),
     ]
-    figure.legend(handles=markers, loc="lower center", ncol=4, fontsize=8, frameon=False)
+
+
+def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) -> None:
+    """One panel per condition of a simulated trial: paths, starts, goals, the robot.
+
+    ``trials``: list of dicts of host arrays, one per condition: ``name``; ``robot_start (2,)``,
+    ``robot_path (T, 2)``, ``robot_goal (2,)``, ``human_start (N, 2)``, ``human_paths (T, N, 2)``,
+    ``human_valid (N,)``, ``human_kind (N,)`` (``crowdjax.sim.behaviours`` ids),
+    ``human_goal (N, 2)``, ``turn_point (N, 2)``, ``min_distance (T,)`` metres, ``end`` (steps
+    in the trial), ``success``, ``collided``; optional ``robot_radius``, ``human_radius`` (0.3 m).
+    Paths are solid during the trial and faint after it (where the humans would go on); dots mark
+    every second; dotted circles show everyone at the robot's closest approach to a human.
+    """
+    figure, axes = plt.subplots(1, len(trials), figsize=(4.1 * len(trials), 5.9), squeeze=False)
+    for axis, trial in zip(axes[0], trials):
+        _condition_panel(axis, trial, dt, workspace)
+    axes[0, 0].set_ylabel("y (m)")
+    figure.legend(
+        handles=_condition_markers(), loc="lower center", ncol=4, fontsize=8, frameon=False
+    )
     figure.suptitle("Simulated conditions, one trial each (dots every 1 s)", fontsize=11)
     figure.tight_layout(rect=(0, 0.07, 1, 1))
     figure.savefig(path, dpi=130)

@@ -158,6 +158,128 @@ def _orca_params_with_robot(params: SimParams, num_humans: int) -> OrcaParams:
     )
 
 
+def _human_velocities(
+    scene: Scene,
+    state: WorldState,
+    command: jax.Array,
+    params: SimParams,
+    config: WorldConfig,
+) -> tuple[Any, jax.Array, OrcaInfo, jax.Array]:
+    """Steps 1 to 3 of the module docstring: the humans' phases and velocities this step.
+
+    ``command (2,)`` m/s is the robot's clipped velocity (seen by ORCA where
+    ``config.robot_seen_velocity == "command"``). Returns ``(phase, human_velocity (N, 2) m/s,
+    info, reactive (N,))``: the behaviours' new state, every human's velocity (a padded slot
+    keeps its own), ORCA's per-human flags and which humans ORCA steers."""
+    num_humans = scene.human_valid.shape[0]
+    phase = behaviours.update_phase(scene.behaviour, state.behaviour, state.human_position)
+    desired = behaviours.desired_velocities(
+        scene.behaviour,
+        phase,
+        state.human_position,
+        state.human_velocity,
+        state.step,
+        config.dt,
+        params.arrival_time,
+        config.replay_stride,
+        config.past_frames,
+        params.seeker_speed,
+    )
+    here = humans_present(scene, state.step, config)
+    positions = jnp.concatenate([state.human_position, state.robot_position[None]])
+    seen = command if config.robot_seen_velocity == "command" else state.robot_velocity
+    velocities = jnp.concatenate([state.human_velocity, seen[None]])
+    preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
+    valid = jnp.concatenate([here, jnp.full((1,), not config.robot_absent)])
+    if config.reactive_humans:
+        orca, info = orca_velocities(
+            positions,
+            velocities,
+            preferred,
+            valid,
+            _orca_params_with_robot(params, num_humans),
+            config.dt,
+            num_deciding=num_humans,
+            obstacles=scene.obstacles,
+        )
+    else:  # no goal seeker in any scene of the batch: ORCA would decide nobody's velocity
+        orca = desired
+        info = OrcaInfo(jnp.zeros((num_humans,), jnp.int32), jnp.zeros((num_humans,), bool))
+    reactive = behaviours.is_reactive(scene.behaviour)
+    human_velocity = jnp.where(reactive[:, None], orca, desired)
+    human_velocity = jnp.where(scene.human_valid[:, None], human_velocity, state.human_velocity)
+    return phase, human_velocity, info, reactive
+
+
+def _human_positions(
+    scene: Scene, state: WorldState, human_velocity: jax.Array, config: WorldConfig
+) -> jax.Array:
+    """Step 4 for the humans: ``p + v dt``, replayed humans on their recorded frame, padded
+    slots where they are. ``(N, 2)`` metres."""
+    moved = state.human_position + human_velocity * config.dt
+    replayed = behaviours.replay_frame(
+        scene.behaviour, state.step + 1, config.replay_stride, config.past_frames
+    )
+    moved = jnp.where((scene.behaviour.kind == behaviours.REPLAY)[:, None], replayed, moved)
+    return jnp.where(scene.human_valid[:, None], moved, state.human_position)
+
+
+def _with_contacts(
+    scene: Scene, state: WorldState, new: WorldState, params: SimParams, config: WorldConfig
+) -> tuple[WorldState, WorldState]:
+    """Step 5's collisions: ``new`` with ``collided``, ``wall_collided`` (with a map),
+    ``stopped`` and ``timeout`` set, and ``state`` with a ``wall_collided`` flag where the scene
+    has a map (so that both have one structure). Returns ``(state, new)``."""
+    num_humans = scene.human_valid.shape[0]
+    distances = robot_human_distances(scene, new, config)
+    human_radius = jnp.broadcast_to(jnp.asarray(params.human_radius), (num_humans,))
+    touching = jnp.any(distances < params.robot_radius + human_radius)
+    touching = touching & (not config.robot_absent)
+    collided = state.collided | touching
+    ending = collided
+    if scene.obstacles is not None:
+        touching_wall = wall_clearance(scene.obstacles, new.robot_position) < params.robot_radius
+        touching_wall = touching_wall & (not config.robot_absent)
+        earlier = jnp.asarray(False) if state.wall_collided is None else state.wall_collided
+        state = state.replace(wall_collided=earlier)
+        new = new.replace(wall_collided=earlier | touching_wall)
+        ending = collided | new.wall_collided
+    stopped = (ending & ~new.success) if config.end_on_collision else jnp.asarray(False)
+    new = new.replace(collided=collided, stopped=stopped, timeout=new.timeout & ~stopped)
+    return state, new
+
+
+def _step_output(
+    scene: Scene,
+    new: WorldState,
+    was_done: jax.Array,
+    info: OrcaInfo,
+    reactive: jax.Array,
+    config: WorldConfig,
+) -> StepOutput:
+    """The record of one step, from the state ``new`` after it (``was_done``: the trial had
+    ended before the step)."""
+    floats = [x for x in jax.tree.leaves(new) if jnp.issubdtype(x.dtype, jnp.floating)]
+    finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats]))
+    output = StepOutput(
+        robot_position=new.robot_position,
+        robot_velocity=new.robot_velocity,
+        human_positions=new.human_position,
+        min_distance=jnp.min(robot_human_distances(scene, new, config)),
+        active=~was_done,
+        done=new.done,
+        finite=finite,
+        orca_infeasible=info.infeasible & reactive & ~was_done,
+        human_present=humans_present(scene, new.step, config),
+    )
+    if scene.obstacles is not None:
+        output = output._replace(
+            wall_clearance=wall_clearance(scene.obstacles, new.robot_position),
+            wall_collided=new.wall_collided,
+        )
+    return output
+
+
 def world_step(
     scene: Scene,
     state: WorldState,
@@ -170,63 +292,20 @@ def world_step(
     Returns the new state and the step's record.
     """
     with jax.named_scope("world_step"):
-        dt = config.dt
-        num_humans = scene.human_valid.shape[0]
         command = clip_speed(jnp.asarray(robot_command, jnp.float32), params.robot_max_speed)
         if config.robot_absent:
             command = jnp.zeros_like(command)
-
-        phase = behaviours.update_phase(scene.behaviour, state.behaviour, state.human_position)
-        desired = behaviours.desired_velocities(
-            scene.behaviour,
-            phase,
-            state.human_position,
-            state.human_velocity,
-            state.step,
-            dt,
-            params.arrival_time,
-            config.replay_stride,
-            config.past_frames,
-            params.seeker_speed,
+        phase, human_velocity, info, reactive = _human_velocities(
+            scene, state, command, params, config
         )
-        here = humans_present(scene, state.step, config)
-        positions = jnp.concatenate([state.human_position, state.robot_position[None]])
-        seen = command if config.robot_seen_velocity == "command" else state.robot_velocity
-        velocities = jnp.concatenate([state.human_velocity, seen[None]])
-        preferred = jnp.concatenate([desired, jnp.zeros((1, 2), desired.dtype)])
-        valid = jnp.concatenate([here, jnp.full((1,), not config.robot_absent)])
-        if config.reactive_humans:
-            orca, info = orca_velocities(
-                positions,
-                velocities,
-                preferred,
-                valid,
-                _orca_params_with_robot(params, num_humans),
-                dt,
-                num_deciding=num_humans,
-                obstacles=scene.obstacles,
-            )
-        else:  # no goal seeker in any scene of the batch: ORCA would decide nobody's velocity
-            orca = desired
-            info = OrcaInfo(jnp.zeros((num_humans,), jnp.int32), jnp.zeros((num_humans,), bool))
-        reactive = behaviours.is_reactive(scene.behaviour)
-        human_velocity = jnp.where(reactive[:, None], orca, desired)
-        human_velocity = jnp.where(scene.human_valid[:, None], human_velocity, state.human_velocity)
-        moved = state.human_position + human_velocity * dt
-        replayed = behaviours.replay_frame(
-            scene.behaviour, state.step + 1, config.replay_stride, config.past_frames
-        )
-        moved = jnp.where((scene.behaviour.kind == behaviours.REPLAY)[:, None], replayed, moved)
-        human_position = jnp.where(scene.human_valid[:, None], moved, state.human_position)
-        robot_position = state.robot_position + command * dt
-
+        robot_position = state.robot_position + command * config.dt
         step = state.step + 1
         to_goal = robot_position - scene.robot_goal
         reached = jnp.sum(to_goal * to_goal) < jnp.asarray(params.goal_tolerance) ** 2
         success = state.success | reached
         new = WorldState(
             step=step,
-            human_position=human_position,
+            human_position=_human_positions(scene, state, human_velocity, config),
             human_velocity=human_velocity,
             behaviour=phase,
             robot_position=robot_position,
@@ -236,43 +315,11 @@ def world_step(
             collided=state.collided,
             stopped=state.stopped,
         )
-        distances = robot_human_distances(scene, new, config)
-        human_radius = jnp.broadcast_to(jnp.asarray(params.human_radius), (num_humans,))
-        touching = jnp.any(distances < params.robot_radius + human_radius)
-        touching = touching & (not config.robot_absent)
-        collided = state.collided | touching
-        ending = collided
-        if scene.obstacles is not None:
-            touching_wall = wall_clearance(scene.obstacles, robot_position) < params.robot_radius
-            touching_wall = touching_wall & (not config.robot_absent)
-            earlier = jnp.asarray(False) if state.wall_collided is None else state.wall_collided
-            state = state.replace(wall_collided=earlier)
-            new = new.replace(wall_collided=earlier | touching_wall)
-            ending = collided | new.wall_collided
-        stopped = (ending & ~success) if config.end_on_collision else jnp.asarray(False)
-        new = new.replace(collided=collided, stopped=stopped, timeout=new.timeout & ~stopped)
-
+        state, new = _with_contacts(scene, state, new, params, config)
         was_done = state.done
         if config.freeze_when_done:
             new = jax.tree.map(lambda old, fresh: jnp.where(was_done, old, fresh), state, new)
-        floats = [x for x in jax.tree.leaves(new) if jnp.issubdtype(x.dtype, jnp.floating)]
-        finite = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in floats]))
-        output = StepOutput(
-            robot_position=new.robot_position,
-            robot_velocity=new.robot_velocity,
-            human_positions=new.human_position,
-            min_distance=jnp.min(robot_human_distances(scene, new, config)),
-            active=~was_done,
-            done=new.done,
-            finite=finite,
-            orca_infeasible=info.infeasible & reactive & ~was_done,
-            human_present=humans_present(scene, new.step, config),
-        )
-        if scene.obstacles is not None:
-            output = output._replace(
-                wall_clearance=wall_clearance(scene.obstacles, new.robot_position),
-                wall_collided=new.wall_collided,
-            )
+        output = _step_output(scene, new, was_done, info, reactive, config)
     return new, output
 
 
