@@ -62,9 +62,9 @@ def scene_and_key(
     return scene, predictor_key
 
 
-def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone=None) -> TrialMetrics:
+def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone) -> TrialMetrics:
     """The trial's :class:`TrialMetrics`, its social ones against ``alone`` (the scene's
-    :func:`humans_without_robot`, run here for the trial's length where None)."""
+    :func:`humans_without_robot`)."""
     metrics = trial_metrics(
         record,
         scene,
@@ -76,12 +76,6 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone=None)
         config.score_window,
         config.history_length,
     )
-    if alone is None:  # the trial's scene as a batch of one
-        one = jax.tree.map(lambda x: jnp.asarray(x)[None], scene)
-        alone = humans_without_robot(
-            one, study.sim, config.world, record.control.world.active.sum()
-        )
-        alone = jax.tree.map(lambda x: x[0], alone)
     social = social_metrics(
         record,
         scene,
@@ -121,20 +115,6 @@ def trial_record(
         config=config,
     )
     return scene, record
-
-
-def one_trial(
-    predictor: Predictor,
-    config: TrialConfig,
-    params: Any,
-    key: jax.Array,
-    condition: jax.Array,
-    weights: MpcWeights,
-    study: StudyParams,
-) -> TrialMetrics:
-    """Scene, closed loop and metrics of one trial run alone."""
-    scene, record = trial_record(predictor, config, params, key, condition, weights, study)
-    return _metrics(record, scene, study, config)
 
 
 def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
@@ -219,19 +199,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
     return batch
 
 
-def make_batch(predictor: Predictor, config: TrialConfig) -> Callable:
-    """The jitted batch of one chunk of trials (see :func:`_batch`), cached by the predictor's
-    shape and ``predict`` function (its ``init``, e.g. which checkpoint, does not matter)."""
-    return _jitted_batch(predictor._replace(init=None), config)
-
-
-@functools.lru_cache(maxsize=32)
-def _jitted_batch(predictor: Predictor, config: TrialConfig) -> Callable:
-    return jax.jit(_batch(predictor, config))
-
-
 def make_device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
-    """:func:`_device_batch`, cached like :func:`make_batch`."""
+    """:func:`_device_batch`, cached by the predictor's shape and ``predict`` function (its
+    ``init``, e.g. which checkpoint, does not matter)."""
     return _device_batch(predictor._replace(init=None), config, devices)
 
 
@@ -384,14 +354,8 @@ def evaluate(
     begins = list(range(0, num_trials, chunk))
     arguments = (params, key, condition_array, weights, study)
 
-    def group_devices(group: int) -> tuple:
-        # One chunk per device. Past the last chunk, several processes must still run one
-        # program together (overrunning chunks, cut); one process uses fewer devices.
-        if jax.process_count() > 1:
-            return devices
-        return devices[: min(len(devices), len(begins) - group)]
-
-    first = group_devices(0)  # checked with the first group's program: traced once, not twice
+    # The fit is checked with the first group's program: traced once, not twice.
+    first = _group_devices(devices, len(begins), 0)
     _check_results_fit(
         make_device_batch(predictor, config, first), len(first), chunk, num_trials, arguments
     )
@@ -404,22 +368,38 @@ def evaluate(
                 progress(0)
 
     for group in range(0, len(begins), len(devices)):
-        used = group_devices(group)
+        used = _group_devices(devices, len(begins), group)
         batch = make_device_batch(predictor, config, used)
         starts = [begins[group] + chunk * d for d in range(len(used))]
         results = _group(batch, store, starts, chunk, arguments, start)
         for begin, result in zip(starts, results):
             if begin < num_trials:
                 keep = min(chunk, num_trials - begin)
-                result = jax.tree.map(lambda x, keep=keep: x[:, :, :keep], result)
-                if result.trajectory is not None:
-                    if trajectories is not None:
-                        trajectories(begin, result.trajectory)
-                    result = result._replace(trajectory=None)
-                parts.append(result)
+                parts.append(_requested_part(result, begin, keep, trajectories))
                 if progress is not None:
                     progress(keep)
     return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)
+
+
+def _group_devices(devices: tuple, num_chunks: int, group: int) -> tuple:
+    """The devices of the group of chunks that begins with chunk ``group``, one chunk each. Past
+    the last chunk, several processes must still run one program together (their overrunning
+    chunks are cut); one process uses fewer devices."""
+    if jax.process_count() > 1:
+        return devices
+    return devices[: min(len(devices), num_chunks - group)]
+
+
+def _requested_part(result, begin: int, keep: int, trajectories) -> TrialMetrics:
+    """The first ``keep`` trials of the chunk that begins at trial ``begin`` (those of the
+    request: the padding of a last chunk cut), axes ``(C, W, keep)``; its trajectories, if kept,
+    handed to ``trajectories(begin, trajectory)`` (where given) and left out."""
+    result = jax.tree.map(lambda x: x[:, :, :keep], result)
+    if result.trajectory is not None:
+        if trajectories is not None:
+            trajectories(begin, result.trajectory)
+        result = result._replace(trajectory=None)
+    return result
 
 
 def _check_results_fit(batch, num_devices: int, chunk: int, num_trials: int, arguments) -> None:

@@ -301,22 +301,11 @@ def _error_summary(errors, available, steps, grid_steps: int, mpc_horizon: int, 
     )
 
 
-def trial_metrics(
-    record,
-    scene,
-    robot_radius,
-    human_radius,
-    dt: float,
-    stride: int,
-    mpc_horizon: int,
-    score_window: float,
-    history_length: int | None = None,
-):
-    """:class:`TrialMetrics` of one :class:`crowdjax.rollout.TrialRecord` and its scene.
-
-    ``stride`` control steps per prediction-grid step; ``mpc_horizon`` grid steps of the MPC's
-    horizon; ``score_window`` seconds; ``history_length`` positions of a full history (see
-    :class:`TrialMetrics`)."""
+def _navigation_metrics(record, scene, robot_radius, human_radius, dt: float) -> dict:
+    """The navigation fields of :class:`TrialMetrics` (``success`` to ``mean_jerk``): outcomes,
+    the closest edge-to-edge approach (m), time to goal (s), path length (m) and the means of
+    speed (m/s), acceleration (m/s²) and jerk (m/s³) over the active steps; the robot starts at
+    rest."""
     world = record.control.world
     active = world.active  # (T,)
     end_step = active.sum()
@@ -327,18 +316,54 @@ def trial_metrics(
     acceleration = jnp.diff(velocity, axis=0) / dt  # (T, 2)
     jerk = jnp.diff(acceleration, axis=0) / dt  # (T - 1, 2)
     speed = safe_norm(record.control.velocity)
+    return dict(
+        success=record.success,
+        collision=record.collided,
+        timeout=record.timeout,
+        safety=safety,
+        time_to_goal=jnp.where(record.success, end_step * dt, jnp.nan),
+        path_length=jnp.sum(jnp.where(active, step_length, 0.0)),
+        mean_speed=_safe_divide(jnp.sum(jnp.where(active, speed, 0.0)), end_step),
+        mean_acceleration=_safe_divide(
+            jnp.sum(jnp.where(active, safe_norm(acceleration), 0.0)), end_step
+        ),
+        mean_jerk=_safe_divide(jnp.sum(jnp.where(active[1:], safe_norm(jerk), 0.0)), end_step - 1),
+    )
 
-    humans = jnp.concatenate([jnp.zeros((1,), bool), scene.human_valid])
-    ego = jnp.zeros_like(humans).at[0].set(True)
-    ticks = record.ticks
+
+def _trial_truth(record, scene) -> tuple[jax.Array, jax.Array]:
+    """Every agent's true positions ``(T + 1, A, 2)`` metres after ``0..T`` control steps
+    (agent 0 the robot) and ``present (T + 1, A)`` bool (the robot always)."""
+    world = record.control.world
     truth = jnp.concatenate(
         [
             jnp.concatenate([scene.robot_position[None], scene.human_position])[None],
             jnp.concatenate([world.robot_position[:, None], world.human_positions], axis=1),
         ]
     )
-    present = jnp.concatenate([ticks.observed[:1, 1:] > 0, world.human_present])  # (T + 1, N)
+    present = jnp.concatenate([record.ticks.observed[:1, 1:] > 0, world.human_present])
     present = jnp.concatenate([jnp.ones((present.shape[0], 1), bool), present], axis=1)
+    return truth, present
+
+
+def _online_summaries(
+    record,
+    scene,
+    dt: float,
+    stride: int,
+    mpc_horizon: int,
+    score_window: float,
+    history_length: int | None,
+) -> tuple[dict, dict, dict]:
+    """The online prediction errors of the trial (:func:`_error_summary`) of the humans, of the
+    robot's ego-prediction and of the humans with a full history (``ade``, ``fde`` only; NaN
+    where ``history_length`` is None), each with its displacement errors NaN where the trial
+    ended inside the scoring window. Returns ``(humans, ego, full)``."""
+    end_step = record.control.world.active.sum()
+    humans = jnp.concatenate([jnp.zeros((1,), bool), scene.human_valid])
+    ego = jnp.zeros_like(humans).at[0].set(True)
+    ticks = record.ticks
+    truth, present = _trial_truth(record, scene)
     errors, available = online_prediction_errors(
         truth, present, ticks, stride, end_step, humans | ego
     )
@@ -361,19 +386,32 @@ def trial_metrics(
             part[name] = jnp.where(complete, part[name], jnp.nan)
     for name in ("ade", "fde"):
         full_summary[name] = jnp.where(complete, full_summary[name], jnp.nan)
+    return human_summary, ego_summary, full_summary
+
+
+def trial_metrics(
+    record,
+    scene,
+    robot_radius,
+    human_radius,
+    dt: float,
+    stride: int,
+    mpc_horizon: int,
+    score_window: float,
+    history_length: int | None = None,
+):
+    """:class:`TrialMetrics` of one :class:`crowdjax.rollout.TrialRecord` and its scene.
+
+    ``stride`` control steps per prediction-grid step; ``mpc_horizon`` grid steps of the MPC's
+    horizon; ``score_window`` seconds; ``history_length`` positions of a full history (see
+    :class:`TrialMetrics`)."""
+    human_summary, ego_summary, full_summary = _online_summaries(
+        record, scene, dt, stride, mpc_horizon, score_window, history_length
+    )
+    ticks = record.ticks
     distance = safe_norm(ticks.positions[:, 1:] - ticks.positions[:, :1])  # (S, N)
     return TrialMetrics(
-        success=record.success,
-        collision=record.collided,
-        timeout=record.timeout,
-        safety=safety,
-        time_to_goal=jnp.where(record.success, end_step * dt, jnp.nan),
-        path_length=jnp.sum(jnp.where(active, step_length, 0.0)),
-        mean_speed=_safe_divide(jnp.sum(jnp.where(active, speed, 0.0)), end_step),
-        mean_acceleration=_safe_divide(
-            jnp.sum(jnp.where(active, safe_norm(acceleration), 0.0)), end_step
-        ),
-        mean_jerk=_safe_divide(jnp.sum(jnp.where(active[1:], safe_norm(jerk), 0.0)), end_step - 1),
+        **_navigation_metrics(record, scene, robot_radius, human_radius, dt),
         ade=human_summary["ade"],
         fde=human_summary["fde"],
         ade_mean=human_summary["ade_mean"],
@@ -392,7 +430,7 @@ def trial_metrics(
         distance=distance,
         prediction_ade=human_summary["prediction_ade"][:, 1:],
         prediction_valid=human_summary["prediction_valid"][:, 1:],
-        finite=jnp.all(world.finite),
+        finite=jnp.all(record.control.world.finite),
         **wall_metrics(record, robot_radius),
     )
 

@@ -11,8 +11,8 @@ Compiled programs are shared between tests in two ways:
   ``CROWDJAX_TEST_JAX_CACHE=DIR`` keeps the cache in ``DIR`` instead (reused across runs, for quick
   local iterations).
 * the session-scoped predictors below: ``crowdjax.evaluate`` caches its jitted batch per
-  predictor and config (``make_batch``, ``make_device_batch``), and a CV or CVN predictor built
-  twice is two different keys; calls with the same shapes (trials per chunk, conditions, weight
+  predictor, config and devices (``make_device_batch``), and a CV or CVN predictor built twice
+  is two different keys; calls with the same shapes (trials per chunk, conditions, weight
   settings) then run one compilation (test_rollout's ``cv_trials``).
 
 Tests that are long (end-to-end command runs, trainings, second processes, whole algorithms op
@@ -31,7 +31,9 @@ import pytest
 DEFAULT_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "datasets" / "eth_ucy"
 # The authors' S-GAN checkpoint (not part of crowdjax): the released profile finds it through
 # $CROWDJAX_RELEASED_CHECKPOINT (crowdjax.profiles.released_checkpoint).
-AUTHORS_CHECKPOINT = Path(__file__).resolve().parents[1].parent / "shared/models/pred2nav_sgan_eth/sgan.pt"
+AUTHORS_CHECKPOINT = (
+    Path(__file__).resolve().parents[1].parent / "shared/models/pred2nav_sgan_eth/sgan.pt"
+)
 if AUTHORS_CHECKPOINT.is_file():
     os.environ.setdefault("CROWDJAX_RELEASED_CHECKPOINT", str(AUTHORS_CHECKPOINT))
 _SESSION_CACHE: list[str] = []  # the cache folder this session made (and removes)

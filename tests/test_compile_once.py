@@ -12,7 +12,7 @@ import pytest
 
 import crowdjax.rollout
 from crowdjax.cli import StudyProgress, compilation_cache_folder
-from crowdjax.evaluate import condition_ids, evaluate, make_batch, make_device_batch, stack_weights
+from crowdjax.evaluate import _batch, condition_ids, evaluate, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
 from crowdjax.rates import RateBook
@@ -69,7 +69,7 @@ def test_a_closed_loop_traces_its_tick_once(monkeypatch):
     traced = _counting_ticks(monkeypatch)
     profile = get_profile("crowdjax")
     predictor = get_predictor("cvn")
-    batch = make_batch(predictor, profile.trial_config("cvn", True)).__wrapped__  # not cached
+    batch = _batch(predictor, profile.trial_config("cvn", True))  # the unjitted, uncached batch
     weights = stack_weights([profile.wiring("cvn").weights])
     arguments = (np.arange(2), condition_ids(["cooperative"]), weights, study_params(profile))
     jax.eval_shape(batch, {}, jax.random.key(0), *arguments)

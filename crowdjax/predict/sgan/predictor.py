@@ -33,9 +33,8 @@ excluded from pooling and never change real agents' futures; their own futures a
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import functools
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -147,7 +146,7 @@ def sgan_predictor(
 def _predict_function(config: SGANConfig, num_samples: int, horizon: int, noise: str, first_step):
     """``predict(params, key, history, valid)``, one function per model shape and options (not
     per checkpoint: the weights are its argument), so that every checkpoint of a shape shares
-    one compiled study (:func:`crowdjax.evaluate.make_batch`)."""
+    one compiled study (:func:`crowdjax.evaluate.make_device_batch`)."""
 
     def draw_noise(key, num_agents):
         if noise == "ones":
@@ -165,7 +164,6 @@ def _predict_function(config: SGANConfig, num_samples: int, horizon: int, noise:
     return predict
 
 
-
 def load_model(path) -> Checkpoint:
     """A crowdjax checkpoint folder (:func:`~crowdjax.predict.sgan.checkpoint.load_checkpoint`)
     or a Social-GAN PyTorch file (``.pt``, converted in memory; needs PyTorch:
@@ -175,6 +173,7 @@ def load_model(path) -> Checkpoint:
 
         return convert_checkpoint(Path(path))
     return load_checkpoint(path)
+
 
 @register("sgan-1")
 def sgan_1(

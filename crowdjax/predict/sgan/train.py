@@ -252,6 +252,83 @@ def fake_trajectory(observed, observed_disp, predicted_disp):
     )
 
 
+def batch_discriminate(params, config: SGANConfig, positions, displacements, valid):
+    """Discriminator logits of a batch of trajectories ``(B, T+P, N, 2)`` (positions and
+    displacements, metres) with ``valid (B, N)``: ``(B, N)``."""
+    one = jax.vmap(lambda p, x, d, v: discriminate(p, config, x, d, v), in_axes=(None, 0, 0, 0))
+    return one(params, positions, displacements, valid)
+
+
+def discriminator_step_loss(d_params, g_params, key, positions, valid, config: SGANConfig):
+    """The discriminator's loss on a batch: real windows ``positions (B, T+P, N, 2)`` against
+    one generated future each (no gradient to the generator), with a smoothed real label drawn
+    from ``U(0.7, 1.2)`` (as in the original)."""
+    noise_key, label_key = jax.random.split(key)
+    observed, observed_disp, _ = split_window(config, positions)
+    predicted = batch_samples(g_params, noise_key, config, observed, observed_disp, valid, 1)
+    fake = fake_trajectory(observed, observed_disp, jax.lax.stop_gradient(predicted[:, 0]))
+    real_logits = batch_discriminate(
+        d_params, config, positions, jax.vmap(relative)(positions), valid
+    )
+    fake_logits = batch_discriminate(d_params, config, *fake, valid)
+    target = jax.random.uniform(label_key, (), minval=0.7, maxval=1.2)
+    return discriminator_loss(real_logits, fake_logits, valid, target)
+
+
+def _best_and_last_noise(candidates, noise, future_disp, valid):
+    """Of ``noise (B, K, N, z)``, the draw whose decoded ``candidates (B, K, P, N, 2)`` come
+    closest to ``future_disp (B, P, N, 2)`` (summed squared displacement error over the valid
+    agents) and the last draw: ``(B, 2, N, z)``."""
+    squared = jnp.sum((candidates - future_disp[:, None]) ** 2, axis=(2, 4))  # (B, K, N)
+    best = jnp.argmin(jnp.sum(squared * valid[:, None], axis=-1), axis=1)  # (B,)
+    return jnp.stack(
+        [jnp.take_along_axis(noise, best[:, None, None, None], 1)[:, 0], noise[:, -1]], axis=1
+    )
+
+
+def generator_step_loss(g_params, d_params, key, positions, valid, config: TrainConfig):
+    """Variety loss + adversarial loss, and ``(adversarial, l2)``. The min over ``best_k``
+    samples only passes gradient to the best sample, so all ``best_k`` decoders run forward
+    without gradient, and the best sample (and the last, for the adversarial term, as in the
+    original) is decoded again with gradient from the same noise: the same loss and gradient as
+    differentiating through all samples, at about a third of the cost."""
+    model = config.model
+    noise_key, label_key = jax.random.split(key)
+    observed, observed_disp, future_disp = split_window(model, positions)
+    batch, num_agents = valid.shape
+    noise = jax.vmap(
+        lambda k: jax.vmap(lambda kk: sample_noise(kk, model, num_agents))(
+            jax.random.split(k, config.best_k)
+        )
+    )(jax.random.split(noise_key, batch))
+    context = batch_context(g_params, model, observed, observed_disp, valid)
+    frozen = jax.lax.stop_gradient((g_params, context))
+    candidates = batch_decode(*frozen, model, noise, observed, observed_disp, valid)
+    chosen = _best_and_last_noise(candidates, noise, future_disp, valid)  # (B, 2, N, noise)
+    predicted = batch_decode(
+        g_params, context, model, chosen, observed, observed_disp, valid
+    )  # (B, 2, P, N, 2)
+    l2 = variety_loss(predicted[:, :1], future_disp, valid)
+    fake_logits = batch_discriminate(
+        d_params, model, *fake_trajectory(observed, observed_disp, predicted[:, -1]), valid
+    )
+    target = jax.random.uniform(label_key, (), minval=0.7, maxval=1.2)
+    adversarial = generator_adversarial_loss(fake_logits, valid, target)
+    return adversarial + config.l2_weight * l2, (adversarial, l2)
+
+
+def evaluation_errors(g_params, key, positions, valid, config: TrainConfig):
+    """Error sums (:func:`displacement_errors`) of ``config.num_eval_samples`` predicted futures
+    per window of ``positions (B, T+P, N, 2)`` metres."""
+    model = config.model
+    observed, observed_disp, _ = split_window(model, positions)
+    predicted = batch_samples(
+        g_params, key, model, observed, observed_disp, valid, config.num_eval_samples
+    )
+    futures = observed[:, None, -1:] + jnp.cumsum(predicted, axis=2)
+    return displacement_errors(futures, positions[:, model.obs_len :], valid)
+
+
 def make_steps(config: TrainConfig):
     """Jitted ``d_step``, ``g_step`` ``(state, key, positions, valid) -> (state, metrics)`` and
     ``evaluate_batch(generator, key, positions, valid) -> error sums``; built once per config
@@ -261,54 +338,9 @@ def make_steps(config: TrainConfig):
 
 @functools.lru_cache(maxsize=8)
 def _make_steps(config: TrainConfig):
-    model = config.model
     g_opt, d_opt = optimizers(config)
-    discriminate_batch = jax.vmap(
-        lambda p, x, d, v: discriminate(p, model, x, d, v), in_axes=(None, 0, 0, 0)
-    )
-
-    def d_loss_fn(d_params, g_params, key, positions, valid):
-        noise_key, label_key = jax.random.split(key)
-        observed, observed_disp, _ = split_window(model, positions)
-        predicted = batch_samples(g_params, noise_key, model, observed, observed_disp, valid, 1)
-        fake = fake_trajectory(observed, observed_disp, jax.lax.stop_gradient(predicted[:, 0]))
-        real_logits = discriminate_batch(d_params, positions, jax.vmap(relative)(positions), valid)
-        fake_logits = discriminate_batch(d_params, *fake, valid)
-        target = jax.random.uniform(label_key, (), minval=0.7, maxval=1.2)
-        return discriminator_loss(real_logits, fake_logits, valid, target)
-
-    def g_loss_fn(g_params, d_params, key, positions, valid):
-        """Variety loss + adversarial loss. The min over ``best_k`` samples only passes
-        gradient to the best sample, so all ``best_k`` decoders run forward without gradient,
-        and the best sample (and the last, for the adversarial term, as in the original) is
-        decoded again with gradient from the same noise: the same loss and gradient as
-        differentiating through all samples, at about a third of the cost."""
-        noise_key, label_key = jax.random.split(key)
-        observed, observed_disp, future_disp = split_window(model, positions)
-        batch, num_agents = valid.shape
-        noise = jax.vmap(
-            lambda k: jax.vmap(lambda kk: sample_noise(kk, model, num_agents))(
-                jax.random.split(k, config.best_k)
-            )
-        )(jax.random.split(noise_key, batch))
-        context = batch_context(g_params, model, observed, observed_disp, valid)
-        frozen = jax.lax.stop_gradient((g_params, context))
-        candidates = batch_decode(*frozen, model, noise, observed, observed_disp, valid)
-        squared = jnp.sum((candidates - future_disp[:, None]) ** 2, axis=(2, 4))  # (B, K, N)
-        best = jnp.argmin(jnp.sum(squared * valid[:, None], axis=-1), axis=1)  # (B,)
-        chosen = jnp.stack(
-            [jnp.take_along_axis(noise, best[:, None, None, None], 1)[:, 0], noise[:, -1]], axis=1
-        )  # (B, 2, N, noise)
-        predicted = batch_decode(
-            g_params, context, model, chosen, observed, observed_disp, valid
-        )  # (B, 2, P, N, 2)
-        l2 = variety_loss(predicted[:, :1], future_disp, valid)
-        fake_logits = discriminate_batch(
-            d_params, *fake_trajectory(observed, observed_disp, predicted[:, -1]), valid
-        )
-        target = jax.random.uniform(label_key, (), minval=0.7, maxval=1.2)
-        adversarial = generator_adversarial_loss(fake_logits, valid, target)
-        return adversarial + config.l2_weight * l2, (adversarial, l2)
+    d_loss_fn = functools.partial(discriminator_step_loss, config=config.model)
+    g_loss_fn = functools.partial(generator_step_loss, config=config)
 
     @jax.jit
     def d_step(state: TrainState, key, positions, valid):
@@ -333,15 +365,7 @@ def _make_steps(config: TrainConfig):
             "g_l2": l2,
         }
 
-    @jax.jit
-    def evaluate_batch(g_params, key, positions, valid):
-        observed, observed_disp, _ = split_window(model, positions)
-        predicted = batch_samples(
-            g_params, key, model, observed, observed_disp, valid, config.num_eval_samples
-        )
-        futures = observed[:, None, -1:] + jnp.cumsum(predicted, axis=2)
-        return displacement_errors(futures, positions[:, model.obs_len :], valid)
-
+    evaluate_batch = jax.jit(functools.partial(evaluation_errors, config=config))
     return d_step, g_step, evaluate_batch
 
 
