@@ -470,19 +470,9 @@ def agent_velocity(
     num_agent_lines = jnp.sum(lines.active).astype(jnp.int32)
     num_obstacle_lines, num_visited = 0, None
     if obstacles is not None:
-        # Obstacle lines first; the active lines of both kinds packed to the front in order, so
-        # the programs loop over the lines there are, not over every slot of the map.
-        obstacle_lines = Lines(
-            *obstacle_orca_lines(
-                obstacles, position, velocity, radius, time_horizon_obst, max_speed
-            )
+        lines, num_obstacle_lines = _obstacle_lines_first(
+            lines, obstacles, position, velocity, radius, time_horizon_obst, max_speed
         )
-        num_obstacle_lines = jnp.sum(obstacle_lines.active).astype(jnp.int32)
-        lines = jax.tree.map(
-            lambda first, then: jnp.concatenate([first, then]), obstacle_lines, lines
-        )
-        packed = stable_order(jnp.where(lines.active, 0.0, 1.0))
-        lines = jax.tree.map(lambda field: field[packed], lines)
         num_visited = num_obstacle_lines + num_agent_lines
     result, failed, fail_index = linear_program_2(
         lines, max_speed, preferred_velocity, False, num_visited
@@ -494,15 +484,31 @@ def agent_velocity(
         ),
         lambda: result,
     )
-    # The programs land on the speed disc up to float32 rounding, which the 3-D program can
-    # accumulate to ~1e-4 relative (found by hypothesis); clip what exceeds v_max by more than
-    # 1e-6 relative (smaller excesses are RVO2's own rounding, kept for bit parity).
+    return _clip_speed(result, max_speed), num_agent_lines, failed
+
+
+def _obstacle_lines_first(lines, obstacles, position, velocity, radius, time_horizon_obst, speed):
+    """``(lines, num_obstacle_lines)``: the agent's obstacle lines (RVO2's order) before its
+    agent ``lines``, the active lines of both kinds packed to the front in order, so that the
+    programs loop over the lines there are, not over every slot of the map."""
+    obstacle_lines = Lines(
+        *obstacle_orca_lines(obstacles, position, velocity, radius, time_horizon_obst, speed)
+    )
+    num_obstacle_lines = jnp.sum(obstacle_lines.active).astype(jnp.int32)
+    lines = jax.tree.map(lambda first, then: jnp.concatenate([first, then]), obstacle_lines, lines)
+    packed = stable_order(jnp.where(lines.active, 0.0, 1.0))
+    return jax.tree.map(lambda field: field[packed], lines), num_obstacle_lines
+
+
+def _clip_speed(result: jax.Array, max_speed: jax.Array) -> jax.Array:
+    """The programs land on the speed disc up to float32 rounding, which the 3-D program can
+    accumulate to ~1e-4 relative (found by hypothesis); clip what exceeds v_max by more than
+    1e-6 relative (smaller excesses are RVO2's own rounding, kept for bit parity)."""
     speed_sq = _dot(result, result)
     too_fast = speed_sq > jnp.square(max_speed * (1.0 + 1e-6))
-    result = jnp.where(
+    return jnp.where(
         too_fast, result * (max_speed / jnp.sqrt(jnp.where(too_fast, speed_sq, 1.0))), result
     )
-    return result, num_agent_lines, failed
 
 
 def _per_agent(value, num_agents: int) -> jax.Array:
