@@ -41,9 +41,9 @@ class MpcWeights:
 
 @struct.dataclass
 class CostParams:
-    """Scales of the cost terms (metres)."""
+    """Scales of the cost terms (metres). The danger term's contact distance is not one of
+    them: it is the robot's radius plus each human's, as the controller is handed them."""
 
-    radius_sum: jnp.ndarray | float = 0.6  # robot 0.3 + human 0.3
     danger_scale: jnp.ndarray | float = 0.1  # sigma_d of J_d
     sigma_front: jnp.ndarray | float = 1.0  # personal space ahead of a human
     sigma_side: jnp.ndarray | float = 0.66

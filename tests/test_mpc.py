@@ -10,6 +10,8 @@ from crowdjax.types import ControllerParams
 CONFIG = MpcConfig()
 PARAMS = CostParams()
 GOAL = jnp.array([3.6, 4.5])
+RADIUS = jnp.float32(0.3)  # the robot's and every human's (the study's default bodies)
+CONTACT = jnp.array([0.6])  # robot + human radius of one human, metres
 
 
 def test_candidates_fan_out_from_the_goal_heading():
@@ -31,10 +33,10 @@ def test_hand_computed_cost_terms():
     # Closest approach at (1.0, 0): distance 0.6 -> exp(0) = 1.
     # Every term is (candidates, samples): one of each here.
     rollouts, humans = rollout[None], human[None]
-    danger = costs.danger_cost(rollouts, humans, valid, PARAMS)
+    danger = costs.danger_cost(rollouts, humans, valid, CONTACT, PARAMS)
     assert danger.shape == (1, 1)
     np.testing.assert_allclose(danger, 1.0, rtol=1e-5)
-    np.testing.assert_allclose(costs.danger_cost(rollouts, humans, ~valid, PARAMS), 0.0)
+    np.testing.assert_allclose(costs.danger_cost(rollouts, humans, ~valid, CONTACT, PARAMS), 0.0)
     np.testing.assert_allclose(costs.goal_cost(rollouts, jnp.array([2.0, 0.0]), 1.0), 1.0)
     ego = rollout + jnp.array([0.0, 0.3])
     np.testing.assert_allclose(costs.consistency_cost(rollouts, ego[None]), 0.09, rtol=1e-5)
@@ -54,13 +56,53 @@ def test_hand_computed_cost_terms():
     np.testing.assert_allclose(side, np.exp(-0.25 / (2 * 0.66**2)), rtol=1e-5)
 
 
+def test_a_larger_human_radius_raises_the_danger_of_the_same_scene():
+    """The danger term's contact distance is the robot's radius plus the human's, as the
+    controller is handed them: a human of 0.5 m instead of 0.3 m, 1 m from the rollout's
+    closest step, is 20 cm nearer contact (``e²`` times the danger, σ_d = 0.1 m); the sampling
+    MPC's cost of the same scene rises with it, and so does each human's own term where their
+    radii differ."""
+    from crowdjax.mpc.controller import sampling_mpc
+
+    rollout = jnp.stack([jnp.array([0.1 * h, 0.0]) for h in range(1, 11)])[None]  # (1, H, 2)
+    human = jnp.broadcast_to(jnp.array([1.0, 1.0]), (1, 10, 1, 2))  # 1 m from (1, 0)
+    valid = jnp.array([True])
+
+    def danger(human_radius):
+        return costs.danger_cost(rollout, human, valid, 0.3 + jnp.array([human_radius]), PARAMS)
+
+    small, large = danger(0.3), danger(0.5)
+    np.testing.assert_allclose(small, np.exp(-(1.0 - 0.6) / 0.1), rtol=1e-5)
+    np.testing.assert_allclose(large / small, np.exp(2.0), rtol=1e-4)
+    # Per-human radii: the nearest contact counts, whichever human it is.
+    pair = jnp.concatenate([human, human + jnp.array([0.0, 0.5])], axis=2)  # 1 m and 1.5 m
+    both = jnp.array([True, True])
+    near_small = costs.danger_cost(rollout, pair, both, jnp.array([0.6, 1.4]), PARAMS)
+    np.testing.assert_allclose(near_small, np.exp(-(1.5 - 1.4) / 0.1), rtol=1e-5)
+    # The controller reads the radii of its inputs (here two samples of a standing human).
+    controller = sampling_mpc(CONFIG)
+    params = ControllerParams(MpcWeights(), PARAMS)
+    inputs = _straight_inputs([0.0, 0.0])
+
+    def totals(human_radius):
+        bigger = inputs._replace(human_radius=jnp.asarray(human_radius, jnp.float32))
+        return controller.plan(params, bigger, jax.random.key(0), ())[0].total
+
+    base, wider = totals(0.3), totals(0.6)
+    assert bool(jnp.all(wider >= base)) and bool(jnp.any(wider > base))
+    np.testing.assert_array_equal(totals(jnp.full((1,), 0.3)), base)  # () or (N,): the same
+
+
 @jax.jit  # one compilation per shape (op by op, a plan dispatches and compiles every op)
 def _plan(humans, valid, weights=None):
     """humans: (M, H, N, 2) predicted; ego-prediction = straight at the goal."""
     straight = candidate_rollouts(jnp.zeros(2), GOAL, CONFIG).rollouts[0]
     ego = jnp.broadcast_to(straight, (humans.shape[0], *straight.shape))
     weights = MpcWeights() if weights is None else weights
-    return plan(jnp.zeros(2), GOAL, humans, humans[0, 0], ego, valid, weights, CONFIG, PARAMS)
+    start = humans[0, 0]
+    return plan(
+        jnp.zeros(2), GOAL, humans, start, ego, valid, RADIUS, RADIUS, weights, CONFIG, PARAMS
+    )
 
 
 def test_free_path_goes_straight_to_the_goal():
@@ -176,12 +218,13 @@ def test_batched_proximity_costs_are_each_trial_alone():
         predicted = jnp.asarray(start[:, None, None] + np.cumsum(steps, axis=2))
         valid = jnp.asarray(rng.uniform(size=(trials, humans)) > 0.3)
         start = jnp.asarray(start)
-        batched = jax.jit(jax.vmap(costs.proximity_costs, in_axes=(0, 0, 0, 0, None)))(
-            rollouts, predicted, start, valid, PARAMS
+        contact = jnp.asarray(rng.uniform(0.4, 0.8, (trials, humans)), jnp.float32)
+        batched = jax.jit(jax.vmap(costs.proximity_costs, in_axes=(0, 0, 0, 0, 0, None)))(
+            rollouts, predicted, start, valid, contact, PARAMS
         )
         for p in range(trials):
             alone = jax.jit(costs.proximity_costs)(
-                rollouts[p], predicted[p], start[p], valid[p], PARAMS
+                rollouts[p], predicted[p], start[p], valid[p], contact[p], PARAMS
             )
             for got, want in zip(batched, alone):
                 assert got[p].shape == (CONFIG.num_headings, samples)

@@ -162,18 +162,18 @@ def test_the_sampling_mpc_turns_away_from_a_wall_across_its_way():
     from crowdjax.config import CostParams, MpcConfig, MpcWeights
     from crowdjax.mpc.plan import plan
 
-    args = (*_plan_inputs(), MpcWeights(consistency=0.0), MpcConfig(), CostParams())
+    args = (*_plan_inputs(), 0.3, 0.3, MpcWeights(consistency=0.0), MpcConfig(), CostParams())
     free = plan(*args)
     assert int(free.choice) == 0 and free.terms.wall is None  # straight at the goal
     wall = obstacles_from_polygons([[(0.5, -2.0), (0.5, 2.0)]])
-    walled = plan(*args, obstacles=wall, robot_radius=0.3)
+    walled = plan(*args, obstacles=wall)
     assert int(walled.choice) != 0
     # The straight rollout's steps of 8 cm pass the wall at x = 0.5 within 2 cm of its line.
     nearest = np.min(np.abs(np.asarray(walled.candidates.rollouts[0, :, 0]) - 0.5))
     np.testing.assert_allclose(walled.terms.wall[0], np.exp(-(nearest - 0.3) / 0.05), rtol=1e-4)
     assert float(walled.terms.wall[0]) > 1.0  # deeper than contact
     # An empty map changes nothing (its term is 0 everywhere).
-    empty = plan(*args, obstacles=scenarios.empty_obstacles((4, 2)), robot_radius=0.3)
+    empty = plan(*args, obstacles=scenarios.empty_obstacles((4, 2)))
     np.testing.assert_array_equal(empty.total, free.total)
 
 

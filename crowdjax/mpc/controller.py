@@ -100,11 +100,12 @@ def _sampling_plan(
         inputs.human_position,
         inputs.ego_samples,
         inputs.human_valid,
+        inputs.robot_radius,
+        inputs.human_radius,
         params.weights,
         config,
         params.cost,
         inputs.obstacles,
-        inputs.robot_radius,
     )
     return Decision(decision.velocity, decision.choice.astype(jnp.int32), decision.total), state
 

@@ -13,7 +13,8 @@ forms, which the paper leaves open, are:
 
 * progress ``J_g = ||s[H] - g|| / L``, ``L = speed · H · dt`` the rollout length
   (dimensionless; it differs between candidates by at most 2).
-* danger ``J_d = max_{h, i} exp(-(d_ih - r) / σ_d)``, ``r = 0.6`` m the robot + human radius sum,
+* danger ``J_d = max_{h, i} exp(-(d_ih - r_i) / σ_d)``, ``r_i`` the robot's radius plus human
+  ``i``'s (the radii the controller is handed, ``ControllerInput``: 0.3 + 0.3 m by default),
   ``σ_d = 0.1`` m: 1 at contact, ``e`` per 10 cm closer, ~0 a metre away (dimensionless).
 * personal space ``J_p = Σ_h Σ_i exp(-(x² / 2σ_x² + y² / 2σ_y²))``, ``(x, y)`` the robot's
   position in human ``i``'s predicted frame (x along its predicted heading), ``σ_x = 1.0`` m in
@@ -79,21 +80,24 @@ def wall_cost(rollouts: jax.Array, obstacles, robot_radius, scale) -> jax.Array:
     return jnp.exp(-(nearest - robot_radius) / scale)
 
 
-def danger_cost(rollouts, humans, valid, params: CostParams) -> jax.Array:
-    """``J_d = max_{h,i} exp(-(d_ih - r) / σ_d)`` over valid humans (0 with none): ``(K, M)``."""
-    return _danger(*offsets(rollouts, humans), _per_human(valid), params)
+def danger_cost(rollouts, humans, valid, radius_sum, params: CostParams) -> jax.Array:
+    """``J_d = max_{h,i} exp(-(d_ih - r_i) / σ_d)`` over valid humans (0 with none): ``(K, M)``;
+    ``radius_sum (N,)`` metres, ``r_i``: the robot's radius plus human ``i``'s."""
+    return _danger(*offsets(rollouts, humans), _per_human(valid), _per_human(radius_sum), params)
 
 
-def _danger(x, y, valid, params: CostParams) -> jax.Array:
-    """:func:`danger_cost` of offsets laid out ``(H, N, ...)``, ``valid`` broadcast against them;
-    computed as ``exp(-(min_{h,i} d_ih - r) / σ_d)`` (the exponential is monotone): one square
-    root and one exponential per candidate and sample."""
+def _danger(x, y, valid, radius_sum, params: CostParams) -> jax.Array:
+    """:func:`danger_cost` of offsets laid out ``(H, N, ...)``, ``valid`` and ``radius_sum``
+    broadcast against them (``(1, N, ...)``); computed as ``exp(-min_i (min_h d_ih - r_i) /
+    σ_d)`` (the exponential and the square root are monotone): one square root per human,
+    candidate and sample, one exponential per candidate and sample. With one radius for every
+    human this is ``exp(-(min_{h,i} d_ih - r) / σ_d)`` to the bit."""
     squared = jnp.where(valid, x * x + y * y, jnp.inf)
-    nearest_squared = jnp.min(squared, axis=(0, 1))
-    nearest = jnp.sqrt(jnp.minimum(nearest_squared, 1e12))
+    nearest_squared = jnp.min(squared, axis=0)  # (N, ...): each human's closest approach
+    gap = jnp.sqrt(jnp.minimum(nearest_squared, 1e12)) - radius_sum[0]
     return jnp.where(
-        jnp.isfinite(nearest_squared),
-        jnp.exp(-(nearest - params.radius_sum) / params.danger_scale),
+        jnp.isfinite(jnp.min(nearest_squared, axis=0)),
+        jnp.exp(-jnp.min(gap, axis=0) / params.danger_scale),
         0.0,
     )
 
@@ -143,10 +147,10 @@ def _headings(humans, start) -> tuple[jax.Array, jax.Array]:
 
 
 @custom_vmap
-def proximity_costs(rollouts, humans, human_start, valid, params: CostParams):
+def proximity_costs(rollouts, humans, human_start, valid, radius_sum, params: CostParams):
     """``(J_d, J_p)``, each ``(K, M)``: :func:`danger_cost` and :func:`personal_space_cost` of
     ``rollouts (K, H, 2)`` under ``humans (M, H, N, 2)`` that start from ``human_start (N,
-    2)``.
+    2)``, ``radius_sum (N,)`` metres the robot's radius plus each human's.
 
     Batched over trials (``vmap``) with one sample (``M = 1``), the terms are computed with the
     trial axis last (:func:`_proximity_trials_last`): every array then has the batch as its
@@ -154,28 +158,32 @@ def proximity_costs(rollouts, humans, human_start, valid, params: CostParams):
     control step 1.2-1.4 times as fast on this project's CPU); its personal-space sum runs in
     another order, equal to the plain ``vmap``'s to 1e-6. With more samples the sample axis is
     contiguous already, and the plain ``vmap`` is the faster."""
-    return _proximity(*_steps_first(rollouts, humans, human_start, valid), params)
+    return _proximity(*_steps_first(rollouts, humans, human_start, valid, radius_sum), params)
 
 
-def _steps_first(rollouts, humans, human_start, valid):
+def _steps_first(rollouts, humans, human_start, valid, radius_sum):
     """The arguments of :func:`proximity_costs` laid out for its terms: robot ``(x, y)`` ``(H,
-    1, K, 1)``, humans ``(x, y)`` ``(H, N, 1, M)``, their start ``(x, y)`` and ``valid`` ``(1, N,
-    1, 1)``."""
+    1, K, 1)``, humans ``(x, y)`` ``(H, N, 1, M)``, their start ``(x, y)``, ``valid`` and
+    ``radius_sum`` ``(1, N, 1, 1)``."""
     start = tuple(_per_human(human_start[:, c]) for c in (0, 1))
-    return _robot_steps_first(rollouts), _humans_steps_first(humans), start, _per_human(valid)
+    robot, people = _robot_steps_first(rollouts), _humans_steps_first(humans)
+    return robot, people, start, _per_human(valid), _per_human(radius_sum)
 
 
-def _proximity(robot, humans, start, valid, params: CostParams):
+def _proximity(robot, humans, start, valid, radius_sum, params: CostParams):
     """``(J_d, J_p)`` of arguments laid out by :func:`_steps_first`, with any trailing axes
     (``params`` broadcast against them)."""
     x, y = robot[0] - humans[0], robot[1] - humans[1]
     headings = _headings(humans, start)
-    return _danger(x, y, valid, params), _personal_space(x, y, *headings, valid, params)
+    danger = _danger(x, y, valid, radius_sum, params)
+    return danger, _personal_space(x, y, *headings, valid, params)
 
 
 @proximity_costs.def_vmap
-def _proximity_batched(axis_size, in_batched, rollouts, humans, human_start, valid, params):
-    args = (rollouts, humans, human_start, valid, params)
+def _proximity_batched(
+    axis_size, in_batched, rollouts, humans, human_start, valid, radius_sum, params
+):
+    args = (rollouts, humans, human_start, valid, radius_sum, params)
     args = jax.tree.map(
         lambda x, batched: x if batched else jnp.broadcast_to(x, (axis_size, *jnp.shape(x))),
         args,
@@ -186,8 +194,8 @@ def _proximity_batched(axis_size, in_batched, rollouts, humans, human_start, val
     return jax.vmap(proximity_costs.fun)(*args), (True, True)
 
 
-def _proximity_trials_last(rollouts, humans, human_start, valid, params: CostParams):
+def _proximity_trials_last(rollouts, humans, human_start, valid, radius_sum, params: CostParams):
     """:func:`proximity_costs` of a batch (``(P, ...)`` arguments, every parameter ``(P,)``;
     ``(P, K, M)`` results), computed with the trial axis last (``(H, N, K, M, P)``)."""
-    laid_out = jax.vmap(_steps_first, out_axes=-1)(rollouts, humans, human_start, valid)
+    laid_out = jax.vmap(_steps_first, out_axes=-1)(rollouts, humans, human_start, valid, radius_sum)
     return tuple(jnp.moveaxis(term, -1, 0) for term in _proximity(*laid_out, params))

@@ -45,14 +45,16 @@ def expected_costs(
     human_start: jax.Array,
     ego_samples: jax.Array,
     valid: jax.Array,
+    radius_sum: jax.Array,
     config: MpcConfig,
     params: CostParams,
 ) -> CostTerms:
     """Cost terms of ``rollouts (K, H, 2)`` under ``human_samples (M, H, N, 2)`` and
-    ``ego_samples (M, H, 2)``; ``human_start (N, 2)`` the humans' current positions."""
+    ``ego_samples (M, H, 2)``; ``human_start (N, 2)`` the humans' current positions,
+    ``radius_sum (N,)`` metres the robot's radius plus each human's (the contact distance)."""
     rollout_length = config.speed * config.horizon * config.dt
     danger, personal_space = costs.proximity_costs(
-        rollouts, human_samples, human_start, valid, params
+        rollouts, human_samples, human_start, valid, radius_sum, params
     )
     return CostTerms(
         costs.goal_cost(rollouts, goal, rollout_length),
@@ -80,19 +82,30 @@ def plan(
     human_start: jax.Array,
     ego_samples: jax.Array,
     valid: jax.Array,
+    robot_radius: jax.Array | float,
+    human_radius: jax.Array | float,
     weights: MpcWeights,
     config: MpcConfig,
     params: CostParams,
     obstacles=None,
-    robot_radius: jax.Array | float = 0.3,
 ) -> Plan:
     """Choose the robot's velocity for the next control step (shapes as in
     :func:`expected_costs`; predictions on the control grid ``t + dt .. t + H dt``).
-    ``obstacles``: the scene's static map (None: an open floor, no wall term), scored for a
-    robot of ``robot_radius`` metres."""
+    ``robot_radius ()`` and ``human_radius ()`` or ``(N,)`` metres: the bodies whose contact the
+    danger term measures. ``obstacles``: the scene's static map (None: an open floor, no wall
+    term), scored for the robot's radius."""
     candidates = candidate_rollouts(position, goal, config)
+    radius_sum = robot_radius + jnp.broadcast_to(human_radius, valid.shape)
     terms = expected_costs(
-        candidates.rollouts, goal, human_samples, human_start, ego_samples, valid, config, params
+        candidates.rollouts,
+        goal,
+        human_samples,
+        human_start,
+        ego_samples,
+        valid,
+        radius_sum,
+        config,
+        params,
     )
     total = total_cost(terms, weights)
     if obstacles is not None:
