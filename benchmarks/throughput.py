@@ -485,14 +485,13 @@ def build_arm(name: str, smoke: bool, checkpoint: str | None, num_samples: int |
 
 
 def chunk_size(arm: Arm, trials: int, chunk_trials: int) -> int:
-    """The chunk ``evaluate`` uses for this request (its own rule, one setting)."""
+    """The chunk ``evaluate`` uses for this request (one setting, its default memory budget)."""
     import inspect
 
-    from crowdjax.evaluate import bytes_per_trial, evaluate
+    from crowdjax import evaluate as ev
 
-    budget = inspect.signature(evaluate).parameters["memory_budget_bytes"].default
-    per_chunk = max(1, budget // bytes_per_trial(arm.predictor, arm.config))
-    return min(trials, per_chunk, chunk_trials)
+    budget = inspect.signature(ev.evaluate).parameters["memory_budget_bytes"].default
+    return ev.chunk_size(arm.predictor, arm.config, trials, 1, budget, chunk_trials)
 
 
 def steps_of(arm: Arm, metrics, chunk: int) -> dict:

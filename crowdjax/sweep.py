@@ -36,8 +36,6 @@ import pandas as pd
 
 from crowdjax import plots, tables
 from crowdjax.io import atomic_write, check_output_folder, results_folder
-from crowdjax.mpc.controller import RELEASED_GRID as _RELEASED_GRID
-from crowdjax.mpc.controller import SAMPLING_GRID
 from crowdjax.predict import PREDICTORS, Predictor
 from crowdjax.profiles import Profile
 from crowdjax.report import weight_fields, weights_label
@@ -45,9 +43,6 @@ from crowdjax.request import Batch, Request, build_predictor, prepare
 from crowdjax.rollout import TrialConfig
 from crowdjax.study import announce, arms, evaluate_settings
 
-# The default grids of the sampling MPC and of the released MPC (their controllers' own).
-DEFAULT_GRID = dict(SAMPLING_GRID)
-RELEASED_GRID = dict(_RELEASED_GRID)
 OPTION_PREFIX = "predictor."  # a grid field ``predictor.OPTION``: a predictor factory option
 # Online errors of a sweep: at the MPC's horizon always, over the full horizon when asked for.
 HORIZON_ERRORS = ("ade_mpc", "fde_mpc")

@@ -4,6 +4,7 @@ front, the LaTeX tables, the interval helpers and the figures (hand-built frames
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats as scipy_stats
 
 from crowdjax import plots, report, stats, tables
 
@@ -77,7 +78,8 @@ def test_bootstrap_bands_stay_inside_the_values_range():
     errors = np.abs(rng.normal(0.0, 0.05, size=(6, 3)))  # small, skewed, close to 0
     errors[:, 2] = [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     mean, low, high = stats.bootstrap_mean_bands(errors)
-    _, t_low, _ = stats.mean_confidence_interval(errors[:, 2])
+    last = errors[:, 2]
+    t_low = last.mean() - scipy_stats.t.ppf(0.975, len(last) - 1) * scipy_stats.sem(last)
     assert t_low < 0  # the t-interval of the last column leaves the range
     assert (low >= errors.min(axis=0)).all() and (high <= errors.max(axis=0)).all()
     assert (low <= mean).all() and (mean <= high).all()

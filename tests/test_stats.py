@@ -6,14 +6,6 @@ from scipy import stats as scipy_stats
 from crowdjax import stats
 
 
-def test_mean_confidence_interval_matches_scipy_t():
-    values = np.random.default_rng(0).normal(size=50)
-    mean, low, high = stats.mean_confidence_interval(values)
-    expected = scipy_stats.t.interval(0.95, 49, loc=values.mean(), scale=scipy_stats.sem(values))
-    np.testing.assert_allclose([low, high], expected)
-    assert mean == pytest.approx(values.mean())
-
-
 def test_bootstrap_interval_is_seeded_and_covers_the_mean():
     values = np.random.default_rng(1).exponential(size=200)
     first = stats.bootstrap_confidence_interval(values, seed=3)
@@ -21,7 +13,9 @@ def test_bootstrap_interval_is_seeded_and_covers_the_mean():
     assert first == second
     mean, low, high = first
     assert low < mean < high
-    _, t_low, t_high = stats.mean_confidence_interval(values)
+    t_low, t_high = scipy_stats.t.interval(
+        0.95, len(values) - 1, loc=values.mean(), scale=scipy_stats.sem(values)
+    )
     assert abs(low - t_low) < 0.05 and abs(high - t_high) < 0.05
     assert stats.bootstrap_confidence_interval([np.nan, 2.0]) == (2.0, 2.0, 2.0)
 

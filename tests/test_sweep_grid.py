@@ -13,6 +13,8 @@ import pandas as pd
 import pytest
 
 from crowdjax import cli
+from crowdjax.mpc.controller import RELEASED_GRID as CONTROLLER_RELEASED_GRID
+from crowdjax.mpc.controller import SAMPLING_GRID
 from crowdjax.plugins import load_plugin
 from crowdjax.predict import get_predictor
 from crowdjax.predict.resample import resample_samples
@@ -20,8 +22,6 @@ from crowdjax.profiles import get_profile
 from crowdjax.request import Batch, build_predictor
 from crowdjax.study import evaluate_settings
 from crowdjax.sweep import (
-    DEFAULT_GRID,
-    RELEASED_GRID,
     check_grid,
     parameter_options,
     plan_predictor,
@@ -30,6 +30,9 @@ from crowdjax.sweep import (
     programs,
 )
 
+# The default grids of the sampling MPC and of the released MPC (their controllers' own).
+DEFAULT_GRID = dict(SAMPLING_GRID)
+RELEASED_GRID = dict(CONTROLLER_RELEASED_GRID)
 PLUGIN = str(Path(__file__).resolve().parent / "plugin_stopgo.py")
 
 

@@ -40,7 +40,6 @@ STRAIGHT_WALKER = 1
 DISTRACTED_WALKER = 2
 REPLAY = 3
 MODEL_WALKER = 4
-BEHAVIOUR_NAMES = ("goal_seeker", "straight_walker", "distracted_walker", "replay", "model_walker")
 
 # A distracted walker turns back when it is this close to its turn point (metres).
 ARRIVAL_TOLERANCE = 1e-3

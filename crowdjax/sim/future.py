@@ -28,7 +28,6 @@ from crowdjax.sim.world import WorldConfig, humans_present
 from crowdjax.types import Scene, WorldState
 
 KNOWN_KINDS = (behaviours.REPLAY, behaviours.STRAIGHT_WALKER, behaviours.DISTRACTED_WALKER)
-SCRIPTED_KINDS = (behaviours.STRAIGHT_WALKER, behaviours.DISTRACTED_WALKER)
 
 
 def _is_kind(kind: jax.Array, kinds) -> jax.Array:

@@ -153,21 +153,3 @@ def load_checkpoint(directory) -> Checkpoint:
     params = jax.tree_util.tree_map(jax.numpy.asarray, params)
     provenance = read_json(directory / PROVENANCE_FILE)
     return Checkpoint(config, params, provenance)
-
-
-def save_train_state(directory, state, meta: dict) -> None:
-    """The full training state (for resume) and its counters."""
-    directory = Path(directory)
-    atomic_write(directory / TRAIN_STATE_FILE, to_bytes(state))
-    write_json(directory / TRAIN_META_FILE, meta)
-
-
-def load_train_state(directory, template):
-    """``(state, meta)`` restored into ``template``'s structure, or ``None`` if absent."""
-    directory = Path(directory)
-    if not (directory / TRAIN_META_FILE).exists():
-        return None
-    meta = read_json(directory / TRAIN_META_FILE)
-    path = directory / TRAIN_STATE_FILE
-    state = restore_like(template, read_msgpack(path), path)
-    return state, meta
