@@ -39,7 +39,10 @@ METRICS = [
 
 
 def cell(row: pd.Series) -> str:
-    """``difference [low, high]`` and, when Holm-significant at 5 %, ``p_Holm`` and the better."""
+    """``difference [low, high]`` and, when Holm-significant at 5 %, ``p_Holm`` and the better;
+    "undefined" where the metric is (people without goals have no delay)."""
+    if pd.isna(row.difference):
+        return "undefined"
     text = f"{row.difference:+.3f} [{row.difference_low:+.3f}, {row.difference_high:+.3f}]"
     if row.p_holm < 0.05:
         text += f", p={row.p_holm:.2g}, {row.better} better"
