@@ -29,10 +29,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from crowdjax.config import CostParams
-from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.predict.sgan.model import folded_decode
+from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.profiles import get_profile
-from crowdjax.study import build_predictor, default_checkpoint
+from crowdjax.request import build_predictor, default_checkpoint
 from crowdjax.types import ControllerInput, ControllerParams
 
 REPO = Path(__file__).resolve().parents[1]

@@ -464,7 +464,7 @@ def build_arm(name: str, smoke: bool, checkpoint: str | None, num_samples: int |
 
     from crowdjax.predict import get_predictor
     from crowdjax.profiles import get_profile
-    from crowdjax.study import build_predictor
+    from crowdjax.request import build_predictor
 
     profile = get_profile(PROFILE)
     if num_samples is None:
@@ -527,7 +527,7 @@ def evaluate_call(arm: Arm, trials: int, chunk_trials: int):
 
     from crowdjax.evaluate import evaluate, stack_weights
     from crowdjax.profiles import get_profile
-    from crowdjax.study import study_params
+    from crowdjax.request import study_params
 
     study = study_params(get_profile(PROFILE))
     weights = stack_weights([arm.weights])
@@ -681,8 +681,8 @@ def tick_costs(arm: Arm, batch: int) -> dict:
 
     from crowdjax.evaluate import condition_ids, scene_and_key
     from crowdjax.profiles import get_profile
+    from crowdjax.request import study_params
     from crowdjax.rollout import _initial_loop, _tick
-    from crowdjax.study import study_params
     from crowdjax.types import ControllerParams
 
     config, predictor = arm.config, arm.predictor

@@ -29,17 +29,13 @@ from crowdjax.io import ChunkFolder, check_output_folder, results_folder
 from crowdjax.predict import Predictor
 from crowdjax.profiles import describe
 from crowdjax.report import StudyResults, StudySetup, weights_label, write_study
-
-# Still imported from here by benchmarks/bounds.py and benchmarks/throughput.py.
-from crowdjax.request import (  # noqa: F401
+from crowdjax.request import (
     Batch,
     Request,
     build_predictor,
     chosen_weights,
-    default_checkpoint,
     load_weights_file,
     prepare,
-    study_params,
 )
 from crowdjax.trajectories import write_trajectories
 

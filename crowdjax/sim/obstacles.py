@@ -447,9 +447,6 @@ def obstacle_neighbors(
 
     # Visiting order: lexicographic on the digits, compared as base-3 integers of at most 19
     # levels each (3^19 < 2^31); then the stable order by distance.
-    # Each vertex's values are materialised before the V x V comparisons (an optimisation
-    # barrier): fused into them, XLA would recompute them, gathers included, V times over.
-    digits, distance_sq, inserted = jax.lax.optimization_barrier((digits, distance_sq, inserted))
     visited_before = _lexicographic_before(digits)  # [i, j]
     before = inserted[:, None] & (
         (distance_sq[:, None] < distance_sq[None, :])
