@@ -97,7 +97,7 @@ def test_a_wheel_runs_the_default_study_from_any_directory(tmp_path):
 
     work = tmp_path / "work"  # an empty directory: no checkpoints/ to find by accident
     work.mkdir()
-    where = "import crowdjax, crowdjax.study as s; print(crowdjax.__file__); print(s.default_checkpoint())"
+    where = "import crowdjax, crowdjax.request as r; print(crowdjax.__file__); print(r.default_checkpoint())"
     module, checkpoint = run([python, "-c", where], work).split()
     assert Path(module).is_relative_to(environment)  # the wheel's crowdjax, not the sources
     assert Path(checkpoint) == Path(module).parent / "models" / "sgan_eth"
