@@ -76,6 +76,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from crowdjax.sim.vector import Vec, array, det, dot, normalize, perpendicular, take, vec, where
+
 RVO_EPSILON = 1e-5  # RVO2's RVO_EPSILON (crowdjax.sim.orca uses this one)
 
 
@@ -347,61 +349,37 @@ def stack_obstacles(maps: Sequence[Obstacles]) -> Obstacles:
     return jax.tree.map(lambda *leaves: jnp.stack(leaves), *padded)
 
 
-# --- float helpers with RVO2's operand order ---------------------------------------------------
-
-
-def _dot(a: jax.Array, b: jax.Array) -> jax.Array:
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
-
-
-def _det(a: jax.Array, b: jax.Array) -> jax.Array:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
-def _scale(scalar: jax.Array, vector: jax.Array) -> jax.Array:
-    """``scalar * vector`` (componentwise products, as RVO2's ``operator*``)."""
-    return jnp.asarray(scalar)[..., None] * vector
-
-
-def _divide(vector: jax.Array, scalar: jax.Array) -> jax.Array:
-    """``vector / scalar`` as RVO2's ``Vector2`` (times the reciprocal); finite at 0."""
-    scalar = jnp.asarray(scalar)
-    return _scale(1.0 / jnp.where(scalar != 0, scalar, 1.0), vector)
-
-
-def _normalize(vector: jax.Array) -> jax.Array:
-    return _divide(vector, jnp.sqrt(_dot(vector, vector)))
-
-
-def _perpendicular(vector: jax.Array) -> jax.Array:
-    """``(-y, x)``: the left normal."""
-    return jnp.stack([-vector[..., 1], vector[..., 0]], axis=-1)
-
-
-def _left_of(a: jax.Array, b: jax.Array, c: jax.Array) -> jax.Array:
-    return _det(a - c, b - a)
+# --- distances ----------------------------------------------------------------------------------
 
 
 def segment_distance_sq(start: jax.Array, end: jax.Array, point: jax.Array) -> jax.Array:
     """Squared distance from ``point (2,)`` to the segments ``start -> end (..., 2)``, as RVO2's
     ``distSqPointLineSegment`` (``r`` the projection parameter, clipped to the end points)."""
+    return _segment_distance_sq(vec(start), vec(end), vec(point))
+
+
+def _segment_distance_sq(start: Vec, end: Vec, point: Vec) -> jax.Array:
     edge = end - start
-    r = _dot(point - start, edge) / _dot(edge, edge)
-    closest = start + _scale(r, edge)
+    r = dot(point - start, edge) / dot(edge, edge)
+    closest = start + r * edge
     return jnp.where(
         r < 0.0,
-        _dot(point - start, point - start),
-        jnp.where(r > 1.0, _dot(point - end, point - end), _dot(point - closest, point - closest)),
+        dot(point - start, point - start),
+        jnp.where(r > 1.0, dot(point - end, point - end), dot(point - closest, point - closest)),
     )
+
+
+def _left_of(a: Vec, b: Vec, c: Vec) -> jax.Array:
+    return det(a - c, b - a)
 
 
 def clearance(obstacles: Obstacles, position: jax.Array) -> jax.Array:
     """Distance from ``position (2,)`` to the nearest edge of the map, ``inf`` if none. () m."""
-    start = obstacles.point
-    end = obstacles.point[obstacles.next_vertex]
+    start = vec(obstacles.point)
+    end = take(start, obstacles.next_vertex)
     degenerate = ~obstacles.valid
-    end = jnp.where(degenerate[:, None], start + 1.0, end)  # finite for padded slots
-    distance_sq = segment_distance_sq(start, end, position)
+    end = where(degenerate, Vec(start.x + 1.0, start.y + 1.0), end)  # finite for padded slots
+    distance_sq = _segment_distance_sq(start, end, vec(position))
     return jnp.sqrt(jnp.min(jnp.where(obstacles.valid, distance_sq, jnp.inf)))
 
 
@@ -419,10 +397,11 @@ def obstacle_neighbors(
     """
     num_vertices = obstacles.num_vertices
     index = jnp.arange(num_vertices)
-    start = obstacles.point
-    end = obstacles.point[obstacles.next_vertex]
+    position = vec(position)
+    start = vec(obstacles.point)
+    end = take(start, obstacles.next_vertex)
     edge = end - start
-    edge_sq = _dot(edge, edge)
+    edge_sq = dot(edge, edge)
     safe_edge_sq = jnp.where(obstacles.valid, edge_sq, 1.0)
     agent_left_of = _left_of(start, end, position)  # (V,) this node's line
     line_sq = agent_left_of * agent_left_of / safe_edge_sq
@@ -435,8 +414,8 @@ def obstacle_neighbors(
     reachable = ~jnp.any(far & ~(line_sq[obstacles.ancestor] < range_sq), axis=1)
     digits = jnp.where(above, jnp.where(far, 2, 0), 1)
 
-    safe_end = jnp.where(obstacles.valid[:, None], end, start + 1.0)
-    distance_sq = segment_distance_sq(start, safe_end, position)
+    safe_end = where(obstacles.valid, end, Vec(start.x + 1.0, start.y + 1.0))
+    distance_sq = _segment_distance_sq(start, safe_end, position)
     inserted = (
         obstacles.valid
         & reachable
@@ -482,11 +461,11 @@ def _lexicographic_before(digits: jax.Array) -> jax.Array:
 class _Edges(NamedTuple):
     """Each neighbour slot's edge ``o1 -> o2`` (``o2 = next(o1)``), gathered in one go."""
 
-    point_1: jax.Array  # (V, 2) o1
-    point_2: jax.Array  # (V, 2) o2
-    unit_1: jax.Array  # (V, 2) unitDir of o1
-    unit_2: jax.Array  # (V, 2) unitDir of o2
-    unit_before: jax.Array  # (V, 2) unitDir of previous(o1)
+    point_1: Vec  # (V,) o1
+    point_2: Vec  # (V,) o2
+    unit_1: Vec  # (V,) unitDir of o1
+    unit_2: Vec  # (V,) unitDir of o2
+    unit_before: Vec  # (V,) unitDir of previous(o1)
     convex_1: jax.Array  # (V,) bool
     convex_2: jax.Array  # (V,) bool
 
@@ -508,7 +487,7 @@ def _neighbor_edges(obstacles: Obstacles, order: jax.Array) -> _Edges:
         ],
         axis=1,
     )[order]
-    columns = [table[:, k : k + 2] for k in range(0, 10, 2)]
+    columns = [Vec(table[:, k], table[:, k + 1]) for k in range(0, 10, 2)]
     return _Edges(*columns, table[:, 10] > 0.5, table[:, 11] > 0.5)
 
 
@@ -529,25 +508,26 @@ def obstacle_orca_lines(
     range_value = time_horizon_obst * max_speed + radius
     order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
     edges = _neighbor_edges(obstacles, order)
+    position, velocity = vec(position), vec(velocity)
     inv_time_horizon = 1.0 / time_horizon_obst
     relative_1 = edges.point_1 - position
     relative_2 = edges.point_2 - position
     obstacle_vector = edges.point_2 - edges.point_1
-    obstacle_sq = _dot(obstacle_vector, obstacle_vector)
-    s = _dot(-relative_1, obstacle_vector) / jnp.where(neighbor, obstacle_sq, 1.0)
-    from_line = -relative_1 - _scale(s, obstacle_vector)
-    geometry = (relative_1, relative_2, s, _dot(from_line, from_line))
+    obstacle_sq = dot(obstacle_vector, obstacle_vector)
+    s = dot(-relative_1, obstacle_vector) / jnp.where(neighbor, obstacle_sq, 1.0)
+    from_line = -relative_1 - s * obstacle_vector
+    geometry = (relative_1, relative_2, s, dot(from_line, from_line))
 
     collision, collision_line, collision_direction = _collision_lines(edges, geometry, radius)
     free_line, free_point, free_direction = _leg_lines(
         edges, geometry, position, velocity, radius, inv_time_horizon
     )
-    direction = jnp.where(collision[:, None], collision_direction, free_direction)
-    point = jnp.where(collision[:, None], 0.0, free_point)
+    direction = where(collision, collision_direction, free_direction)
+    point = where(collision, Vec(jnp.zeros_like(s), jnp.zeros_like(s)), free_point)
     has_line = neighbor & jnp.where(collision, collision_line, free_line)
     covered = (point, direction, relative_1, relative_2, radius, inv_time_horizon)
     active = _not_covered(has_line, jnp.sum(neighbor), *covered)
-    return point, direction, active
+    return array(point), array(direction), active
 
 
 def _collision_lines(edges: _Edges, geometry, radius):
@@ -555,31 +535,31 @@ def _collision_lines(edges: _Edges, geometry, radius):
     through the origin away from the contact."""
     relative_1, relative_2, s, dist_sq_line = geometry
     radius_sq = radius * radius
-    hit_first = (s < 0.0) & (_dot(relative_1, relative_1) <= radius_sq)
-    hit_second = ~hit_first & (s > 1.0) & (_dot(relative_2, relative_2) <= radius_sq)
+    hit_first = (s < 0.0) & (dot(relative_1, relative_1) <= radius_sq)
+    hit_second = ~hit_first & (s > 1.0) & (dot(relative_2, relative_2) <= radius_sq)
     hit_segment = ~hit_first & ~hit_second & (s >= 0.0) & (s <= 1.0) & (dist_sq_line <= radius_sq)
     collision = hit_first | hit_second | hit_segment
     has_line = (
         hit_first & edges.convex_1
-        | hit_second & edges.convex_2 & (_det(relative_2, edges.unit_2) >= 0.0)
+        | hit_second & edges.convex_2 & (det(relative_2, edges.unit_2) >= 0.0)
         | hit_segment
     )
-    direction = jnp.where(
-        hit_first[:, None],
-        _normalize(_perpendicular(relative_1)),
-        jnp.where(hit_second[:, None], _normalize(_perpendicular(relative_2)), -edges.unit_1),
+    direction = where(
+        hit_first,
+        normalize(perpendicular(relative_1)),
+        where(hit_second, normalize(perpendicular(relative_2)), -edges.unit_1),
     )
     return collision, has_line, direction
 
 
-def _legs(relative: jax.Array, dist_sq: jax.Array, radius) -> tuple[jax.Array, jax.Array]:
+def _legs(relative: Vec, dist_sq: jax.Array, radius) -> tuple[Vec, Vec]:
     """The left and right legs (tangents) from the agent to the disc of ``radius`` around
-    each vertex at ``relative (V, 2)``."""
+    each vertex at ``relative (V,)``."""
     leg = jnp.sqrt(jnp.maximum(dist_sq - radius * radius, 0.0))
-    x, y = relative[:, 0], relative[:, 1]
-    left = jnp.stack([x * leg - y * radius, x * radius + y * leg], axis=-1)
-    right = jnp.stack([x * leg + y * radius, -x * radius + y * leg], axis=-1)
-    return _divide(left, dist_sq), _divide(right, dist_sq)
+    x, y = relative.x, relative.y
+    left = Vec(x * leg - y * radius, x * radius + y * leg)
+    right = Vec(x * leg + y * radius, -x * radius + y * leg)
+    return left / dist_sq, right / dist_sq
 
 
 def _leg_lines(edges: _Edges, geometry, position, velocity, radius, inv_time_horizon):
@@ -587,37 +567,35 @@ def _leg_lines(edges: _Edges, geometry, position, velocity, radius, inv_time_hor
     tangent to the velocity obstacle (legs, cut-off segment and circles) nearest ``velocity``."""
     relative_1, relative_2, s, dist_sq_line = geometry
     radius_sq = radius * radius
-    oblique_first = (s < 0.0) & (dist_sq_line <= radius_sq)
-    oblique_second = ~oblique_first & (s > 1.0) & (dist_sq_line <= radius_sq)
-    ignored = oblique_first & ~edges.convex_1 | oblique_second & ~edges.convex_2
-    same = oblique_first | oblique_second
-    first, second = oblique_first[:, None], oblique_second[:, None]
+    first = (s < 0.0) & (dist_sq_line <= radius_sq)  # seen obliquely past o1
+    second = ~first & (s > 1.0) & (dist_sq_line <= radius_sq)  # past o2
+    ignored = first & ~edges.convex_1 | second & ~edges.convex_2
     # obstacle_1 = o2 when seen obliquely past o2, obstacle_2 = o1 when past o1.
-    point_1 = jnp.where(second, edges.point_2, edges.point_1)
-    point_2 = jnp.where(first, edges.point_1, edges.point_2)
-    convex_1 = jnp.where(oblique_second, edges.convex_2, edges.convex_1)
-    convex_2 = jnp.where(oblique_first, edges.convex_1, edges.convex_2)
-    unit_1 = jnp.where(second, edges.unit_2, edges.unit_1)
-    unit_2 = jnp.where(first, edges.unit_1, edges.unit_2)
-    unit_left_neighbor = jnp.where(second, edges.unit_1, edges.unit_before)  # previous(obstacle_1)
+    point_1 = where(second, edges.point_2, edges.point_1)
+    point_2 = where(first, edges.point_1, edges.point_2)
+    convex_1 = jnp.where(second, edges.convex_2, edges.convex_1)
+    convex_2 = jnp.where(first, edges.convex_1, edges.convex_2)
+    unit_1 = where(second, edges.unit_2, edges.unit_1)
+    unit_2 = where(first, edges.unit_1, edges.unit_2)
+    unit_left_neighbor = where(second, edges.unit_1, edges.unit_before)  # previous(obstacle_1)
 
-    left_1, right_1 = _legs(relative_1, _dot(relative_1, relative_1), radius)
-    left_2, right_2 = _legs(relative_2, _dot(relative_2, relative_2), radius)
-    usual_left = jnp.where(edges.convex_1[:, None], left_1, -edges.unit_1)
-    usual_right = jnp.where(edges.convex_2[:, None], right_2, edges.unit_1)
-    left_leg = jnp.where(first, left_1, jnp.where(second, left_2, usual_left))
-    right_leg = jnp.where(first, right_1, jnp.where(second, right_2, usual_right))
-    left_foreign = convex_1 & (_det(left_leg, -unit_left_neighbor) >= 0.0)
-    left_leg = jnp.where(left_foreign[:, None], -unit_left_neighbor, left_leg)
-    right_foreign = convex_2 & (_det(right_leg, unit_2) <= 0.0)
-    right_leg = jnp.where(right_foreign[:, None], unit_2, right_leg)
+    left_1, right_1 = _legs(relative_1, dot(relative_1, relative_1), radius)
+    left_2, right_2 = _legs(relative_2, dot(relative_2, relative_2), radius)
+    usual_left = where(edges.convex_1, left_1, -edges.unit_1)
+    usual_right = where(edges.convex_2, right_2, edges.unit_1)
+    left_leg = where(first, left_1, where(second, left_2, usual_left))
+    right_leg = where(first, right_1, where(second, right_2, usual_right))
+    left_foreign = convex_1 & (det(left_leg, -unit_left_neighbor) >= 0.0)
+    left_leg = where(left_foreign, -unit_left_neighbor, left_leg)
+    right_foreign = convex_2 & (det(right_leg, unit_2) <= 0.0)
+    right_leg = where(right_foreign, unit_2, right_leg)
 
-    left_cutoff = _scale(inv_time_horizon, point_1 - position)
-    right_cutoff = _scale(inv_time_horizon, point_2 - position)
+    left_cutoff = inv_time_horizon * (point_1 - position)
+    right_cutoff = inv_time_horizon * (point_2 - position)
     return _nearest_boundary(
         velocity,
         (left_cutoff, right_cutoff, left_leg, right_leg, unit_1),
-        (same, ignored, left_foreign, right_foreign),
+        (first | second, ignored, left_foreign, right_foreign),
         radius * inv_time_horizon,
     )
 
@@ -628,50 +606,44 @@ def _nearest_boundary(velocity, lines, flags, cutoff_radius):
     left_cutoff, right_cutoff, left_leg, right_leg, unit_1 = lines
     same, ignored, left_foreign, right_foreign = flags
     cutoff_vector = right_cutoff - left_cutoff
-    cutoff_sq = _dot(cutoff_vector, cutoff_vector)
+    cutoff_sq = dot(cutoff_vector, cutoff_vector)
     from_left = velocity - left_cutoff
     from_right = velocity - right_cutoff
-    t = jnp.where(same, 0.5, _dot(from_left, cutoff_vector) / jnp.where(same, 1.0, cutoff_sq))
-    t_left = _dot(from_left, left_leg)
-    t_right = _dot(from_right, right_leg)
+    t = jnp.where(same, 0.5, dot(from_left, cutoff_vector) / jnp.where(same, 1.0, cutoff_sq))
+    t_left = dot(from_left, left_leg)
+    t_right = dot(from_right, right_leg)
 
     on_left_circle = (t < 0.0) & (t_left < 0.0) | same & (t_left < 0.0) & (t_right < 0.0)
     on_right_circle = ~on_left_circle & (t > 1.0) & (t_right < 0.0)
-    unit_w = _normalize(jnp.where(on_left_circle[:, None], from_left, from_right))
-    circle_direction = jnp.stack([unit_w[:, 1], -unit_w[:, 0]], axis=-1)
-    circle_point = jnp.where(on_left_circle[:, None], left_cutoff, right_cutoff) + _scale(
-        cutoff_radius, unit_w
-    )
+    unit_w = normalize(where(on_left_circle, from_left, from_right))
+    circle_direction = Vec(unit_w.y, -unit_w.x)
+    circle_point = where(on_left_circle, left_cutoff, right_cutoff) + cutoff_radius * unit_w
 
     def squared(vector):
-        return _dot(vector, vector)
+        return dot(vector, vector)
 
     inf = jnp.inf
     dist_sq_cutoff = jnp.where(
-        (t < 0.0) | (t > 1.0) | same,
-        inf,
-        squared(velocity - (left_cutoff + _scale(t, cutoff_vector))),
+        (t < 0.0) | (t > 1.0) | same, inf, squared(velocity - (left_cutoff + t * cutoff_vector))
     )
     dist_sq_left = jnp.where(
-        t_left < 0.0, inf, squared(velocity - (left_cutoff + _scale(t_left, left_leg)))
+        t_left < 0.0, inf, squared(velocity - (left_cutoff + t_left * left_leg))
     )
     dist_sq_right = jnp.where(
-        t_right < 0.0, inf, squared(velocity - (right_cutoff + _scale(t_right, right_leg)))
+        t_right < 0.0, inf, squared(velocity - (right_cutoff + t_right * right_leg))
     )
     on_cutoff = (dist_sq_cutoff <= dist_sq_left) & (dist_sq_cutoff <= dist_sq_right)
     on_left = ~on_cutoff & (dist_sq_left <= dist_sq_right)
     on_right = ~on_cutoff & ~on_left
-    leg_direction = jnp.where(
-        on_cutoff[:, None], -unit_1, jnp.where(on_left[:, None], left_leg, -right_leg)
-    )
-    leg_point = jnp.where(on_right[:, None], right_cutoff, left_cutoff) + _scale(
-        cutoff_radius, _perpendicular(leg_direction)
+    leg_direction = where(on_cutoff, -unit_1, where(on_left, left_leg, -right_leg))
+    leg_point = where(on_right, right_cutoff, left_cutoff) + cutoff_radius * perpendicular(
+        leg_direction
     )
     leg_line = ~(on_left & left_foreign) & ~(on_right & right_foreign)
-    on_circle = (on_left_circle | on_right_circle)[:, None]
-    direction = jnp.where(on_circle, circle_direction, leg_direction)
-    point = jnp.where(on_circle, circle_point, leg_point)
-    has_line = ~ignored & (on_left_circle | on_right_circle | leg_line)
+    on_circle = on_left_circle | on_right_circle
+    direction = where(on_circle, circle_direction, leg_direction)
+    point = where(on_circle, circle_point, leg_point)
+    has_line = ~ignored & (on_circle | leg_line)
     return has_line, point, direction
 
 
@@ -685,13 +657,13 @@ def _not_covered(
     Slot ``k``'s margins are computed in the loop's step ``k``: the lines enter the loop
     materialised (a ``V x V`` comparison outside it would have XLA fuse, and so recompute, every
     slot's line ``V`` times)."""
-    centre_1 = _scale(inv_time_horizon, relative_1)  # (V, 2), slot k
-    centre_2 = _scale(inv_time_horizon, relative_2)
-    slots = jnp.arange(point.shape[0])
+    centre_1 = inv_time_horizon * relative_1  # (V,), slot k
+    centre_2 = inv_time_horizon * relative_2
+    slots = jnp.arange(point.x.shape[0])
 
     def visit(k, pushed):
-        margin_1 = _det(centre_1[k] - point, direction)  # (V,): against every line j
-        margin_2 = _det(centre_2[k] - point, direction)
+        margin_1 = det(take(centre_1, k) - point, direction)  # (V,): against every line j
+        margin_2 = det(take(centre_2, k) - point, direction)
         covered_by = (margin_1 - inv_time_horizon * radius >= -RVO_EPSILON) & (
             margin_2 - inv_time_horizon * radius >= -RVO_EPSILON
         )

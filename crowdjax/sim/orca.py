@@ -332,7 +332,6 @@ def linear_program_3(
     loops, the same result). Returns ``result (2,)``.
     """
     num_lines = lines.active.shape[0]
-    indices = jnp.arange(num_lines)
 
     def visit(i, carry):
         result, distance = carry
@@ -340,30 +339,7 @@ def linear_program_3(
         direction_i = lines.direction[i]
         violation = _det(direction_i, point_i - result)
         consider = lines.active[i] & (i >= begin_line) & (violation > distance)
-
-        determinant = _det(direction_i, lines.direction)
-        parallel = jnp.abs(determinant) <= RVO_EPSILON
-        same_direction = parallel & (_dot(direction_i, lines.direction) > 0.0)
-        crossing = point_i + _scale(
-            direction_i,
-            _det(lines.direction, point_i - lines.point) / jnp.where(parallel, 1.0, determinant),
-        )
-        midpoint = 0.5 * (point_i + lines.point)
-        projected_point = jnp.where(parallel[:, None], midpoint, crossing)
-        difference = lines.direction - direction_i
-        projected_direction = _divide(difference, jnp.sqrt(_dot(difference, difference)))
-        projected_active = lines.active & (indices < i) & ~same_direction
-        if not (isinstance(num_obstacle_lines, int) and num_obstacle_lines == 0):
-            obstacle = indices < num_obstacle_lines
-            projected_point = jnp.where(obstacle[:, None], lines.point, projected_point)
-            projected_direction = jnp.where(obstacle[:, None], lines.direction, projected_direction)
-            projected_active = jnp.where(obstacle, lines.active, projected_active)
-        projected = Lines(
-            point=projected_point,
-            direction=projected_direction,
-            active=projected_active,
-        )
-        optimise = jnp.stack([-direction_i[1], direction_i[0]])
+        projected, optimise = _projected_lines(lines, i, num_obstacle_lines)
         inner = None if num_visited is None else jnp.maximum(i, num_obstacle_lines)
         candidate, failed, _ = linear_program_2(projected, radius, optimise, True, inner)
         result = jnp.where(consider & ~failed, candidate, result)
@@ -377,6 +353,108 @@ def linear_program_3(
     start = (result, jnp.asarray(0.0, result.dtype))
     result, _ = jax.lax.fori_loop(lower, upper, visit, start)
     return result
+
+
+def _projected_lines(
+    lines: Lines, i: jax.Array, num_obstacle_lines: int | jax.Array
+) -> tuple[Lines, jax.Array]:
+    """The 3-D program's 2-D program for line ``i``: its lines (the bisectors of line ``i``
+    with every earlier active agent line, the obstacle lines unchanged) and the direction it
+    optimises, ``(-d_i_y, d_i_x)``."""
+    indices = jnp.arange(lines.active.shape[0])
+    point_i = lines.point[i]
+    direction_i = lines.direction[i]
+    determinant = _det(direction_i, lines.direction)
+    parallel = jnp.abs(determinant) <= RVO_EPSILON
+    same_direction = parallel & (_dot(direction_i, lines.direction) > 0.0)
+    crossing = point_i + _scale(
+        direction_i,
+        _det(lines.direction, point_i - lines.point) / jnp.where(parallel, 1.0, determinant),
+    )
+    midpoint = 0.5 * (point_i + lines.point)
+    projected_point = jnp.where(parallel[:, None], midpoint, crossing)
+    difference = lines.direction - direction_i
+    projected_direction = _divide(difference, jnp.sqrt(_dot(difference, difference)))
+    projected_active = lines.active & (indices < i) & ~same_direction
+    if not (isinstance(num_obstacle_lines, int) and num_obstacle_lines == 0):
+        obstacle = indices < num_obstacle_lines
+        projected_point = jnp.where(obstacle[:, None], lines.point, projected_point)
+        projected_direction = jnp.where(obstacle[:, None], lines.direction, projected_direction)
+        projected_active = jnp.where(obstacle, lines.active, projected_active)
+    projected = Lines(point=projected_point, direction=projected_direction, active=projected_active)
+    return projected, jnp.stack([-direction_i[1], direction_i[0]])
+
+
+# --- the rare fallback, computed only where it is needed --------------------------------------
+
+
+def only_where(needed: jax.Array, function, default, *args, chunk: int = 16):
+    """``function(*args)`` where ``needed`` (a bool), ``default`` elsewhere.
+
+    Unbatched, a ``lax.cond``. Under ``jax.vmap`` (any number of nested levels, e.g. agents
+    within trials within settings), the batch is flattened and only the rows that need it are
+    computed: gathered ``chunk`` at a time into a vmapped ``function``, scattered back, in a
+    loop that runs as many chunks as there are rows that need it (none when no row does). The
+    rows' results are those of ``function`` alone (each row computed by itself), so the
+    compaction changes nothing but the work: a rare, expensive branch (the 3-D fallback) costs
+    what its rows cost, not what a batch-wide select of it would.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def one(needed, default, args):
+        return jax.lax.cond(needed, lambda: function(*args), lambda: default)
+
+    @jax.custom_batching.custom_vmap
+    def rows(needed, default, args):
+        return _needed_rows(needed, default, args, function, chunk)
+
+    def broadcast(axis_size, in_batched, values):
+        leaves, structure = jax.tree.flatten(values)
+        flags = jax.tree.leaves(in_batched)
+        return structure.unflatten(
+            [
+                value if batched else jnp.broadcast_to(value, (axis_size, *jnp.shape(value)))
+                for value, batched in zip(leaves, flags, strict=True)
+            ]
+        )
+
+    @one.def_vmap
+    def _one_batched(axis_size, in_batched, needed, default, args):
+        return rows(*broadcast(axis_size, in_batched, (needed, default, args))), True
+
+    @rows.def_vmap
+    def _rows_batched(axis_size, in_batched, needed, default, args):
+        values = broadcast(axis_size, in_batched, (needed, default, args))
+        size = values[0].shape[1]
+        flat = jax.tree.map(lambda x: x.reshape((axis_size * size, *x.shape[2:])), values)
+        out = rows(*flat)
+        return jax.tree.map(lambda x: x.reshape((axis_size, size, *x.shape[1:])), out), True
+
+    return one(needed, default, args)
+
+
+def _needed_rows(needed, default, args, function, chunk: int):
+    """``default`` with the rows where ``needed (R,)`` replaced by ``function``'s, ``chunk``
+    rows at a time (the rows that need it first, by index)."""
+    num_rows = needed.shape[0]
+    chunk = min(chunk, num_rows)
+    count = jnp.sum(needed)
+    position = jnp.where(needed, jnp.cumsum(needed) - 1, num_rows)
+    listed = jnp.zeros((num_rows + chunk,), jnp.int32).at[position].set(
+        jnp.arange(num_rows, dtype=jnp.int32), mode="drop"
+    )
+
+    def step(carry):
+        begin, out = carry
+        picked = jax.lax.dynamic_slice(listed, (begin,), (chunk,))
+        taken = begin + jnp.arange(chunk) < count
+        computed = jax.vmap(function)(*jax.tree.map(lambda x: x[picked], args))
+        target = jnp.where(taken, picked, num_rows)
+        out = jax.tree.map(lambda o, c: o.at[target].set(c, mode="drop"), out, computed)
+        return begin + chunk, out
+
+    _, out = jax.lax.while_loop(lambda carry: carry[0] < count, step, (0, default))
+    return out
 
 
 # --- one agent, all agents -----------------------------------------------------------------------
@@ -477,13 +555,24 @@ def agent_velocity(
     result, failed, fail_index = linear_program_2(
         lines, max_speed, preferred_velocity, False, num_visited
     )
-    result = jax.lax.cond(
-        failed,
-        lambda: linear_program_3(
-            lines, fail_index, max_speed, result, num_obstacle_lines, num_visited
-        ),
-        lambda: result,
-    )
+    if obstacles is None:
+        result = jax.lax.cond(
+            failed,
+            lambda: linear_program_3(lines, fail_index, max_speed, result),
+            lambda: result,
+        )
+    else:
+        result = only_where(
+            failed,
+            linear_program_3,
+            result,
+            lines,
+            fail_index,
+            max_speed,
+            result,
+            num_obstacle_lines,
+            num_visited,
+        )
     return _clip_speed(result, max_speed), num_agent_lines, failed
 
 
