@@ -50,7 +50,8 @@ earlier one, optimising in the direction ``(-d_y, d_x)``. Then ``p <- p + v* dt`
 obstacles the first ``O`` lines are the obstacle lines (``O = V`` slots of the map, inactive where
 an edge gives none): the 2-D program visits them first, and the 3-D program's projected programs
 take them as they are (never bisected, never relaxed; RVO2's ``numObstLines``), so only agent
-lines are traded against each other.
+lines are traded against each other. With obstacles the 3-D program, which far more agents need
+among walls, runs batched only for the agents that need it (:func:`only_where`).
 
 Parity with RVO2 (``pyrvo`` 0.4.3 wraps RVO2 2.0.3, float, built without FMA): every expression
 is evaluated with RVO2's operand order in float32 (``a / s`` for vectors is ``a * (1 / s)`` as in
@@ -418,9 +419,12 @@ def only_where(needed: jax.Array, function, default, *args, chunk: int = 16):
             ]
         )
 
+    def batched(out):
+        return out, jax.tree.map(lambda _: True, out)
+
     @one.def_vmap
     def _one_batched(axis_size, in_batched, needed, default, args):
-        return rows(*broadcast(axis_size, in_batched, (needed, default, args))), True
+        return batched(rows(*broadcast(axis_size, in_batched, (needed, default, args))))
 
     @rows.def_vmap
     def _rows_batched(axis_size, in_batched, needed, default, args):
@@ -428,7 +432,7 @@ def only_where(needed: jax.Array, function, default, *args, chunk: int = 16):
         size = values[0].shape[1]
         flat = jax.tree.map(lambda x: x.reshape((axis_size * size, *x.shape[2:])), values)
         out = rows(*flat)
-        return jax.tree.map(lambda x: x.reshape((axis_size, size, *x.shape[1:])), out), True
+        return batched(jax.tree.map(lambda x: x.reshape((axis_size, size, *x.shape[1:])), out))
 
     return one(needed, default, args)
 
