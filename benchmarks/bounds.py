@@ -32,7 +32,7 @@ from crowdjax.config import CostParams
 from crowdjax.predict.sgan.model import folded_decode
 from crowdjax.predict.sgan.predictor import load_model
 from crowdjax.profiles import get_profile
-from crowdjax.request import build_predictor, default_checkpoint
+from crowdjax.request import build_predictor, default_checkpoint, predictor_params
 from crowdjax.types import ControllerInput, ControllerParams
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,10 +54,9 @@ def timed(function, *args, repeats: int = 5, calls: int = 5) -> tuple[float, flo
     return best, busy
 
 
-def prediction_part(predictor, config, trials: int, rng) -> tuple[float, float]:
+def prediction_part(predictor, params, config, trials: int, rng) -> tuple[float, float]:
     """One tick's prediction of ``trials`` trials: seconds, cores busy."""
     agents = config.world.max_humans + 1
-    params = predictor.init(jax.random.key(0))
     walk = np.cumsum(rng.normal(0, 0.2, (trials, config.history_length, agents, 2)), axis=1)
     history = jnp.asarray(walk, jnp.float32)
     observed = jnp.ones((trials, config.history_length, agents), bool)
@@ -122,8 +121,9 @@ def main(argv=None) -> None:
         predictor = build_predictor(name, profile, default_checkpoint())
         config = profile.trial_config(name)
         parts, detail = {}, {}
-        if name.startswith("sgan"):
-            seconds, busy = prediction_part(predictor, config, trials, rng)
+        if predictor.needs_checkpoint:
+            params = predictor_params(predictor, profile, default_checkpoint(), 0)
+            seconds, busy = prediction_part(predictor, params, config, trials, rng)
             parts["prediction"] = (seconds / config.steps_per_prediction, busy)
             seconds, busy = decoder_part(predictor, config, trials, rng)
             detail = {"decoder": (seconds / config.steps_per_prediction, busy)}

@@ -6,7 +6,7 @@ import jax, jax.numpy as jnp, numpy as np
 import crowdjax.evaluate as ev
 from crowdjax.evaluate import condition_ids, stack_weights
 from crowdjax.profiles import get_profile
-from crowdjax.request import build_predictor, study_params
+from crowdjax.request import build_predictor, predictor_params, study_params
 
 trials = int(sys.argv[1]); names = sys.argv[2].split(",")
 profile = get_profile("crowdjax"); study = study_params(profile)
@@ -17,7 +17,7 @@ def zeros(scenes, params, config, num_steps):
     return jnp.zeros((p, config.num_steps, n, 2)), jnp.zeros((p, config.num_steps, n), bool)
 for name in names:
     predictor = build_predictor(name, profile, None)
-    params = predictor.init(jax.random.key(0))
+    params = predictor_params(predictor, profile, None, 0)
     config = profile.trial_config(name, False)
     weights = stack_weights([profile.wiring(name).weights])
     args = (params, jax.random.key(0), jnp.arange(trials)[None], conditions, weights, study)

@@ -60,7 +60,7 @@ def main() -> None:
     import torch
 
     from crowdjax.evaluate import evaluate
-    from crowdjax.predict import get_predictor
+    from crowdjax.predict import get_predictor, load_params
     from crowdjax.profiles import get_profile
     from crowdjax.request import study_params
 
@@ -95,7 +95,7 @@ def main() -> None:
     load = _command(["uptime"])
     results = []
     for label, predictor in predictors.items():
-        params = predictor.init(jax.random.key(0))
+        params = load_params(predictor, str(CHECKPOINT), jax.random.key(0))
 
         def run(trials, predictor=predictor, params=params):
             """Seconds before the first chunk starts (compilation) and after (the trials)."""

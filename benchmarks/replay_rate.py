@@ -25,7 +25,13 @@ import jax
 
 from crowdjax.evaluate import evaluate, stack_weights
 from crowdjax.profiles import get_profile
-from crowdjax.request import Batch, build_predictor, leave_one_out_checkpoints, replay_setup
+from crowdjax.request import (
+    Batch,
+    build_predictor,
+    leave_one_out_checkpoints,
+    predictor_params,
+    replay_setup,
+)
 
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
 PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")
@@ -42,7 +48,7 @@ def measure(scene: str, name: str, trials: int, data_dir, orca: bool = False) ->
     if orca:  # as before ORCA was skipped for batches without goal seekers
         world = dataclasses.replace(config.world, reactive_humans=True)
         config = dataclasses.replace(config, world=world)
-    params = predictor.init(jax.random.key(0))
+    params = predictor_params(predictor, profile, own.get(conditions[0]), 0)
     weights = stack_weights([profile.wiring(name).weights])
 
     def call():

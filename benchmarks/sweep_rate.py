@@ -48,7 +48,7 @@ def measure(name: str, trials: int, settings: int, repeats: int, condition: str)
     weights = stack_weights([s.weights for s in grid.settings(profile.wiring(name).weights)])
     full = build_predictor(name, profile, None)
     plan = plan_predictor(batch, name, full, grid, None, False, 0)
-    params = full.init(jax.random.key(0))
+    params = batch.params(full, 0)
     arms = {
         "before": (full, batch.trial_config(name), batch.study_params()),
         "after": (plan.predictor, plan.batch.trial_config(name), plan.batch.study_params()),

@@ -460,11 +460,9 @@ class Arm:
 
 
 def build_arm(name: str, smoke: bool, checkpoint: str | None, num_samples: int | None = None):
-    import jax
-
     from crowdjax.predict import get_predictor
     from crowdjax.profiles import get_profile
-    from crowdjax.request import build_predictor
+    from crowdjax.request import build_predictor, predictor_params
 
     profile = get_profile(PROFILE)
     if num_samples is None:
@@ -478,7 +476,7 @@ def build_arm(name: str, smoke: bool, checkpoint: str | None, num_samples: int |
     return Arm(
         label,
         predictor,
-        predictor.init(jax.random.key(0)),
+        predictor_params(predictor, profile, checkpoint, 0),
         profile.trial_config(name, smoke),
         profile.wiring(name).weights,
     )

@@ -23,7 +23,6 @@ import math
 import shutil
 from collections.abc import Sequence
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
@@ -145,7 +144,7 @@ def _dial_hosts(batch: Batch, levels: tuple[float, ...], seed: int) -> tuple[dic
     labels = {DIAL: [level_label(level) for level in levels]}
     for name, predictor in batch.predictors:
         weights = batch.profile.wiring(name).weights
-        params = predictor.init(jax.random.key(seed))
+        params = batch.params(predictor, seed)
         hosts[name] = evaluate_settings(batch, name, predictor, params, [weights], seed)
         labels[name] = [weights_label(weights)]
     for name, host in hosts.items():

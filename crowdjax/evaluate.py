@@ -200,9 +200,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
 
 
 def make_device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
-    """:func:`_device_batch`, cached by the predictor's shape and ``predict`` function (its
-    ``init``, e.g. which checkpoint, does not matter)."""
-    return _device_batch(predictor._replace(init=None), config, devices)
+    """:func:`_device_batch`, cached by the predictor (static structure and pure functions,
+    hashable: every checkpoint of a shape is one key, its weights are ``params``)."""
+    return _device_batch(predictor, config, devices)
 
 
 @functools.lru_cache(maxsize=32)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from crowdjax.data import OBS_LEN, PRED_LEN, SCENES, WindowSet, bucketed_batches, load_split
 from crowdjax.metrics import DisplacementErrors, displacement_errors
-from crowdjax.predict import Predictor, get_predictor
+from crowdjax.predict import Predictor, get_predictor, load_params
 from crowdjax.request import Request
 
 
@@ -98,9 +98,9 @@ def run_offline(
     """Evaluate every predictor of ``request`` on every scene's test split (ETH/UCY from
     ``request.data_dir``, keys from ``request.seed``).
 
-    ``sgan-*`` predictors load ``{checkpoint_root}/sgan_{scene}`` (the model that did not see
-    the scene) or, if given, ``request.checkpoint`` (a checkpoint directory or a Social-GAN
-    ``.pt``) for every scene. ``pred_len``: predicted steps (windows of ``8 + pred_len``
+    Predictors that load a checkpoint (S-GAN) load ``{checkpoint_root}/sgan_{scene}`` (the
+    model that did not see the scene) or, if given, ``request.checkpoint`` (a checkpoint
+    directory or a Social-GAN ``.pt``) for every scene. ``pred_len``: predicted steps (windows of ``8 + pred_len``
     frames); default the checkpoint's own pred_len if given, else 12.
     ``request.progress(label, done_windows, total_windows)`` is called after every batch.
     """
@@ -127,10 +127,10 @@ def run_offline(
     splits = {scene: load_split(data_dir, scene, "test", OBS_LEN, pred_len) for scene in scenes}
     results = []
     for name in predictors:
-        sgan = name.startswith("sgan")
+        loads = get_predictor(name, pred_len=pred_len).needs_checkpoint
         shared_predictor = None
-        if not sgan or checkpoint is not None:
-            options = {"checkpoint": checkpoint} if sgan else {}
+        if not loads or checkpoint is not None:
+            options = {"checkpoint": checkpoint} if loads else {}
             shared_predictor = get_predictor(name, pred_len=pred_len, **options)
             if shared_predictor.needs_future:
                 raise ValueError(
@@ -140,13 +140,12 @@ def run_offline(
         evaluator = None if shared_predictor is None else make_batch_evaluator(shared_predictor)
         for scene in scenes:
             if shared_predictor is None:
-                predictor = get_predictor(
-                    name, checkpoint=f"{checkpoint_root}/sgan_{scene}", pred_len=pred_len
-                )
+                source = f"{checkpoint_root}/sgan_{scene}"
+                predictor = get_predictor(name, checkpoint=source, pred_len=pred_len)
                 scene_evaluator = make_batch_evaluator(predictor)
             else:
-                predictor, scene_evaluator = shared_predictor, evaluator
-            params = predictor.init(jax.random.key(seed))
+                source, predictor, scene_evaluator = checkpoint, shared_predictor, evaluator
+            params = load_params(predictor, source, jax.random.key(seed))
             windows = splits[scene]
             scene_key = jax.random.fold_in(base_key, SCENES.index(scene))
             done, total = [0], len(windows)

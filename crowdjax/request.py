@@ -53,7 +53,7 @@ from crowdjax.data.eth_ucy import FRAME_SECONDS
 from crowdjax.episodes import Episodes, read_episodes, scene_condition
 from crowdjax.evaluate import StudyParams, condition_ids
 from crowdjax.io import chunks_folder
-from crowdjax.predict import Predictor, get_predictor
+from crowdjax.predict import Predictor, get_predictor, load_params
 from crowdjax.profiles import Profile, get_profile, released_checkpoint
 from crowdjax.profiles import compact as describe_config
 from crowdjax.report import weights_label
@@ -144,13 +144,27 @@ def profile_checkpoint(profile: Profile, checkpoint: str | None) -> str:
     return found
 
 
+def needs_checkpoint(name: str, profile: Profile) -> bool:
+    """Predictor ``name``, as ``profile`` wires it, loads its weights from a checkpoint."""
+    return get_predictor(name, **dict(profile.wiring(name).options)).needs_checkpoint
+
+
 def build_predictor(name: str, profile: Profile, checkpoint: str | None) -> Predictor:
-    """A predictor by name, configured as ``profile`` wires it; ``sgan-*`` loads a checkpoint
-    (:func:`profile_checkpoint`)."""
+    """A predictor by name, configured as ``profile`` wires it; one that loads a checkpoint
+    (``needs_checkpoint``) is built for the model of :func:`profile_checkpoint`'s (its
+    parameters: :func:`predictor_params`)."""
     options = dict(profile.wiring(name).options)
-    if name.startswith("sgan"):
+    if needs_checkpoint(name, profile):
         options["checkpoint"] = profile_checkpoint(profile, checkpoint)
     return get_predictor(name, **options)
+
+
+def predictor_params(predictor: Predictor, profile: Profile, checkpoint: str | None, seed: int):
+    """The parameters of a predictor built by :func:`build_predictor` with the same
+    ``profile`` and ``checkpoint``: the checkpoint's weights where it loads one, else
+    ``init(key(seed))`` (:func:`crowdjax.predict.base.load_params`)."""
+    source = profile_checkpoint(profile, checkpoint) if predictor.needs_checkpoint else None
+    return load_params(predictor, source, jax.random.key(seed))
 
 
 def leave_one_out(condition: str, default_checkpoint: str) -> str | None:
@@ -178,7 +192,7 @@ def leave_one_out_checkpoints(
     no S-GAN runs."""
     if checkpoint is not None or profile.checkpoint == "released":
         return ()
-    if not any(name.startswith("sgan") for name in predictors):
+    if not any(needs_checkpoint(name, profile) for name in predictors):
         return ()
     default = profile_checkpoint(profile, None)
     pairs = [(c, leave_one_out(c, default)) for c in conditions if is_replay(c)]
@@ -349,7 +363,7 @@ def replay_setup(profile, conditions, predictors, checkpoint, smoke, data_dir):
         f"is padded to {data.positions.shape[1]} humans (masked). The people walk as recorded "
         "and do not react to the robot (`crowdjax.data.replay`, `crowdjax.sim.scenarios.replay`)."
     ]
-    if any(name.startswith("sgan") for name in predictors):
+    if any(needs_checkpoint(name, profile) for name in predictors):
         notes.append(_replay_model_note(profile, conditions, checkpoint))
     return data, tuple(notes)
 
@@ -386,7 +400,7 @@ def crowd_setup(profile: Profile, conditions, checkpoint, seed: int):
     if "sgan-crowd" not in conditions:
         return None, None, ()
     crowd = build_predictor("sgan-1", profile, checkpoint)
-    params = crowd.init(jax.random.key(seed))
+    params = predictor_params(crowd, profile, checkpoint, seed)
     note = (
         "sgan-crowd: the humans start at the cooperative corners with a straight 3.2 s past "
         f"and then walk one S-GAN sample (`{Path(profile_checkpoint(profile, checkpoint)).name}`) "
@@ -394,7 +408,7 @@ def crowd_setup(profile: Profile, conditions, checkpoint, seed: int):
         "for sgan-20 (same checkpoint) the crowd is its own model. The crowd model runs for "
         "every trial of the run's batch."
     )
-    return crowd._replace(init=None), params, (note,)
+    return crowd, params, (note,)
 
 
 def scene_file(path: str | Path, repeats: int, profile: Profile) -> tuple[Episodes, tuple, int]:
@@ -467,13 +481,14 @@ class Batch:
     replay: ReplayData | None = None  # the recorded windows of the replay conditions
     # S-GAN checkpoints other than the predictor's own, per condition (leave-one-out replays)
     checkpoints: tuple[tuple[str, str], ...] = ()
-    crowd: Predictor | None = None  # the sgan-crowd condition's crowd model (no ``init``)
+    crowd: Predictor | None = None  # the sgan-crowd condition's crowd model
     crowd_params: Any = None  # its parameters
     episodes: Episodes | None = None  # a scene file's episodes (its condition is in conditions)
     repeats: int = 1  # trials per episode of the scene file
     save_trajectories: bool = False  # keep every trial's steps (:mod:`crowdjax.trajectories`)
     predictors: tuple[tuple[str, Predictor], ...] = ()  # the request's, built, in run order
     notes: tuple[str, ...] = ()  # the report's notes on the conditions and wirings
+    checkpoint: str | None = None  # the request's S-GAN checkpoint (None: the profile's)
 
     def trial_config(self, name: str):
         """Predictor ``name``'s trial shape, its world widened to the replay windows, the
@@ -496,10 +511,15 @@ class Batch:
         world = dataclasses.replace(config.world, reactive_humans=False)  # no ORCA to run
         return dataclasses.replace(config, world=world)
 
-    def checkpoint_for(self, name: str, condition: str) -> str | None:
-        """The S-GAN checkpoint predictor ``name`` runs ``condition`` with, where it is not the
+    def checkpoint_for(self, predictor: Predictor, condition: str) -> str | None:
+        """The S-GAN checkpoint ``predictor`` runs ``condition`` with, where it is not the
         predictor's own (a leave-one-out replay); None otherwise."""
-        return dict(self.checkpoints).get(condition) if name.startswith("sgan") else None
+        return dict(self.checkpoints).get(condition) if predictor.needs_checkpoint else None
+
+    def params(self, predictor: Predictor, seed: int, checkpoint: str | None = None):
+        """``predictor``'s parameters (:func:`predictor_params`) with ``checkpoint`` (None: the
+        request's)."""
+        return predictor_params(predictor, self.profile, checkpoint or self.checkpoint, seed)
 
     def study_params(self) -> StudyParams:
         params = study_params(self.profile, self.replay)
@@ -562,4 +582,5 @@ def prepare(request: Request) -> Batch:
         request.save_trajectories,
         predictors,
         notes + wiring_notes(profile, names),
+        checkpoint,
     )

@@ -154,7 +154,7 @@ def trial_data(
     """Scene, record and every step's candidate rollouts of one trial, in one jitted call
     (compiled once per predictor shape and config; ``trial`` picks a scene file's episode)."""
     with jax.named_scope("show_trial"):
-        return _jitted_trial(predictor._replace(init=None), config)(
+        return _jitted_trial(predictor, config)(
             params, key, condition, weights, study, jnp.asarray(trial, jnp.int32)
         )
 
@@ -336,10 +336,10 @@ def trial_setup(request: Request) -> tuple[Predictor, Any, TrialConfig, Any]:
     _, predictor = shown(request)
     batch = prepare(request)
     ((_, model),) = batch.predictors
-    own = batch.checkpoint_for(predictor, batch.conditions[0])  # as study.evaluate_settings
+    own = batch.checkpoint_for(model, batch.conditions[0])  # as study.evaluate_settings
     if own is not None:
         model = build_predictor(predictor, batch.profile, own)
-    params = model.init(jax.random.key(request.seed))
+    params = batch.params(model, request.seed, own)
     return model, params, batch.trial_config(predictor), batch.study_params()
 
 

@@ -56,11 +56,11 @@ def evaluate_settings(
     run in a call of their own with that checkpoint's parameters (the same compiled program
     for models of one shape); the results come back in ``batch.conditions``' order."""
     parts = {}
-    for checkpoint, conditions in _condition_groups(batch, name).items():
+    for checkpoint, conditions in _condition_groups(batch, predictor).items():
         group_predictor, group_params = predictor, params
         if checkpoint is not None:
             group_predictor = build_predictor(name, batch.profile, checkpoint)
-            group_params = group_predictor.init(jax.random.key(seed))
+            group_params = batch.params(group_predictor, seed, checkpoint)
         group_label = _group_label(label or name, checkpoint)
         group = dataclasses.replace(batch, conditions=tuple(conditions))
         host = _evaluate_group(
@@ -72,12 +72,12 @@ def evaluate_settings(
     return {key: np.concatenate([parts[c][key] for c in batch.conditions]) for key in keys}
 
 
-def _condition_groups(batch: Batch, name: str) -> dict[str | None, list[str]]:
-    """``batch.conditions`` grouped by the S-GAN checkpoint predictor ``name`` runs them with
+def _condition_groups(batch: Batch, predictor: Predictor) -> dict[str | None, list[str]]:
+    """``batch.conditions`` grouped by the S-GAN checkpoint ``predictor`` runs them with
     (None: its own), one batched call each."""
     groups: dict[str | None, list[str]] = {}
     for condition in batch.conditions:
-        groups.setdefault(batch.checkpoint_for(name, condition), []).append(condition)
+        groups.setdefault(batch.checkpoint_for(predictor, condition), []).append(condition)
     return groups
 
 
@@ -106,7 +106,7 @@ def arms(
     devices = jax.device_count()  # several processes run every device (crowdjax.evaluate)
     devices = devices if jax.process_count() > 1 else min(-(-batch.num_trials // chunk), devices)
     found = []
-    for checkpoint, conditions in _condition_groups(batch, name).items():
+    for checkpoint, conditions in _condition_groups(batch, predictor).items():
         length = config.world.num_steps
         cost = repr((batch.profile.name, name, conditions, length, chunk, devices, settings))
         trials = batch.num_trials * len(conditions) * settings
@@ -305,7 +305,7 @@ def _write_trajectories(path: Path, batch: Batch, predictors) -> None:
 def _run_predictor(batch: Batch, name: str, predictor: Predictor, weights, seed: int) -> dict:
     """One predictor's trials with one weight setting as host arrays; a non-finite state in
     any trial is an error."""
-    params = predictor.init(jax.random.key(seed))
+    params = batch.params(predictor, seed)
     host = evaluate_settings(batch, name, predictor, params, [weights], seed)
     if not host["finite"].all():
         raise FloatingPointError(

@@ -236,9 +236,9 @@ def parameter_options(batch: Batch, name: str, predictor: Predictor, options, se
     """The swept ``options`` the predictor's ``params`` hold: ``params`` is a mapping with the
     option's name whose value is the factory's (checked by building with another value), and
     the predictor runs every condition with its own parameters (no leave-one-out checkpoint)."""
-    if any(batch.checkpoint_for(name, c) is not None for c in batch.conditions):
+    if any(batch.checkpoint_for(predictor, c) is not None for c in batch.conditions):
         return ()
-    params = predictor.init(jax.random.key(seed))
+    params = batch.params(predictor, seed)
     if not isinstance(params, Mapping):
         return ()
     held = []
@@ -248,7 +248,7 @@ def parameter_options(batch: Batch, name: str, predictor: Predictor, options, se
         current = float(params[option])
         probe = next((v for v in values if not np.isclose(float(v), current)), current + 1.0)
         built = build_predictor(name, rewired(batch.profile, name, **{option: probe}), None)
-        if np.isclose(float(built.init(jax.random.key(seed))[option]), float(probe)):
+        if np.isclose(float(batch.params(built, seed)[option]), float(probe)):
             held.append(option)
     return tuple(held)
 
@@ -276,7 +276,7 @@ def programs(
             profile = rewired(batch.profile, name, **dict(rebuilt))
             group_batch = dataclasses.replace(batch, profile=profile)
             group_predictor = build_predictor(name, profile, checkpoint)
-        params = group_predictor.init(jax.random.key(seed))
+        params = batch.params(group_predictor, seed, checkpoint)
         if held:
             per_setting = []
             for index in indices:

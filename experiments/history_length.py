@@ -28,6 +28,7 @@ from crowdjax.request import (
     build_predictor,
     leave_one_out_checkpoints,
     load_replay,
+    predictor_params,
     replay_trial_config,
     study_params,
 )
@@ -93,7 +94,7 @@ def main(argv=None) -> None:
     for name in ("cv", "sgan-20"):
         own = dict(leave_one_out_checkpoints(profile, [condition], [name], None))
         predictor = build_predictor(name, profile, own.get(condition))
-        params = predictor.init(jax.random.key(0))
+        params = predictor_params(predictor, profile, own.get(condition), 0)
         config = profile.trial_config(name)
         data, _ = load_replay([condition], config.world, args.data)
         config = replay_trial_config(config, data)

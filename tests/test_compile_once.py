@@ -13,7 +13,7 @@ import pytest
 import crowdjax.rollout
 from crowdjax.cli import StudyProgress, compilation_cache_folder
 from crowdjax.evaluate import _batch, condition_ids, evaluate, make_device_batch, stack_weights
-from crowdjax.predict import get_predictor
+from crowdjax.predict import get_predictor, load_params
 from crowdjax.profiles import get_profile
 from crowdjax.rates import RateBook
 from crowdjax.request import study_params
@@ -26,24 +26,28 @@ def test_a_second_checkpoint_seed_and_weights_reuse_the_compiled_study():
     profile = get_profile("crowdjax")
     config = profile.trial_config("sgan-1", True)
     base = profile.wiring("sgan-1").weights
-    eth = get_predictor("sgan-1", checkpoint=str(CHECKPOINTS / "sgan_eth"))
-    hotel = get_predictor("sgan-1", checkpoint=str(CHECKPOINTS / "sgan_hotel"))
+    checkpoints = {name: str(CHECKPOINTS / f"sgan_{name}") for name in ("eth", "hotel")}
+    eth = get_predictor("sgan-1", checkpoint=checkpoints["eth"])
+    hotel = get_predictor("sgan-1", checkpoint=checkpoints["hotel"])
+    assert eth == hotel and hash(eth) == hash(hotel)  # one key: the weights are params
     batch = make_device_batch(eth, config, tuple(jax.devices()))
     assert make_device_batch(hotel, config, tuple(jax.devices())) is batch
 
-    def run(predictor, seed, weights):
+    def run(scene, seed, weights):
+        predictor = {"eth": eth, "hotel": hotel}[scene]
+        params = load_params(predictor, checkpoints[scene], None)
         return jax.device_get(
             evaluate(
-                predictor, predictor.init(None), 2, ["cooperative"], stack_weights([weights]),
+                predictor, params, 2, ["cooperative"], stack_weights([weights]),
                 config, study_params(profile), seed=seed,
             )
         )  # fmt: skip
 
-    first = run(eth, 0, base)
+    first = run("eth", 0, base)
     compiled = batch._cache_size()
-    other_model = run(hotel, 0, base)
-    other_seed = run(eth, 7, base)
-    other_weights = run(eth, 0, base.replace(goal=0.1 * base.goal))
+    other_model = run("hotel", 0, base)
+    other_seed = run("eth", 7, base)
+    other_weights = run("eth", 0, base.replace(goal=0.1 * base.goal))
     assert batch._cache_size() == compiled  # no new compilation
     # ... and each of them was used: the online errors (or the paths) change.
     assert not np.array_equal(first.ade, other_model.ade)
@@ -84,7 +88,7 @@ def test_a_one_chunk_request_on_two_devices_traces_one_program():
         """
         import jax, crowdjax.rollout
         from crowdjax.evaluate import evaluate, stack_weights
-        from crowdjax.predict import get_predictor
+        from crowdjax.predict import get_predictor, load_params
         from crowdjax.profiles import get_profile
         from crowdjax.request import study_params
         traced, tick = [], crowdjax.rollout._tick

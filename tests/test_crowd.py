@@ -7,7 +7,7 @@ import pytest
 
 from crowdjax.evaluate import StudyParams
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
-from crowdjax.predict import get_predictor
+from crowdjax.predict import get_predictor, load_params
 from crowdjax.request import replay_trial_config
 from crowdjax.rollout import CROWD_STREAM, TrialConfig, run_trials
 from crowdjax.sim import behaviours, scenarios
@@ -18,7 +18,7 @@ BASE = TrialConfig(world=WorldConfig(num_steps=40), controller=straight_to_goal(
 
 
 def _crowd_trials(crowd, crowd_params):
-    config = replay_trial_config(BASE, None, crowd._replace(init=None))
+    config = replay_trial_config(BASE, None, crowd)
     study = StudyParams()
     sim = study.sim.replace(crowd=crowd_params)
     keys = scenarios.trial_keys(jax.random.key(5), NUM_TRIALS)
@@ -63,7 +63,7 @@ def test_an_sgan_crowd_walks_to_its_own_sample_every_tick():
     from crowdjax.request import default_checkpoint
 
     crowd = get_predictor("sgan-1", checkpoint=default_checkpoint())
-    params = crowd.init(jax.random.key(0))
+    params = load_params(crowd, default_checkpoint(), jax.random.key(0))
     keys, scenes, records, config = _crowd_trials(crowd, params)
     stride = config.history_stride
     checked = 0

@@ -367,7 +367,7 @@ def test_torch_sgan_gives_the_flax_sgan_trials(torch_examples):
         pytest.skip(f"the authors' checkpoint is not at {AUTHORS_PT} (see its README)")
     from test_sgan_import import PARITY_ATOL
 
-    from crowdjax.predict import get_predictor
+    from crowdjax.predict import get_predictor, load_params
     from crowdjax.profiles import get_profile
 
     options = dict(get_profile("released").wiring("sgan-1").options)
@@ -380,7 +380,7 @@ def test_torch_sgan_gives_the_flax_sgan_trials(torch_examples):
         first_step=options.get("first_step", "zero"),
     )
     for condition in CONDITION_NAMES:
-        ours = released_records(flax, flax.init(jax.random.key(0)), 4, condition)
+        ours = released_records(flax, load_params(flax, str(AUTHORS_PT), None), 4, condition)
         theirs = released_records(host, {}, 4, condition)
         np.testing.assert_array_equal(ours.control.choice, theirs.control.choice, err_msg=condition)
         for a, b in [

@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from crowdjax.predict import get_predictor
 from crowdjax.profiles import get_profile
 from crowdjax.rollout import run_trials
 from crowdjax.sim.scenarios import scene_from_agents
@@ -83,10 +84,10 @@ class Episode:
 
 
 def _predictor(name: str, profile):
-    from crowdjax.request import build_predictor
+    from crowdjax.request import build_predictor, predictor_params
 
     checkpoint = None
-    if name.startswith("sgan"):
+    if get_predictor(name).needs_checkpoint:
         pytest.importorskip("torch", reason="the authors' S-GAN checkpoint needs torch to load")
         from crowdjax.profiles import released_checkpoint
 
@@ -94,7 +95,8 @@ def _predictor(name: str, profile):
             checkpoint = released_checkpoint()
         except FileNotFoundError as error:
             pytest.skip(str(error))
-    return build_predictor(name, profile, checkpoint)
+    predictor = build_predictor(name, profile, checkpoint)
+    return predictor, predictor_params(predictor, profile, checkpoint, 0)
 
 
 def _path_length(positions: np.ndarray) -> float:
@@ -124,7 +126,7 @@ def run_file(path: Path, count: int | None, goal_heading: bool = False) -> tuple
     name = PREDICTORS[stem][0]
     if goal_heading:
         profile = _goal_heading(profile, name)
-    predictor = _predictor(name, profile)
+    predictor, params = _predictor(name, profile)
     config = profile.trial_config(name)
     data = np.load(path)
     total = len(data["n_steps"])
@@ -148,7 +150,6 @@ def run_file(path: Path, count: int | None, goal_heading: bool = False) -> tuple
     for slot, item in enumerate(built):
         groups.setdefault(tuple(np.asarray(item.human_radius).tolist()), []).append(slot)
     wiring = profile.wiring(name)
-    params = predictor.init(jax.random.PRNGKey(0))
     results = {}
     for radii, slots in groups.items():
         scenes = jax.tree.map(lambda *x: jnp.stack(x), *[built[s].scene for s in slots])

@@ -1,8 +1,14 @@
+import dataclasses
+import functools
+from pathlib import Path
+
 import jax
 import numpy as np
 import pytest
 
-from crowdjax.predict import available, get_predictor
+from crowdjax.predict import available, get_predictor, load_params
+
+CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 
 
 def straight_lines(num_agents=3, obs_len=8):
@@ -21,6 +27,57 @@ def test_registry_names_and_unknown_name():
     assert {"cv", "cvn"} <= set(available())
     with pytest.raises(ValueError, match="unknown predictor 'nope'"):
         get_predictor("nope")
+
+
+def test_a_predictor_holds_no_weights_and_is_one_cache_key_for_every_checkpoint():
+    """S-GAN built from two checkpoints of one model: equal, one hash, one cache entry (the
+    study's compiled batch), no array inside; its weights come from ``load_params`` with the
+    checkpoint (different for each), random ones from ``init`` without one."""
+    from crowdjax.evaluate import make_device_batch
+    from crowdjax.predict.sgan.checkpoint import load_checkpoint
+    from crowdjax.profiles import get_profile
+
+    paths = {scene: str(CHECKPOINTS / f"sgan_{scene}") for scene in ("eth", "hotel")}
+    eth, hotel = (get_predictor("sgan-1", checkpoint=paths[s]) for s in ("eth", "hotel"))
+    assert eth == hotel and hash(eth) == hash(hotel)
+    assert not [f for f in eth if isinstance(f, jax.Array | np.ndarray)]
+    built = []
+
+    @functools.lru_cache(maxsize=None)
+    def compiled(predictor):
+        built.append(predictor)
+        return object()
+
+    assert compiled(eth) is compiled(hotel) and len(built) == 1
+    config, devices = get_profile("crowdjax").trial_config("sgan-1", True), tuple(jax.devices())
+    assert make_device_batch(eth, config, devices) is make_device_batch(hotel, config, devices)
+    assert eth.needs_checkpoint and not get_predictor("cv").needs_checkpoint
+    weights = {s: load_params(p, paths[s], None) for s, p in (("eth", eth), ("hotel", hotel))}
+    expected = jax.tree.leaves(load_checkpoint(paths["eth"]).params)
+    for a, b in zip(jax.tree.leaves(weights["eth"]), expected, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not all(
+        np.array_equal(a, b)
+        for a, b in zip(*(jax.tree.leaves(w) for w in weights.values()), strict=True)
+    )
+    fresh = load_params(eth, None, jax.random.key(0))  # no checkpoint: init(key)
+    assert jax.tree.structure(fresh) == jax.tree.structure(weights["eth"])
+    assert not np.array_equal(jax.tree.leaves(fresh)[0], expected[0])
+
+
+def test_a_checkpoint_of_another_model_is_refused_and_plain_predictors_ignore_it():
+    from crowdjax.predict.sgan.checkpoint import load_checkpoint
+
+    loaded = load_checkpoint(CHECKPOINTS / "sgan_eth")
+    predictor = get_predictor("sgan-20", checkpoint=loaded)
+    other = loaded._replace(config=dataclasses.replace(loaded.config, encoder_h_dim=16))
+    with pytest.raises(ValueError, match="another model"):
+        load_params(predictor, other, None)
+    for name in available():
+        plain = get_predictor(name)
+        hash(plain)  # every registered predictor is hashable (a cache key)
+        if not plain.needs_checkpoint:
+            assert load_params(plain, loaded, jax.random.key(0)) == plain.init(jax.random.key(0))
 
 
 def test_cv_is_exact_on_straight_lines():

@@ -15,7 +15,7 @@ import pytest
 
 from crowdjax.cli import main
 from crowdjax.data import load_split
-from crowdjax.predict import get_predictor
+from crowdjax.predict import get_predictor, load_params
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan import torch_import
 from crowdjax.predict.sgan.predictor import load_model
@@ -246,12 +246,11 @@ def test_import_save_load_round_trip_and_command(authors, tmp_path, capsys):
     # A .pt works wherever a checkpoint does; the predictor uses the model's own pred_len.
     predictor = get_predictor("sgan-20", checkpoint=str(AUTHORS_PT))
     assert predictor.pred_len == 8
-    for a, b in zip(jax.tree.leaves(predictor.init(None)), expected, strict=True):
+    params = load_params(predictor, str(AUTHORS_PT), None)
+    for a, b in zip(jax.tree.leaves(params), expected, strict=True):
         np.testing.assert_array_equal(a, b)  # the authors' weights, converted on the way
     history = np.cumsum(np.full((9, 3, 2), 0.3, np.float32), 0)
-    futures = jax.jit(predictor.predict)(
-        predictor.init(None), jax.random.key(0), history, np.ones(3, bool)
-    )
+    futures = jax.jit(predictor.predict)(params, jax.random.key(0), history, np.ones(3, bool))
     assert futures.shape == (20, 8, 3, 2) and bool(jnp.all(jnp.isfinite(futures)))
 
 

@@ -251,6 +251,7 @@ def test_sgan_crowd_setup_is_the_runs():
 def test_replay_setup_is_the_runs(data_dir):
     """replay-<scene>: the scene's windows in the study parameters, the world widened to its
     slots, and S-GAN with the scene's leave-one-out checkpoint unless one is given."""
+    from crowdjax.predict import load_params
     from crowdjax.profiles import get_profile
     from crowdjax.request import build_predictor
 
@@ -262,11 +263,11 @@ def test_replay_setup_is_the_runs(data_dir):
     root = Path(__file__).resolve().parents[1] / "checkpoints"
     _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"]))
     fair = build_predictor("sgan-1", profile, str(root / "sgan_zara1"))
-    assert _leaves_equal(params, fair.init(jax.random.key(0)))
+    assert _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
     given = str(root / "sgan_eth")
     _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"], checkpoint=given))
-    assert _leaves_equal(params, build_predictor("sgan-1", profile, given).init(jax.random.key(0)))
-    assert not _leaves_equal(params, fair.init(jax.random.key(0)))
+    assert _leaves_equal(params, load_params(build_predictor("sgan-1", profile, given), given, None))
+    assert not _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
 
 
 @pytest.mark.parametrize(

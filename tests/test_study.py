@@ -216,7 +216,7 @@ def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_pat
     import numpy as np
     from flax import serialization, traverse_util
 
-    from crowdjax.predict import get_predictor
+    from crowdjax.predict import get_predictor, load_params
     from crowdjax.predict.sgan import checkpoint as ckpt
 
     out = tmp_path / "sgan_eth"
@@ -225,7 +225,7 @@ def test_train_command_writes_a_loadable_checkpoint_and_curves(data_dir, tmp_pat
     assert (out / "curves.png").stat().st_size > 5_000
     predictor = get_predictor("sgan-20", checkpoint=str(out))
     assert predictor.num_samples == 20
-    loaded = traverse_util.flatten_dict(serialization.to_state_dict(predictor.init(None)))
+    loaded = traverse_util.flatten_dict(serialization.to_state_dict(load_params(predictor, str(out), None)))
     written = {
         "generator.msgpack": ckpt.read_msgpack(out / ckpt.GENERATOR_FILE),
         "train_state.msgpack best_generator": ckpt.read_msgpack(out / ckpt.TRAIN_STATE_FILE)[

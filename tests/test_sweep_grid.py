@@ -6,7 +6,6 @@ import dataclasses
 import json
 from pathlib import Path
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pandas as pd
@@ -243,7 +242,7 @@ def test_truncated_decoding_gives_the_ranking_metrics_of_full_decoding(name, tmp
     settings = [s.weights for s in grid.settings(profile.wiring(name).weights)]
     plan = plan_predictor(batch, name, predictor, grid, None, False, 0)
     assert plan.predictor.pred_len == 4 < predictor.pred_len
-    params = predictor.init(jax.random.key(0))
+    params = batch.params(predictor, 0)
     full = evaluate_settings(batch, name, predictor, params, settings, 0)
     cut = evaluate_settings(plan.batch, name, plan.predictor, params, settings, 0)
     for metric in RANKING:

@@ -4,7 +4,14 @@ from crowdjax.predict import (
     constant_velocity,  # noqa: F401  (registers cv, cvn)
     oracle,  # noqa: F401  (registers oracle, oracle-blend, oracle-noise)
 )
-from crowdjax.predict.base import PREDICTORS, Predictor, available, get_predictor, register
+from crowdjax.predict.base import (
+    PREDICTORS,
+    Predictor,
+    available,
+    get_predictor,
+    load_params,
+    register,
+)
 from crowdjax.predict.host import HostPredictorError, host_predictor, register_host
 from crowdjax.predict.sgan import predictor as _sgan_predictor  # noqa: F401  (registers sgan-1, sgan-20)
 
@@ -15,6 +22,7 @@ __all__ = [
     "available",
     "get_predictor",
     "host_predictor",
+    "load_params",
     "register",
     "register_host",
 ]

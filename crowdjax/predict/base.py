@@ -3,7 +3,7 @@
 A predictor maps an observed history of every agent in one scene to ``num_samples`` sampled
 futures of every agent::
 
-    params = predictor.init(key)
+    params = load_params(predictor, checkpoint, key)  # predictor.init(key) without a checkpoint
     futures = predictor.predict(params, key, history, valid)
 
 Shapes (time-first, one scene; add batch axes with ``vmap``):
@@ -18,7 +18,18 @@ Shapes (time-first, one scene; add batch axes with ``vmap``):
 
 ``num_samples`` and ``pred_len`` are static and fixed when the predictor is built, so every
 predictor is jit- and vmap-able. ``params`` is a pytree (empty for constant-velocity models,
-network weights for S-GAN); it is passed, never closed over.
+network weights for S-GAN); it is passed, never closed over. A predictor holds only static
+structure and pure functions (no arrays), so it is hashable and one compiled batch serves
+every checkpoint of a shape (:func:`crowdjax.evaluate.make_device_batch` keys on it).
+
+Where the parameters come from, in one place (:func:`load_params`):
+
+* ``init(key) -> params``: fresh parameters of the predictor's structure (none for CV, an
+  oracle's default level, random weights of an S-GAN's config);
+* ``load(checkpoint) -> params``, where set (``needs_checkpoint``): the trained weights of a
+  checkpoint (a folder, a file or a loaded object). The factory that builds such a predictor
+  reads only the checkpoint's model config (its structure); the caller loads the weights with
+  the same checkpoint.
 
 Two static flags (``NamedTuple`` defaults, so a predictor built without them has neither):
 
@@ -74,8 +85,9 @@ def step_mask(valid: jax.Array, obs_len: int) -> jax.Array:
 
 
 class Predictor(NamedTuple):
-    """A motion predictor: ``init(key) -> params``; ``predict(params, key, history, valid)``
-    (``..., future, known)`` where ``needs_future``; module docstring)."""
+    """A motion predictor: ``init(key) -> params``; ``load(checkpoint) -> params`` where it has
+    trained weights; ``predict(params, key, history, valid)`` (``..., future, known)`` where
+    ``needs_future``; module docstring). Static structure and pure functions only: hashable."""
 
     name: str
     num_samples: int
@@ -86,6 +98,21 @@ class Predictor(NamedTuple):
     needs_future: bool = False  # predict also takes (future, known)
     needs_velocity: bool = False  # predict also takes velocity= (N, 2), metres per grid step
     needs_map: bool = False  # predict also takes obstacles= (the static map, or None)
+    load: Callable[[Any], Any] | None = None  # checkpoint -> params; None: params are init(key)
+
+    @property
+    def needs_checkpoint(self) -> bool:
+        """Its parameters are a checkpoint's weights (``load``), not ``init(key)``'s."""
+        return self.load is not None
+
+
+def load_params(predictor: Predictor, checkpoint: Any, key: jax.Array | None) -> Any:
+    """The parameters ``predictor`` runs with: ``predictor.load(checkpoint)`` where it loads
+    a checkpoint and one is given, else ``predictor.init(key)`` (a predictor without trained
+    weights ignores ``checkpoint``; an S-GAN without one gets random weights)."""
+    if predictor.load is not None and checkpoint is not None:
+        return predictor.load(checkpoint)
+    return predictor.init(key)
 
 
 PREDICTORS = Registry("predictor")  # name -> factory(**options) -> Predictor

@@ -206,10 +206,6 @@ def host_predictor(name: str, function: HostFunction, num_samples: int, pred_len
             raise ValueError(f"host predictor {name!r}: {field} must be a positive integer")
     host_call = _HostCall(name, function, num_samples, pred_len)
 
-    def init(key: jax.Array):
-        del key
-        return {}
-
     def predict(params, key, history, valid):
         del params
         if history.ndim != 3 or history.shape[-1] != 2:
@@ -227,7 +223,12 @@ def host_predictor(name: str, function: HostFunction, num_samples: int, pred_len
                 vmap_method="broadcast_all",
             )
 
-    return Predictor(name, num_samples, pred_len, init, predict)
+    return Predictor(name, num_samples, pred_len, _no_params, predict)
+
+
+def _no_params(key: jax.Array):
+    del key
+    return {}
 
 
 def register_host(name: str, num_samples: int, pred_len: int):

@@ -21,6 +21,8 @@ levels, :mod:`crowdjax.predict.base`) every level of a dial runs in one batched 
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -33,7 +35,10 @@ def _no_params(key: jax.Array):
     return {}
 
 
+@functools.lru_cache(maxsize=None)
 def _level_params(level: float):
+    """``init(key)`` of a dial level (one function per level: predictors stay equal keys)."""
+
     def init(key: jax.Array):
         del key
         return {"level": jnp.asarray(level, jnp.float32)}

@@ -16,7 +16,7 @@ import jax
 import numpy as np
 
 from crowdjax.data import OBS_LEN, SCENES, bucketed_batches, load_split, resolve_data_dir
-from crowdjax.predict.base import get_predictor
+from crowdjax.predict.base import get_predictor, load_params
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import displacement_errors
 
@@ -60,8 +60,9 @@ def evaluate_all(
     for scene in scenes:
         windows = load_split(data_dir, scene, split).windows
         for name in names:
-            predictor = get_predictor(name, checkpoint=f"{checkpoint_root}/sgan_{scene}")
-            params = predictor.init(jax.random.PRNGKey(seed))
+            checkpoint = f"{checkpoint_root}/sgan_{scene}"
+            predictor = get_predictor(name, checkpoint=checkpoint)
+            params = load_params(predictor, checkpoint, jax.random.PRNGKey(seed))
             results.setdefault(name, {})[scene] = evaluate_predictor(
                 predictor, params, windows, seed
             )

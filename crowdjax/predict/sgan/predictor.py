@@ -113,7 +113,9 @@ def sgan_predictor(
     """An S-GAN predictor.
 
     ``checkpoint``: a checkpoint directory, a Social-GAN PyTorch file (``.pt``), a loaded
-    :class:`Checkpoint`, or None (random weights of the default config). ``pred_len``: decoder
+    :class:`Checkpoint`, or None (the default config): only its model config is read, the
+    structure; its weights are the predictor's ``load(checkpoint)``
+    (:func:`crowdjax.predict.base.load_params`), ``init(key)`` gives random ones. ``pred_len``: decoder
     steps (None: the model's own). ``noise``: ``"random"`` or ``"ones"`` (see module doc).
     ``first_step``: ``"zero"``, ``"skip"`` or ``"origin"`` (:func:`history_inputs`).
     """
@@ -121,25 +123,52 @@ def sgan_predictor(
         raise ValueError(f"{name}: noise={noise!r}; expected one of {NOISE_MODES}")
     if first_step not in FIRST_STEPS:
         raise ValueError(f"{name}: first_step={first_step!r}; expected one of {FIRST_STEPS}")
-    if isinstance(checkpoint, Checkpoint):
-        config, weights = checkpoint.config, checkpoint.params
-    elif checkpoint is not None:
-        loaded = load_model(checkpoint)
-        config, weights = loaded.config, loaded.params
-    else:
-        config, weights = SGANConfig(), None
+    config = SGANConfig() if checkpoint is None else model_config(checkpoint)
     try:
         horizon = with_pred_len(config, pred_len).pred_len
     except ValueError as error:
         raise ValueError(f"{name}: {error}") from None
+    predict = _predict_function(config, num_samples, horizon, noise, first_step)
+    return Predictor(
+        name, num_samples, horizon, _init_function(config), predict, load=_load_function(config)
+    )
+
+
+def model_config(checkpoint: str | Path | Checkpoint) -> SGANConfig:
+    """The model config (the structure) of a checkpoint: a folder, a ``.pt`` file or a loaded
+    :class:`Checkpoint` (read whole, so that a broken checkpoint fails when the predictor is
+    built, before any trial)."""
+    if isinstance(checkpoint, Checkpoint):
+        return checkpoint.config
+    return load_model(checkpoint).config
+
+
+@functools.lru_cache(maxsize=None)
+def _init_function(config: SGANConfig):
+    """``init(key)``: random generator weights of ``config`` (one function per config)."""
 
     def init(key: jax.Array):
-        if weights is not None:
-            return weights
         return init_generator(key, config)
 
-    predict = _predict_function(config, num_samples, horizon, noise, first_step)
-    return Predictor(name, num_samples, horizon, init, predict)
+    return init
+
+
+@functools.lru_cache(maxsize=None)
+def _load_function(config: SGANConfig):
+    """``load(checkpoint)``: the generator weights of a checkpoint of model ``config`` (a
+    folder, a ``.pt`` file or a loaded :class:`Checkpoint`; another model's is an error)."""
+
+    def load(checkpoint):
+        loaded = checkpoint if isinstance(checkpoint, Checkpoint) else load_model(checkpoint)
+        if loaded.config != config:
+            source = "a loaded checkpoint" if loaded is checkpoint else f"checkpoint {checkpoint}"
+            raise ValueError(
+                f"S-GAN: {source} holds another model ({loaded.config}) than the predictor "
+                f"was built for ({config})"
+            )
+        return loaded.params
+
+    return load
 
 
 @functools.lru_cache(maxsize=None)
