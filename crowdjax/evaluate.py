@@ -316,7 +316,9 @@ def evaluate(
     chunk_trials: int = 512,
     trajectories: Callable[[int, Any], None] | None = None,
 ) -> TrialMetrics:
-    """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
+    """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``,
+    host (numpy) arrays: each chunk comes to the host once, when it is computed (one
+    ``device_get``), and stays there (stored, cut, concatenated).
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`); one setting of scalars is
     taken as ``W = 1``. ``progress(done_trials)``
@@ -378,7 +380,7 @@ def evaluate(
                 parts.append(_requested_part(result, begin, keep, trajectories))
                 if progress is not None:
                     progress(keep)
-    return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)
+    return jax.tree.map(lambda *x: np.concatenate(x, axis=2), *parts)
 
 
 def _group_devices(devices: tuple, num_chunks: int, group: int) -> tuple:

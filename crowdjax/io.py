@@ -70,11 +70,11 @@ class ChunkFolder:
             values = [stored[f"leaf{i}"] for i in range(len(leaves))]
         if any(v.shape != leaf.shape or v.dtype != leaf.dtype for v, leaf in zip(values, leaves)):
             return None  # another request's file: recompute
-        return jax.tree.unflatten(structure, [jax.numpy.asarray(v) for v in values])
+        return jax.tree.unflatten(structure, values)  # host arrays, as computed ones come
 
     def save(self, begin: int, result) -> None:
         self.folder.mkdir(parents=True, exist_ok=True)
-        leaves = jax.device_get(jax.tree.leaves(result))
+        leaves = jax.tree.leaves(result)  # host arrays (crowdjax.evaluate)
         buffer = io.BytesIO()
         np.savez(buffer, **{f"leaf{i}": np.asarray(v) for i, v in enumerate(leaves)})
         atomic_write(self.folder / f"{begin}.npz", buffer.getvalue())

@@ -162,9 +162,10 @@ TRIAL_COLUMNS = [
 
 
 def study_host_arrays(metrics) -> dict:
-    """The one ``device_get`` of a study's :class:`~crowdjax.metrics.TrialMetrics`."""
+    """A study's :class:`~crowdjax.metrics.TrialMetrics` (host arrays:
+    :func:`crowdjax.evaluate.evaluate`) as one array per field."""
     host = {}
-    for name, value in jax.device_get(metrics)._asdict().items():
+    for name, value in metrics._asdict().items():
         if hasattr(value, "_asdict"):  # the scene snapshot: its fields as ``snapshot_*``
             host.update({f"{name}_{k}": np.asarray(v) for k, v in value._asdict().items()})
         elif value is not None:

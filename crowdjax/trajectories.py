@@ -25,7 +25,6 @@ import zipfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from crowdjax.io import atomic_write
@@ -52,15 +51,14 @@ class TrajectoryFolder:
         """``save(begin, trajectory)`` for :func:`crowdjax.evaluate.evaluate`: a chunk's
         :class:`~crowdjax.metrics.Trajectory` with axes ``(C, W = 1, trials, T, ...)``."""
 
-        def save(begin: int, trajectory) -> None:
-            host = jax.device_get(trajectory)
-            if host.active.shape[1] != 1:
+        def save(begin: int, trajectory) -> None:  # host arrays (crowdjax.evaluate)
+            if trajectory.active.shape[1] != 1:
                 raise ValueError("trajectories are kept for one weight setting per predictor")
             for index, condition in enumerate(conditions):
                 folder = self.folder / predictor / condition
                 folder.mkdir(parents=True, exist_ok=True)
                 buffer = io.BytesIO()
-                arrays = {f: np.asarray(getattr(host, f)[index, 0]) for f in FIELDS}
+                arrays = {f: np.asarray(getattr(trajectory, f)[index, 0]) for f in FIELDS}
                 np.savez(buffer, **arrays)
                 atomic_write(folder / f"{begin:012d}.npz", buffer.getvalue())
 

@@ -33,7 +33,7 @@ def cvn(shared_predictor):
 def cvn_trials(cvn):
     """3 trials of every condition and 2 weight settings with CVN (the shapes of
     :func:`cv_trials`)."""
-    return jax.device_get(evaluate(cvn, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, seed=SEED))
+    return evaluate(cvn, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, seed=SEED)
 
 
 @pytest.fixture(scope="module")
@@ -50,8 +50,8 @@ def cv_trials(shared_predictor):
         sim = sim or SimParams()
         if sim not in results:
             study = StudyParams(sim=sim)
-            results[sim] = jax.device_get(
-                evaluate(cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, study, seed=SEED)
+            results[sim] = evaluate(
+                cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, study, seed=SEED
             )
         return results[sim]
 
@@ -149,6 +149,27 @@ def test_new_weight_values_and_seeds_do_not_retrace(shared_predictor):
     assert compiled >= 1 and batch._cache_size() == compiled
     assert first.safety.shape == second.safety.shape == (len(devices), 3, 2, NUM_TRIALS)
     assert not np.array_equal(first.safety, second.safety)  # the new values were used
+
+
+def test_evaluate_returns_host_arrays_computed_or_stored(cv_trials, shared_predictor, tmp_path):
+    """Every field of ``evaluate``'s result is a numpy array (the chunks came to the host once),
+    and so is a rerun's that reads every chunk back from its store, with the same values."""
+    from crowdjax.io import ChunkFolder
+
+    def host_leaves(metrics):
+        leaves = jax.tree.leaves(metrics)
+        assert leaves and all(type(x) is np.ndarray for x in leaves), {type(x) for x in leaves}
+        return leaves
+
+    computed = cv_trials()
+    store = ChunkFolder(tmp_path)
+    cv = shared_predictor("cv")
+    first = evaluate(cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, seed=SEED, store=store)
+    assert list(tmp_path.glob("*.npz"))
+    resumed = evaluate(cv, {}, NUM_TRIALS, CONDITIONS, WEIGHTS, CONFIG, seed=SEED, store=store)
+    for a, b, c in zip(*map(host_leaves, (computed, first, resumed)), strict=True):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(b, c)
 
 
 def test_closed_loop_invariants_over_conditions(cv_trials):
