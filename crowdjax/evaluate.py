@@ -23,8 +23,7 @@ from flax import struct
 from jax.experimental import multihost_utils
 
 from crowdjax.config import CostParams, MpcWeights
-from crowdjax.metrics import TrialMetrics, snapshot, social_metrics, trajectory, trial_metrics
-from crowdjax.mpc.controller import ControllerInput
+from crowdjax.metrics import TrialMetrics, social_metrics, trajectory, trial_metrics
 from crowdjax.predict import Predictor
 from crowdjax.predict.host import host_errors
 from crowdjax.rollout import TrialConfig, run_trial, run_trials
@@ -86,9 +85,7 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone) -> T
         alone,
     )
     kept = trajectory(record, scene) if config.keep_trajectories else None
-    return metrics._replace(
-        snapshot=_snapshot(record, scene, study, config), trajectory=kept, **social
-    )
+    return metrics._replace(trajectory=kept, **social)
 
 
 def trial_record(
@@ -115,28 +112,6 @@ def trial_record(
         config=config,
     )
     return scene, record
-
-
-def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
-    """The recorded prediction ``config.snapshot_record`` and the candidates planned then."""
-    index = min(config.snapshot_record, config.num_records - 1)
-    step = record.ticks.step[index]
-    previous = record.control.velocity[jnp.maximum(step - 1, 0)]
-    positions = record.ticks.positions[index]
-    inputs = ControllerInput(
-        robot_position=positions[0],
-        robot_velocity=jnp.where(step > 0, previous, 0.0),
-        goal=scene.robot_goal,
-        human_position=positions[1:],
-        human_velocity=jnp.zeros_like(positions[1:]),
-        human_valid=scene.human_valid,
-        human_samples=jnp.zeros((1, 1, *positions[1:].shape)),
-        ego_samples=jnp.zeros((1, 1, 2)),
-        robot_radius=jnp.asarray(study.sim.robot_radius, jnp.float32),
-        human_radius=jnp.asarray(study.sim.human_radius, jnp.float32),
-    )
-    rollouts = config.controller.rollouts(inputs)
-    return snapshot(record, scene, rollouts, index, config.history_length)
 
 
 def _batch(predictor: Predictor, config: TrialConfig) -> Callable:

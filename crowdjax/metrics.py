@@ -152,7 +152,6 @@ class TrialMetrics(NamedTuple):
     robot_at_fault: Any = None
     human_delay: Any = None
     human_detour: Any = None
-    snapshot: Any = None  # a :class:`Snapshot` (set by the batch, for the scene figure)
     # A :class:`Trajectory` (set by the batch where ``TrialConfig.keep_trajectories``)
     trajectory: Any = None
     # With a static map (``Scene.obstacles``), else None (an open floor: no such columns):
@@ -190,35 +189,6 @@ def trajectory(record, scene) -> Trajectory:
         command=record.control.velocity,
         human_present=world.human_present & scene.human_valid[None],
         active=world.active,
-    )
-
-
-class Snapshot(NamedTuple):
-    """One recorded prediction of a trial, for the paper's Fig. 6 (agent 0 the robot)."""
-
-    history: jax.Array  # (L, 1 + N, 2) metres: recorded positions up to the prediction
-    history_valid: jax.Array  # (L,) bool: entries that exist (the history grows from t = 0)
-    samples: jax.Array  # (K, J, 1 + N, 2) metres: the predictor's samples
-    rollouts: jax.Array  # (C, H, 2) metres: the controller's candidates at that step
-    choice: jax.Array  # () int32: the chosen candidate
-    step: jax.Array  # () int32: control step of the prediction
-    agent_valid: jax.Array  # (1 + N,) bool: the robot and the humans in the scene then
-
-
-def snapshot(record, scene, rollouts: jax.Array, index: int, length: int) -> Snapshot:
-    """The :class:`Snapshot` of recorded prediction ``index`` with ``length`` history entries."""
-    ticks = record.ticks
-    begin = index - length + 1
-    entries = jnp.arange(begin, index + 1)
-    step = ticks.step[index]
-    return Snapshot(
-        history=ticks.positions[jnp.maximum(entries, 0)],
-        history_valid=entries >= 0,
-        samples=ticks.samples[index],
-        rollouts=rollouts,
-        choice=record.control.choice[step],
-        step=step,
-        agent_valid=(ticks.observed[index] > 0).at[0].set(True),
     )
 
 

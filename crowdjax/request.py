@@ -516,6 +516,15 @@ class Batch:
         predictor's own (a leave-one-out replay); None otherwise."""
         return dict(self.checkpoints).get(condition) if predictor.needs_checkpoint else None
 
+    def condition_model(self, name: str, predictor: Predictor, condition: str, seed: int):
+        """The predictor and parameters predictor ``name`` (``predictor``, as built for the
+        request) runs ``condition`` with: its own, or a leave-one-out checkpoint's
+        (:meth:`checkpoint_for`)."""
+        own = self.checkpoint_for(predictor, condition)
+        if own is not None:
+            predictor = build_predictor(name, self.profile, own)
+        return predictor, self.params(predictor, seed, own)
+
     def params(self, predictor: Predictor, seed: int, checkpoint: str | None = None):
         """``predictor``'s parameters (:func:`predictor_params`) with ``checkpoint`` (None: the
         request's)."""

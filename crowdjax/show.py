@@ -23,8 +23,8 @@ trial's last active step ``S``), at time ``s_f · dt``:
   history grid; for a human present then and now);
 * the controller's candidate rollouts planned at step ``s_f`` and the chosen one
   (``ControlRecord.choice``), rebuilt with ``config.controller.rollouts`` from the state the
-  controller saw, as the scene figure does (:func:`crowdjax.evaluate._snapshot`); none at the
-  last frame (the trial is over);
+  controller saw (the study's scene figure is this call's too: :func:`scene_figure`); none at
+  the last frame (the trial is over);
 * Safety so far: ``min_{t < s_f} min_distance_t - r_robot - r_human`` (metres; the trial's
   Safety metric at the last frame, ``inf`` before the first step), and whether a collision
   (Safety so far ``< 0``) or the success has happened by then.
@@ -47,7 +47,7 @@ import numpy as np
 
 from crowdjax.evaluate import condition_ids, trial_record
 from crowdjax.predict import Predictor
-from crowdjax.request import Request, build_predictor, prepare
+from crowdjax.request import Request, prepare
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import is_replay
 from crowdjax.types import ControllerInput
@@ -157,6 +157,26 @@ def trial_data(
         return _jitted_trial(predictor, config)(
             params, key, condition, weights, study, jnp.asarray(trial, jnp.int32)
         )
+
+
+def scene_figure(data: TrialData, config: TrialConfig) -> dict:
+    """The scene figure's state (:func:`crowdjax.plots.scene_snapshot`) of a trial's host
+    :class:`TrialData`, at its recorded prediction ``config.snapshot_record``: the history up to
+    it (``history_length`` entries, fewer at the start), the samples, the candidates planned
+    then and the chosen one, the agents in the scene then (agent 0 the robot), the time (s)."""
+    ticks, choice = data.record.ticks, data.record.control.choice
+    index = min(config.snapshot_record, config.num_records - 1)
+    step = int(ticks.step[index])
+    valid = np.asarray(ticks.observed[index]) > 0
+    valid[0] = True
+    return dict(
+        history=ticks.positions[max(index - config.history_length + 1, 0) : index + 1],
+        samples=ticks.samples[index],
+        rollouts=data.rollouts[step],
+        choice=int(choice[step]),
+        valid=valid,
+        time=step * config.world.dt,
+    )
 
 
 def initial_presence(scene, config: TrialConfig) -> jax.Array:
@@ -336,10 +356,7 @@ def trial_setup(request: Request) -> tuple[Predictor, Any, TrialConfig, Any]:
     _, predictor = shown(request)
     batch = prepare(request)
     ((_, model),) = batch.predictors
-    own = batch.checkpoint_for(model, batch.conditions[0])  # as study.evaluate_settings
-    if own is not None:
-        model = build_predictor(predictor, batch.profile, own)
-    params = batch.params(model, request.seed, own)
+    model, params = batch.condition_model(predictor, model, batch.conditions[0], request.seed)
     return model, params, batch.trial_config(predictor), batch.study_params()
 
 

@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import tables
-from crowdjax.evaluate import chunk_size, evaluate, stack_weights
+from crowdjax.evaluate import chunk_size, condition_ids, evaluate, stack_weights
 from crowdjax.io import ChunkFolder, check_output_folder, results_folder
 from crowdjax.predict import Predictor
 from crowdjax.profiles import describe
@@ -37,6 +37,7 @@ from crowdjax.request import (
     load_weights_file,
     prepare,
 )
+from crowdjax.show import scene_figure, trial_data
 from crowdjax.trajectories import write_trajectories
 
 
@@ -190,18 +191,17 @@ def _chunk_progress(
     return on_chunk
 
 
-def _snapshot(host: dict, dt: float) -> dict:
-    """The scene figure's state of trial 0 of the first condition (from the batch's records);
-    ``dt`` (s) is the control step."""
-    first = {key: value[0, 0, 0] for key, value in host.items() if key.startswith("snapshot_")}
-    return dict(
-        history=first["snapshot_history"][first["snapshot_history_valid"]],
-        samples=first["snapshot_samples"],
-        rollouts=first["snapshot_rollouts"],
-        choice=int(first["snapshot_choice"]),
-        valid=first["snapshot_agent_valid"],
-        time=int(first["snapshot_step"]) * dt,
-    )
+def _scene_figure(batch: Batch, name: str, predictor: Predictor, weights, seed: int) -> dict:
+    """The scene figure's state of predictor ``name``: trial 0 of the first condition (key
+    ``fold_in(key(seed), 0)``, as in the batch) run alone in one jitted call
+    (:func:`crowdjax.show.trial_data`; the batch records no figure)."""
+    condition = batch.conditions[0]
+    model, params = batch.condition_model(name, predictor, condition, seed)
+    config = batch.trial_config(name)
+    key = jax.random.fold_in(jax.random.key(seed), 0)
+    ids = condition_ids([condition])
+    data = trial_data(model, config, params, key, ids[0], weights, batch.study_params())
+    return scene_figure(jax.device_get(data), config)
 
 
 def run_study(request: Request) -> dict[str, pd.DataFrame]:
@@ -349,8 +349,8 @@ def _study_results(
             ignore_index=True,
         ),
         snapshots={
-            name: _snapshot(host, batch.profile.trial_config(name, batch.smoke).world.dt)
-            for name, host in hosts.items()
+            name: _scene_figure(batch, name, predictor, weights[name], seed)
+            for name, predictor in batch.predictors
         },
         comparisons=tables.baseline_comparisons_frame(trials, baseline, seed=seed),
     )

@@ -164,13 +164,7 @@ TRIAL_COLUMNS = [
 def study_host_arrays(metrics) -> dict:
     """A study's :class:`~crowdjax.metrics.TrialMetrics` (host arrays:
     :func:`crowdjax.evaluate.evaluate`) as one array per field."""
-    host = {}
-    for name, value in metrics._asdict().items():
-        if hasattr(value, "_asdict"):  # the scene snapshot: its fields as ``snapshot_*``
-            host.update({f"{name}_{k}": np.asarray(v) for k, v in value._asdict().items()})
-        elif value is not None:
-            host[name] = np.asarray(value)
-    return host
+    return {name: np.asarray(v) for name, v in metrics._asdict().items() if v is not None}
 
 
 def trials_frame(

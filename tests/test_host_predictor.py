@@ -406,7 +406,7 @@ def test_torch_linear_example_runs_beside_cv_and_is_reproducible():
     other = jax.device_get(run(seed=4))
     for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(again)):
         np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(first.snapshot.samples, other.snapshot.samples)
+    assert not np.array_equal(first.ade, other.ade)  # another seed: other samples
     assert np.asarray(first.finite).all()
     # The one-sample model's first step is the committed fit applied by hand, W [Δx] + b.
     fitted = json.loads((EXAMPLES / "linear_weights.json").read_text())

@@ -194,10 +194,10 @@ def test_blend_of_zero_is_cv_exactly(dial_trials, cv_trials):
         "time_to_goal",
         "ade_mpc",
         "ade",
+        "fde",
+        "ade_full",
     ):
         np.testing.assert_array_equal(getattr(blend, field), getattr(cv, field), err_msg=field)
-    np.testing.assert_array_equal(blend.snapshot.choice, cv.snapshot.choice)
-    np.testing.assert_array_equal(blend.snapshot.samples, cv.snapshot.samples)
 
 
 def test_a_new_level_does_not_retrace_and_is_used(dial_predictor, dial_trials):

@@ -57,6 +57,39 @@ def test_frames_follow_the_record(shown):
     np.testing.assert_array_equal(frames.human_visible, valid)
 
 
+def test_the_scene_figure_is_the_run_s_trial_0_called_alone(shown):
+    """The study's scene figure comes from show's one-trial call (the batch records none of
+    it): recorded prediction ``snapshot_record``'s samples, the history up to it, the candidates
+    planned at its step and the chosen one, for trial 0 of the run's first condition."""
+    from crowdjax.metrics import TrialMetrics
+    from crowdjax.request import prepare
+    from crowdjax.show import scene_figure
+    from crowdjax.study import _scene_figure
+
+    assert "snapshot" not in TrialMetrics._fields
+    data, config, _, _ = shown
+    figure = scene_figure(data, config)
+    ticks, index = data.record.ticks, config.snapshot_record
+    step = int(ticks.step[index])
+    assert step > 0 and len(figure["history"]) == min(index + 1, config.history_length)
+    np.testing.assert_array_equal(figure["history"][-1], ticks.positions[index])
+    np.testing.assert_array_equal(figure["samples"], ticks.samples[index])
+    np.testing.assert_array_equal(figure["rollouts"], data.rollouts[step])
+    assert figure["choice"] == data.record.control.choice[step]
+    assert figure["time"] == pytest.approx(step * config.world.dt)
+    np.testing.assert_array_equal(figure["valid"][1:], ticks.observed[index, 1:] > 0)
+    assert figure["valid"][0]
+    request = Request(conditions=["cooperative"], predictors=["cv"], smoke=True)
+    batch = prepare(request)
+    ((name, predictor),) = batch.predictors
+    ran = _scene_figure(batch, name, predictor, request.profile.wiring(name).weights, 0)
+    alone, config, _ = trial_host_data(request, 0)
+    assert ran.keys() == figure.keys()
+    for key, value in scene_figure(alone, config).items():
+        np.testing.assert_array_equal(ran[key], value, err_msg=key)
+    assert not np.array_equal(ran["history"], figure["history"])  # trial 0, not trial 1
+
+
 def test_safety_so_far_is_the_running_min(shown):
     data, config, study, frames = shown
     world = data.record.control.world
@@ -266,7 +299,9 @@ def test_replay_setup_is_the_runs(data_dir):
     assert _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
     given = str(root / "sgan_eth")
     _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"], checkpoint=given))
-    assert _leaves_equal(params, load_params(build_predictor("sgan-1", profile, given), given, None))
+    assert _leaves_equal(
+        params, load_params(build_predictor("sgan-1", profile, given), given, None)
+    )
     assert not _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
 
 
