@@ -63,25 +63,18 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from crowdjax.config import ScenarioParams, SimParams, WorldConfig
 from crowdjax.profiles import Profile, get_profile
 from crowdjax.sim.scenarios import (
     CONDITIONS,
     MODEL_CROWD,
     Condition,
-    ScenarioParams,
     condition_names,
     get_condition,
     is_replay,
     make_scene,
 )
-from crowdjax.sim.world import (
-    SimParams,
-    WorldConfig,
-    humans_present,
-    initial_state,
-    robot_human_distances,
-    world_step,
-)
+from crowdjax.sim.world import humans_present, initial_state, robot_human_distances, world_step
 from crowdjax.types import ControllerInput, Scene, WorldState
 
 ROBOT_FEATURES = 6  # robot position, velocity, goal offset

@@ -19,32 +19,21 @@ from typing import Any, Protocol
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax.experimental import multihost_utils
 
-from crowdjax.config import CostParams, MpcWeights
+from crowdjax.config import MpcWeights, StudyParams
 from crowdjax.metrics import TrialMetrics, social_metrics, trajectory, trial_metrics
 from crowdjax.predict import Predictor
 from crowdjax.predict.host import host_errors
 from crowdjax.rollout import TrialConfig, run_trial, run_trials
 from crowdjax.sim.scenarios import (
     REPLAY_SCENES,
-    ScenarioParams,
     condition_names,
     get_condition,
     is_replay,
     make_scene,
 )
-from crowdjax.sim.world import SimParams, humans_without_robot
-
-
-@struct.dataclass
-class StudyParams:
-    """Everything of a study that is not a shape (a pytree, passed as an argument)."""
-
-    scenario: ScenarioParams = struct.field(default_factory=ScenarioParams)
-    sim: SimParams = struct.field(default_factory=SimParams)
-    cost: CostParams = struct.field(default_factory=CostParams)
+from crowdjax.sim.world import humans_without_robot
 
 
 def scene_and_key(

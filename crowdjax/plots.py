@@ -8,6 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from crowdjax.config import DT, GOAL_TOLERANCE, WORKSPACE
+
 PREDICTOR_COLOURS = {
     "cv": "tab:blue",
     "cvn": "tab:orange",
@@ -151,7 +153,9 @@ def _draw_robot(axis, trial, robot, end: int, closest: int, every: int, dt: floa
     from matplotlib.patches import Circle
 
     robot_radius = float(trial.get("robot_radius", 0.3))
-    axis.add_patch(Circle(trial["robot_goal"], 0.3, fill=False, color="black", lw=0.8, ls="--"))
+    axis.add_patch(
+        Circle(trial["robot_goal"], GOAL_TOLERANCE, fill=False, color="black", lw=0.8, ls="--")
+    )
     _draw_track(axis, robot, "black", 2.2, end, every)
     axis.plot(*robot[0], "s", color="black", ms=7)
     axis.plot(*trial["robot_goal"], "*", color="gold", mec="black", ms=16)
@@ -230,7 +234,7 @@ def _condition_markers() -> list:
     ]
 
 
-def simulated_conditions(trials, path, dt: float = 0.1, workspace=(3.6, 4.5)) -> None:
+def simulated_conditions(trials, path, dt: float = DT, workspace=WORKSPACE) -> None:
     """One panel per condition of a simulated trial: paths, starts, goals, the robot.
 
     ``trials``: list of dicts of host arrays, one per condition: ``name``; ``robot_start (2,)``,
@@ -376,7 +380,7 @@ def error_vs_navigation(trials, path) -> None:
     _finish(figure, path, "Per-trial prediction error against navigation (H3)")
 
 
-def scene_snapshot(snapshots, path, workspace=(3.6, 4.5)) -> None:
+def scene_snapshot(snapshots, path, workspace=WORKSPACE) -> None:
     """Fig. 6: one panel per predictor at the same instant of the same trial: histories (solid),
     predicted samples (faded), the candidate rollouts (grey) and the chosen one (black).
 

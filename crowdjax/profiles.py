@@ -1,8 +1,8 @@
 """Profiles: one named, complete description of a study, as data.
 
 A profile fixes everything a study's numbers depend on: the world and its trial rules
-(:class:`~crowdjax.sim.world.WorldConfig`, :class:`~crowdjax.sim.world.SimParams`), the scene
-distribution (:class:`~crowdjax.sim.scenarios.ScenarioParams`), the prediction cadence and
+(:class:`~crowdjax.config.WorldConfig`, :class:`~crowdjax.config.SimParams`), the scene
+distribution (:class:`~crowdjax.config.ScenarioParams`), the prediction cadence and
 history, and for every predictor how it is built, which controller it drives and with which
 weights (:class:`Wiring`). The closed loop (:mod:`crowdjax.rollout`) reads only these configs and
 parameter pytrees: adding a profile never touches it. :func:`differences` lists every value in
@@ -37,14 +37,21 @@ import os
 from pathlib import Path
 from typing import Any
 
-from crowdjax.config import CostParams, MpcConfig, MpcWeights
+from crowdjax.config import (
+    HUMAN_SPEED,
+    CostParams,
+    MpcConfig,
+    MpcWeights,
+    OrcaParams,
+    ReleasedMpcConfig,
+    ScenarioParams,
+    SimParams,
+    WorldConfig,
+)
 from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import PREDICTORS
 from crowdjax.registry import Registry
 from crowdjax.rollout import TrialConfig
-from crowdjax.sim.orca import OrcaParams
-from crowdjax.sim.scenarios import ScenarioParams
-from crowdjax.sim.world import SimParams, WorldConfig
 
 PACKAGE = Path(__file__).resolve().parent
 REPOSITORY = PACKAGE.parent
@@ -217,7 +224,7 @@ def released_profile() -> Profile:
       ``create_input``).
     """
     from crowdjax.mpc.controller import released_mpc
-    from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights
+    from crowdjax.mpc.released import ReleasedWeights
 
     # The first fan of headings is centred on heading 0 (a robot at rest, arctan2(0, 0)).
     few = released_mpc(
@@ -240,7 +247,7 @@ def released_profile() -> Profile:
         ),
         scenario=ScenarioParams(start_jitter=0.5, goal_jitter=0.5, speed_jitter=0.0),
         sim=SimParams(
-            orca=OrcaParams(max_speed=0.8),
+            orca=OrcaParams(max_speed=HUMAN_SPEED),  # CrowdNav's v_pref
             human_radius=0.2,
             orca_margin=0.16,
             arrival_time=1.0,

@@ -48,10 +48,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from crowdjax.config import StudyParams, WorldConfig
 from crowdjax.data import replay as tables
 from crowdjax.data.eth_ucy import FRAME_SECONDS
 from crowdjax.episodes import Episodes, read_episodes, scene_condition
-from crowdjax.evaluate import StudyParams, condition_ids
+from crowdjax.evaluate import condition_ids
 from crowdjax.io import chunks_folder
 from crowdjax.predict import Predictor, get_predictor, load_params
 from crowdjax.profiles import Profile, get_profile, released_checkpoint
@@ -59,7 +60,6 @@ from crowdjax.profiles import compact as describe_config
 from crowdjax.report import weights_label
 from crowdjax.rollout import TrialConfig
 from crowdjax.sim.scenarios import REPLAY_SCENES, SIMULATED, ReplayData, get_condition, is_replay
-from crowdjax.sim.world import WorldConfig
 from crowdjax.trajectories import TrajectoryFolder
 
 DEFAULT_PREDICTORS = ("cv", "cvn", "sgan-1", "sgan-20")

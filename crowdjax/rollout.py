@@ -51,12 +51,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from crowdjax.config import SimParams, WorldConfig
 from crowdjax.mpc.controller import Controller, sampling_mpc
 from crowdjax.predict import Predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.sim.behaviours import MODEL_WALKER, replay_frame
 from crowdjax.sim.future import known_future
-from crowdjax.sim.world import SimParams, WorldConfig, humans_present, initial_state, world_step
+from crowdjax.sim.world import humans_present, initial_state, world_step
 from crowdjax.types import (
     ControllerInput,
     ControllerParams,

@@ -17,11 +17,12 @@ import jax
 import jax.numpy as jnp
 
 from crowdjax import plots, tables
-from crowdjax.evaluate import StudyParams, trial_record
+from crowdjax.config import SimParams, StudyParams, WorldConfig
+from crowdjax.evaluate import trial_record
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.predict import get_predictor
 from crowdjax.rollout import TrialConfig
-from crowdjax.sim import scenarios, world
+from crowdjax.sim import scenarios
 
 
 @functools.partial(jax.jit, static_argnums=(0, 1))
@@ -43,12 +44,12 @@ def main(argv=None) -> None:
     parser.add_argument("--smoke", action="store_true", help="short rollout (CI)")
     args = parser.parse_args(argv)
 
-    world_config = world.WorldConfig(num_steps=40 if args.smoke else 160)
+    world_config = WorldConfig(num_steps=40 if args.smoke else 160)
     config = TrialConfig(world=world_config, controller=straight_to_goal())
     predictor = get_predictor("cv")
     key = jax.random.fold_in(jax.random.key(args.seed), args.trial)
     weights = StraightToGoalWeights(speed=0.8)
-    sim_params = world.SimParams()
+    sim_params = SimParams()
     scenes, records = _trials(predictor, config, key, weights, StudyParams(sim=sim_params))
     # The picture also shows where everyone goes after the robot's trial ends (a distracted
     # walker's return): the same trial once more with a goal tolerance of 0, which the robot

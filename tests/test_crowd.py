@@ -5,13 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.evaluate import StudyParams
+from crowdjax.config import StudyParams, WorldConfig
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.predict import get_predictor, load_params
 from crowdjax.request import replay_trial_config
 from crowdjax.rollout import CROWD_STREAM, TrialConfig, run_trials
 from crowdjax.sim import behaviours, scenarios
-from crowdjax.sim.world import WorldConfig
 
 NUM_TRIALS = 3
 BASE = TrialConfig(world=WorldConfig(num_steps=40), controller=straight_to_goal())

@@ -15,11 +15,12 @@ import pytest
 from gymnax.environments import environment
 
 from crowdjax import env as crowd_env
+from crowdjax.config import ScenarioParams
 from crowdjax.predict import get_predictor
 from crowdjax.predict.resample import resample_samples
 from crowdjax.profiles import get_profile
 from crowdjax.rollout import CONTROLLER_STREAM, run_trials
-from crowdjax.sim.scenarios import CONDITIONS, ScenarioParams, get_condition, make_scene
+from crowdjax.sim.scenarios import CONDITIONS, get_condition, make_scene
 from crowdjax.sim.world import humans_present
 from crowdjax.types import ControllerInput, ControllerParams
 

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.config import MpcWeights
+from crowdjax.config import MpcWeights, StudyParams, WorldConfig
 from crowdjax.evaluate import evaluate, scene_and_key, stack_weights
 from crowdjax.predict.host import (
     HostPredictorError,
@@ -28,7 +28,6 @@ from crowdjax.predict.host import (
 )
 from crowdjax.rollout import TrialConfig, run_trials
 from crowdjax.sim.scenarios import CONDITIONS
-from crowdjax.sim.world import WorldConfig
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 EXAMPLES = REPOSITORY / "examples" / "torch_predictor"
@@ -253,7 +252,6 @@ def test_the_closed_loop_calls_once_per_tick_for_the_whole_batch():
     config = TrialConfig(world=WorldConfig(num_steps=8))
     function = HostCV()
     predictor = host_predictor("host-cv-ticks", function, 1, 12)
-    from crowdjax.evaluate import StudyParams
 
     study = StudyParams()
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(3))

@@ -9,16 +9,10 @@ import numpy as np
 import pytest
 
 from crowdjax import metrics
-from crowdjax.config import MpcWeights
-from crowdjax.evaluate import StudyParams, evaluate, scene_and_key, stack_weights
+from crowdjax.config import MpcWeights, SimParams, StudyParams, WorldConfig
+from crowdjax.evaluate import evaluate, scene_and_key, stack_weights
 from crowdjax.rollout import TrialConfig
-from crowdjax.sim.world import (
-    SimParams,
-    WorldConfig,
-    humans_without_robot,
-    initial_state,
-    world_step,
-)
+from crowdjax.sim.world import humans_without_robot, initial_state, world_step
 
 INF = np.inf
 

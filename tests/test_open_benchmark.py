@@ -12,6 +12,7 @@ import pandas as pd
 import pytest
 
 from crowdjax import cli
+from crowdjax.config import ScenarioParams, WorldConfig
 from crowdjax.data import DataError
 from crowdjax.episodes import read_episodes
 from crowdjax.metrics import Trajectory
@@ -19,7 +20,6 @@ from crowdjax.plugins import PluginError, load_plugin
 from crowdjax.profiles import factory_options, get_profile
 from crowdjax.registry import Registry, RegistryError
 from crowdjax.sim import behaviours, scenarios
-from crowdjax.sim.world import WorldConfig
 from crowdjax.trajectories import TrajectoryFolder, write_trajectories
 
 PLUGIN = '''
@@ -155,7 +155,9 @@ def test_a_scene_file_is_read_in_file_order_humans_by_number(tmp_path):
     )
     np.testing.assert_array_equal(episodes.robot_start, [[0, 0], [1, 1]])
     np.testing.assert_array_equal(episodes.start_lines[1], [5, 7, 0])  # the blank line counts
-    with pytest.raises(DataError, match=r"crossing.csv:3: episode 'second': .* the agent of line 2,"):
+    with pytest.raises(
+        DataError, match=r"crossing.csv:3: episode 'second': .* the agent of line 2,"
+    ):
         episodes.check_overlaps(robot_radius=4.0, human_radius=0.3)
 
 
@@ -169,7 +171,7 @@ def test_the_trials_of_a_scene_file_are_its_episodes(tmp_path, repeats):
     path.write_text(SCENES)
     episodes = read_episodes(path)
     condition = scene_condition(episodes)
-    params = scenarios.ScenarioParams(episodes=episodes.data(condition, repeats))
+    params = ScenarioParams(episodes=episodes.data(condition, repeats))
     config = WorldConfig(max_humans=3)
     make = jax.jit(scenarios.make_scene, static_argnames="config")
     for trial in range(2 * repeats):
@@ -184,7 +186,7 @@ def test_the_trials_of_a_scene_file_are_its_episodes(tmp_path, repeats):
         assert int(scene.condition) == condition
     # Another condition of the same batch is unchanged by the file.
     cooperative = make(jax.random.key(0), 0, params, config=config, trial=0)
-    alone = make(jax.random.key(0), 0, scenarios.ScenarioParams(), config=config)
+    alone = make(jax.random.key(0), 0, ScenarioParams(), config=config)
     for a, b in zip(jax.tree.leaves(cooperative), jax.tree.leaves(alone)):
         np.testing.assert_array_equal(a, b)
 
@@ -194,7 +196,7 @@ def _scenes(name: str, count: int = 64):
     config = WorldConfig(max_humans=condition.max_humans, generated=(condition.id,))
     keys = jax.random.split(jax.random.key(3), count)
     make = jax.jit(
-        jax.vmap(lambda k: scenarios.make_scene(k, condition.id, scenarios.ScenarioParams(), config))
+        jax.vmap(lambda k: scenarios.make_scene(k, condition.id, ScenarioParams(), config))
     )
     return make(keys)
 
@@ -286,8 +288,18 @@ def test_a_crowdnav_condition_runs_beside_the_papers_without_changing_them(tmp_p
     """Padding the paper's cooperative scenes to the 5 slots of circle-crossing-5 changes none
     of their outcomes (padded humans never take part)."""
     base = ["run", "--smoke", "--trials", "2", "--predictors", "cv"]
-    assert cli.main([*base, "--conditions", "circle-crossing-5,cooperative",
-                     "--out", str(tmp_path / "both")]) == 0
+    assert (
+        cli.main(
+            [
+                *base,
+                "--conditions",
+                "circle-crossing-5,cooperative",
+                "--out",
+                str(tmp_path / "both"),
+            ]
+        )
+        == 0
+    )
     assert cli.main([*base, "--conditions", "cooperative", "--out", str(tmp_path / "one")]) == 0
     both = pd.read_csv(tmp_path / "both" / "trials.csv")
     one = pd.read_csv(tmp_path / "one" / "trials.csv")
@@ -298,7 +310,6 @@ def test_a_crowdnav_condition_runs_beside_the_papers_without_changing_them(tmp_p
         assert list(paper[column]) == list(one[column])
     np.testing.assert_allclose(paper.safety, one.safety, rtol=1e-4)
     np.testing.assert_allclose(paper.path_length, one.path_length, rtol=1e-4)
-
 
 
 def test_importing_and_parsing_never_start_jax():

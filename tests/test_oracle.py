@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from crowdjax.config import MpcWeights
+from crowdjax.config import MpcWeights, ScenarioParams, SimParams, WorldConfig
 from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
 from crowdjax.predict import get_predictor
 from crowdjax.rollout import TrialConfig
@@ -18,7 +18,7 @@ from crowdjax.sim import behaviours, scenarios, world
 from crowdjax.sim.future import known_future
 from crowdjax.types import BehaviourParams, Scene
 
-CONFIG = TrialConfig(world=world.WorldConfig(num_steps=88))  # 8.8 s, as test_rollout's
+CONFIG = TrialConfig(world=WorldConfig(num_steps=88))  # 8.8 s, as test_rollout's
 CONDITIONS = ["aggressive", "distracted"]
 NUM_TRIALS = 3
 LEVELS = (0.0, 0.5, 1.0)
@@ -27,11 +27,11 @@ HORIZON, STRIDE = 12, 4
 
 
 @functools.partial(jax.jit, static_argnames=("config", "num_steps"))
-def _world_run(scene: Scene, config: world.WorldConfig, num_steps: int):
+def _world_run(scene: Scene, config: WorldConfig, num_steps: int):
     """The world under a parked robot: the state before every step and every step's record."""
 
     def step(state, _):
-        new, output = world.world_step(scene, state, jnp.zeros(2), world.SimParams(), config)
+        new, output = world.world_step(scene, state, jnp.zeros(2), SimParams(), config)
         return new, (state, output)
 
     _, (states, outputs) = jax.lax.scan(step, world.initial_state(scene), None, length=num_steps)
@@ -57,7 +57,7 @@ def _expected_known(present_after: np.ndarray, present_now: np.ndarray, kinds) -
     return known & np.isin(kinds, scripted)[None, None]
 
 
-def _check_against_world(scene: Scene, config: world.WorldConfig, num_steps: int):
+def _check_against_world(scene: Scene, config: WorldConfig, num_steps: int):
     states, outputs = jax.device_get(_world_run(scene, config, num_steps))
     positions, known = jax.device_get(_futures(scene, states, config))
     starts = num_steps - HORIZON * STRIDE + 1
@@ -82,12 +82,12 @@ def test_known_future_is_the_worlds_trajectory_for_scripted_walkers(condition):
     """Rolled forward from every state of a 10 s trial, the scripted walker's known future is
     where the world itself puts it 0.4 .. 4.8 s later (to 1e-6 m), known at every step (the
     walker is always present); the padded slots are never known."""
-    config = world.WorldConfig(num_steps=100, freeze_when_done=False)
+    config = WorldConfig(num_steps=100, freeze_when_done=False)
     keys = scenarios.trial_keys(jax.random.key(3), 3)
     condition_id = scenarios.CONDITIONS.index(condition)
     make_scene = jax.jit(scenarios.make_scene, static_argnames="config")  # not op by op
     for key in keys:
-        scene = make_scene(key, condition_id, scenarios.ScenarioParams(), config=config)
+        scene = make_scene(key, condition_id, ScenarioParams(), config=config)
         known, phase = _check_against_world(scene, config, 100)
         assert known[:, :, 0].all() and not known[:, :, 1:].any()
         if condition == "distracted":  # the walker turns back inside the checked window
@@ -97,7 +97,7 @@ def test_known_future_is_the_worlds_trajectory_for_scripted_walkers(condition):
 def test_known_future_of_replayed_people_who_leave_and_appear():
     """Replayed people are known while present since now: one leaves after its frame 7 (step
     20), one appears at frame 4 (step 8); an ORCA goal seeker is never known."""
-    config = world.WorldConfig(
+    config = WorldConfig(
         max_humans=3,
         num_steps=60,
         replay_length=20,

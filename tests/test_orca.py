@@ -14,8 +14,9 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from without_fma import run_without_fma
 
+from crowdjax.config import OrcaParams
 from crowdjax.sim import orca
-from crowdjax.sim.orca import Lines, OrcaParams, orca_step, orca_velocities
+from crowdjax.sim.orca import Lines, orca_step, orca_velocities
 
 pyrvo = pytest.importorskip("pyrvo")
 

@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 from without_fma import run_without_fma
 
+from crowdjax.config import OrcaParams, SimParams, WorldConfig
 from crowdjax.sim import obstacles as obstacles_module
 from crowdjax.sim.obstacles import obstacles_from_polygons, stack_obstacles
-from crowdjax.sim.orca import OrcaParams, orca_velocities
+from crowdjax.sim.orca import orca_velocities
 
 pyrvo = pytest.importorskip("pyrvo")
 
@@ -467,10 +468,8 @@ def test_world_walls_collide_with_the_robot_and_steer_the_humans():
     Without a map nothing of this exists (the fields stay None)."""
     from crowdjax.sim import world
 
-    config = world.WorldConfig(
-        max_humans=2, num_steps=60, end_on_collision=True, freeze_when_done=False
-    )
-    params = world.SimParams(robot_max_speed=0.8)
+    config = WorldConfig(max_humans=2, num_steps=60, end_on_collision=True, freeze_when_done=False)
+    params = SimParams(robot_max_speed=0.8)
     obstacles = obstacles_from_polygons(WALLED)
     scene = _walled_scene(obstacles)
 

@@ -22,9 +22,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from crowdjax.config import ReleasedMpcConfig
 from crowdjax.mpc import released
 from crowdjax.mpc.released import (
-    ReleasedMpcConfig,
     ReleasedWeights,
     prediction_velocities,
     released_candidates,

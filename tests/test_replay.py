@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from crowdjax.config import StudyParams, WorldConfig
 from crowdjax.data.eth_ucy import load_split, read_file, split_files
-from crowdjax.evaluate import StudyParams
 from crowdjax.metrics import online_prediction_errors
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.offline import evaluate_windows
@@ -18,7 +18,6 @@ from crowdjax.predict import get_predictor
 from crowdjax.request import load_replay, replay_trial_config
 from crowdjax.rollout import TrialConfig, run_trials
 from crowdjax.sim import scenarios
-from crowdjax.sim.world import WorldConfig
 
 SCENE = "zara1"
 NUM_TRIALS = 6

@@ -5,12 +5,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.config import CostParams, MpcWeights
-from crowdjax.evaluate import StudyParams, evaluate, make_device_batch, stack_weights
+from crowdjax.config import CostParams, MpcWeights, SimParams, StudyParams, WorldConfig
+from crowdjax.evaluate import evaluate, make_device_batch, stack_weights
 from crowdjax.metrics import trial_metrics
 from crowdjax.predict import get_predictor
 from crowdjax.rollout import ControlRecord, TickRecord, TrialConfig, TrialRecord
-from crowdjax.sim.world import StepOutput, WorldConfig
+from crowdjax.sim.world import StepOutput
 
 CONFIG = TrialConfig(world=WorldConfig(num_steps=88))  # 8.8 s: enough to reach the goal
 CONDITIONS = ["cooperative", "aggressive", "distracted"]
@@ -42,7 +42,6 @@ def cv_trials(shared_predictor):
     ``(C, W, B)``. Every call, whatever ``sim``, and
     test_new_weight_values_and_seeds_do_not_retrace run the one compiled batch of these
     shapes: the only closed loop the default run of this module compiles."""
-    from crowdjax.sim.world import SimParams
 
     cv, results = shared_predictor("cv"), {}
 
@@ -318,7 +317,6 @@ def test_cv_online_error_on_the_straight_walker_is_near_zero(cv_trials):
 def test_per_trial_errors_do_not_depend_on_how_long_the_trial_lasted(cv_trials):
     """A tighter goal tolerance makes every trial last longer with the same robot path until
     the old end (the plan does not read the tolerance): the per-trial errors stay the same."""
-    from crowdjax.sim.world import SimParams
 
     short, long = (
         jax.tree.map(lambda x: x[AGGRESSIVE], cv_trials(SimParams(goal_tolerance=tolerance)))

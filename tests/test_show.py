@@ -146,8 +146,8 @@ def test_chosen_rollout_is_the_recorded_choice(shown):
 def test_step_inputs_are_the_state_the_controller_saw(shown):
     """The released MPC's candidates turn with the robot's velocity: the inputs hold the last
     applied velocity before each step (zero at the start); vmapped equals a loop."""
+    from crowdjax.config import ReleasedMpcConfig
     from crowdjax.mpc.controller import released_mpc
-    from crowdjax.mpc.released import ReleasedMpcConfig
 
     data, _, study, _ = shown
     world = data.record.control.world

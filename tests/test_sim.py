@@ -10,15 +10,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.evaluate import StudyParams, trial_record
+from crowdjax.config import OrcaParams, ScenarioParams, SimParams, StudyParams, WorldConfig
+from crowdjax.evaluate import trial_record
 from crowdjax.mpc.controller import StraightToGoalWeights, straight_to_goal
 from crowdjax.predict import Predictor, get_predictor
 from crowdjax.rollout import TrialConfig, run_trial
 from crowdjax.sim import behaviours, scenarios, world
 from crowdjax.sim.behaviours import BehaviourParams
-from crowdjax.sim.orca import OrcaParams
 
-WORLD = world.WorldConfig(num_steps=100)  # 10 s: the straight robot needs 7.2 m / 0.8 m/s
+WORLD = WorldConfig(num_steps=100)  # 10 s: the straight robot needs 7.2 m / 0.8 m/s
 CONFIG = TrialConfig(world=WORLD, controller=straight_to_goal())
 PREDICTOR = get_predictor("cv")  # the cheapest predictor; the straight robot ignores it
 NUM_TRIALS = 3
@@ -42,9 +42,7 @@ _trials = jax.jit(_counted_trials)
 def run(sim_params=None, scenario_params=None, weights=None, seed=0):
     """``(scenes, records, steps)``: ``steps`` the records' per-step world output."""
     keys = scenarios.trial_keys(jax.random.key(seed), NUM_TRIALS)
-    study = StudyParams(
-        scenario=scenario_params or scenarios.ScenarioParams(), sim=sim_params or world.SimParams()
-    )
+    study = StudyParams(scenario=scenario_params or ScenarioParams(), sim=sim_params or SimParams())
     scenes, records = _trials(keys, jnp.arange(3), study, weights or StraightToGoalWeights())
     return scenes, records, records.control.world
 
@@ -57,7 +55,7 @@ def default_run():
 @functools.cache
 def parked_run():
     """The robot cannot move (max speed 0): the humans' behaviours play out in full."""
-    return jax.device_get(run(world.SimParams(robot_max_speed=0.0)))
+    return jax.device_get(run(SimParams(robot_max_speed=0.0)))
 
 
 # --- behaviours ---------------------------------------------------------------------------------
@@ -105,7 +103,7 @@ def _scenes(keys, condition, params, config):
 
 
 def test_scenes_follow_the_documented_distribution():
-    params = scenarios.ScenarioParams()
+    params = ScenarioParams()
     keys = scenarios.trial_keys(jax.random.key(1), 64)
     corners = np.array([[3.6, 4.5], [3.6, 0.0], [0.0, 4.5]])
     goals = np.array([[0.0, 0.0], [0.0, 4.5], [3.6, 0.0]])
@@ -216,11 +214,11 @@ def test_vmapped_batch_equals_a_loop_over_trials():
     for c in range(3):
         for k in range(NUM_TRIALS):
             scene_key, predictor_key = jax.random.split(keys[k])
-            scene = make_scene(scene_key, c, scenarios.ScenarioParams(), config=WORLD)
+            scene = make_scene(scene_key, c, ScenarioParams(), config=WORLD)
             alone = single(
                 predictor_key,
                 scene,
-                world.SimParams(),
+                SimParams(),
                 StraightToGoalWeights(),
                 StudyParams().cost,
                 {},
@@ -241,16 +239,16 @@ def test_rollout_traces_once_for_new_swept_values():
     before = TRACES["trials"]
     assert before >= 1
     _, _, slower = run(
-        world.SimParams(
+        SimParams(
             orca=OrcaParams(max_speed=1.0, time_horizon=3.0, radius=0.25),
             robot_radius=0.25,
             goal_tolerance=0.2,
         ),
-        scenarios.ScenarioParams(speed=0.9, start_jitter=0.2, turn_low=0.5),
+        ScenarioParams(speed=0.9, start_jitter=0.2, turn_low=0.5),
         StraightToGoalWeights(speed=0.6),
         seed=5,
     )
-    run(world.SimParams(robot_max_speed=0.5), seed=6)
+    run(SimParams(robot_max_speed=0.5), seed=6)
     assert TRACES["trials"] == before
     speed = np.linalg.norm(np.asarray(slower.robot_velocity), axis=-1).max()
     assert 0.55 < speed <= 0.6 + 1e-6  # the new weights were used
@@ -258,7 +256,7 @@ def test_rollout_traces_once_for_new_swept_values():
 
 # --- mixed behaviours, replay, the driver's history, padding at the world level -----------------
 
-SMALL = world.WorldConfig(max_humans=3, num_steps=40, replay_length=41)
+SMALL = WorldConfig(max_humans=3, num_steps=40, replay_length=41)
 SMALL_CONFIG = TrialConfig(world=SMALL, controller=straight_to_goal())
 HIDDEN = -100.0  # what the history predictor returns for unobserved entries
 
@@ -309,7 +307,7 @@ def test_mixed_behaviours_replay_padding_and_the_drivers_history():
         record = _small_trial(
             jax.random.key(0),
             mixed_scene(np.array(padded)),
-            world.SimParams(),
+            SimParams(),
             StraightToGoalWeights(),
             StudyParams().cost,
             {},
@@ -352,9 +350,7 @@ def test_conditions_figure(tmp_path):
     from crowdjax import plots, tables
 
     scenes, records, outputs = default_run()
-    trials = tables.condition_trials(
-        scenes, records, outputs, world.SimParams(), scenarios.SIMULATED
-    )
+    trials = tables.condition_trials(scenes, records, outputs, SimParams(), scenarios.SIMULATED)
     assert [t["name"] for t in trials] == list(scenarios.SIMULATED)
     assert all(t["end"] <= WORLD.num_steps and t["success"] for t in trials)
     path = tmp_path / "conditions.png"
@@ -378,9 +374,7 @@ def test_orca_humans_avoid_the_robot_and_non_reactive_humans():
 
     def first_velocity(valid, robot_position):
         s = base.replace(human_valid=jnp.array(valid), robot_position=jnp.array(robot_position))
-        state, _ = _world_step(
-            s, world.initial_state(s), jnp.zeros(2), world.SimParams(), config=SMALL
-        )
+        state, _ = _world_step(s, world.initial_state(s), jnp.zeros(2), SimParams(), config=SMALL)
         return np.asarray(state.human_velocity[0])
 
     alone = first_velocity([True, False, False], [30.0, 30.0])  # padded slots at (1, 0)
@@ -401,11 +395,11 @@ def test_a_finished_trial_is_frozen_unless_the_world_runs_on():
     scene = mixed_scene(np.zeros(2))
     done = world.initial_state(scene).replace(success=jnp.asarray(True))
     command = jnp.array([0.5, 0.0])
-    frozen, output = _world_step(scene, done, command, world.SimParams(), config=SMALL)
+    frozen, output = _world_step(scene, done, command, SimParams(), config=SMALL)
     jax.tree.map(np.testing.assert_array_equal, frozen, done)
     assert not output.active and output.done
-    running_config = world.WorldConfig(**{**SMALL.__dict__, "freeze_when_done": False})
-    running, _ = _world_step(scene, done, command, world.SimParams(), config=running_config)
+    running_config = WorldConfig(**{**SMALL.__dict__, "freeze_when_done": False})
+    running, _ = _world_step(scene, done, command, SimParams(), config=running_config)
     np.testing.assert_allclose(running.robot_position, [0.05, 0.0], atol=1e-7)
     assert not np.array_equal(running.human_position, done.human_position)
     assert running.success and running.step == 1

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from crowdjax import tables
+from crowdjax.config import ReleasedMpcConfig, ScenarioParams, WorldConfig
 from crowdjax.metrics import wall_metrics
 from crowdjax.sim import scenarios
 from crowdjax.sim.obstacles import clearance, obstacles_from_polygons
-from crowdjax.sim.world import WorldConfig
 
 WALLED = ("corridor", "doorway", "pillar")
 
@@ -59,7 +59,7 @@ def _scenes(conditions, generated, num_trials=8, max_humans=5):
     ids = [scenarios.get_condition(c).id for c in conditions]
     config = WorldConfig(max_humans=max_humans, generated=tuple(generated))
     keys = scenarios.trial_keys(jax.random.key(3), num_trials)
-    params = scenarios.ScenarioParams()
+    params = ScenarioParams()
 
     def make(condition):
         return jax.vmap(lambda k: scenarios.make_scene(k, condition, params, config))(keys)
@@ -178,7 +178,7 @@ def test_the_sampling_mpc_turns_away_from_a_wall_across_its_way():
 
 
 def test_the_released_mpc_has_no_wall_term_unless_asked():
-    from crowdjax.mpc.released import ReleasedMpcConfig, ReleasedWeights, released_plan
+    from crowdjax.mpc.released import ReleasedWeights, released_plan
 
     position, goal, humans, start, _, valid = _plan_inputs()
     config = ReleasedMpcConfig(headings_around="goal")
@@ -241,7 +241,7 @@ def test_a_walls_file_beside_a_scene_file_is_every_episodes_map(tmp_path):
     assert [len(p) for p in episodes.walls] == [2, 2, 3]
     data = episodes.data(scenarios.FIRST_REGISTERED + 90, 1)
     config = WorldConfig(max_humans=3)
-    params = scenarios.ScenarioParams(episodes=data)
+    params = ScenarioParams(episodes=data)
     assert scenarios.scene_obstacle_slots(config, params) == tuple(data.obstacles.ancestor.shape)
     scene = scenarios.make_scene(jax.random.key(0), data.condition, params, config)
     assert int(np.asarray(scene.obstacles.valid).sum()) == 7

@@ -5,7 +5,6 @@ from crowdjax.mpc.costs import consistency_cost, danger_cost, goal_cost, persona
 from crowdjax.mpc.plan import CostTerms, Plan, expected_costs, plan, total_cost
 from crowdjax.mpc.released import (
     ReleasedCostTerms,
-    ReleasedMpcConfig,
     ReleasedPlan,
     ReleasedWeights,
     prediction_velocities,
@@ -27,7 +26,6 @@ __all__ = [
     "plan",
     "total_cost",
     "ReleasedCostTerms",
-    "ReleasedMpcConfig",
     "ReleasedPlan",
     "ReleasedWeights",
     "prediction_velocities",

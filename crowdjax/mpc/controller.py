@@ -35,7 +35,6 @@ same (hashable) controller and a compiled batch is reused.
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -44,7 +43,14 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from crowdjax.config import MpcConfig, MpcWeights
+from crowdjax.config import (
+    DT,
+    ROBOT_SPEED,
+    MpcConfig,
+    MpcWeights,
+    ReleasedMpcConfig,
+    StraightToGoalConfig,
+)
 from crowdjax.mpc.candidates import candidate_rollouts
 from crowdjax.mpc.plan import plan
 from crowdjax.registry import Registry
@@ -189,22 +195,12 @@ def released_mpc(config) -> Controller:
 # --- the straight-to-goal robot -----------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class StraightToGoalConfig:
-    """Static shape of the straight-to-goal robot: the ``horizon`` steps of ``dt`` s at which it
-    is handed predictions (it ignores them; the online errors at the MPC horizon are scored over
-    the same span as the sampling MPC's) and at which its one figure rollout is drawn."""
-
-    horizon: int = 10  # steps
-    dt: float = 0.1  # s
-
-
 @struct.dataclass
 class StraightToGoalWeights:
     """Swept parameters of the straight-to-goal robot."""
 
-    speed: jax.Array | float = 0.8  # () m/s, preferred speed
-    arrival_time: jax.Array | float = 0.1  # () s: slows down to reach the goal in this time
+    speed: jax.Array | float = ROBOT_SPEED  # () m/s, preferred speed
+    arrival_time: jax.Array | float = DT  # () s: slows down to reach the goal in this time
 
 
 def _straight_plan(params: ControllerParams, inputs: ControllerInput, key, state):
@@ -277,8 +273,6 @@ def _sampling_mpc_factory(**options) -> Controller:
 
 @register_controller("released-mpc")
 def _released_mpc_factory(**options) -> Controller:
-    from crowdjax.mpc.released import ReleasedMpcConfig
-
     return released_mpc(ReleasedMpcConfig(**options))
 
 

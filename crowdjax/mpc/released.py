@@ -39,15 +39,14 @@ at step ``t`` to the forward difference ``û_t = (ŝ_{t+1} - ŝ_t) / Δt``, ``t 
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from typing import Literal, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from crowdjax.config import ReleasedMpcConfig
 from crowdjax.geometry import masked_mean, safe_norm
 from crowdjax.mpc.costs import wall_cost
 
@@ -56,66 +55,6 @@ OBSTACLE_NORM = 0.5**2  # Q_obs = q_obs / 0.5^2
 WINDING_NORM = float(np.square(0.1 * np.deg2rad(350.0)))  # Q_wind = q_wind / (0.1 * 350 deg)^2
 ENTROPY_EPS = 1e-8  # inside the logarithms of the entropy cost (released)
 ZERO_SPEED = 1e-6  # m/s: below it the robot is at rest (``ReleasedMpcConfig.heading_at_rest``)
-
-
-@dataclasses.dataclass(frozen=True)
-class ReleasedMpcConfig:
-    """Static shape and switches of the released MPC.
-
-    ``num_headings`` candidates (10 for CV/CVN, 20 for S-GAN) at ``speed`` m/s, rollouts of
-    ``steps = ceil(horizon / dt)`` steps of ``dt`` s (6 of 0.2 s by default). ``discrete_cost``
-    picks the winding or the entropy form; ``use_deviation`` adds the S-GAN deviation cost.
-    ``obstacle_form``: ``"released"`` subtracts the radius sum from both offset components (as
-    released), ``"corrected"`` from the distance along the offset (:func:`obstacle_cost`).
-    ``headings_around``: the candidates fan around the robot's current heading (``"current"``,
-    released) or around the goal heading (``"goal"``). ``heading_at_rest``: the current
-    heading of a robot at rest (slower than ``ZERO_SPEED``): ``"zero"``, as released (a state at
-    rest has ``arctan2(0, 0) = 0`` as its heading, CrowdNav_DSRNN ``crowd_sim/envs/utils/
-    state.py``, and vecMPC's first ``sim_heading`` is that heading), so the first fan is centred
-    on heading 0 and every later heading stays on that lattice; or ``"goal"``, the goal heading.
-    """
-
-    num_headings: int = 10
-    dt: float = 0.2  # s, rollout step
-    horizon: float = 1.2  # s, prediction horizon
-    speed: float = 0.8  # m/s, vpref
-    subgoal_factor: float = 10.0  # subgoals ``speed * horizon * subgoal_factor`` m away
-    discrete_cost: Literal["winding", "entropy"] = "winding"
-    use_deviation: bool = False
-    obstacle_form: Literal["released", "corrected"] = "released"
-    headings_around: Literal["current", "goal"] = "current"
-    heading_at_rest: Literal["zero", "goal"] = "goal"
-    # Not in the release, which knows no walls: ``wall_weight > 0`` adds ``wall_weight J_w`` to
-    # every candidate's cost where the scene has a static map (:func:`crowdjax.mpc.costs.
-    # wall_cost` of its positions, ``wall_scale`` m); 0 (the default): the released cost.
-    wall_weight: float = 0.0
-    wall_scale: float = 0.1  # m
-
-    def __post_init__(self):
-        if self.discrete_cost not in ("winding", "entropy"):
-            raise ValueError(
-                f"discrete_cost must be winding or entropy, not {self.discrete_cost!r}"
-            )
-        if self.obstacle_form not in ("released", "corrected"):
-            raise ValueError(
-                f"obstacle_form must be released or corrected, not {self.obstacle_form!r}"
-            )
-        if self.headings_around not in ("current", "goal"):
-            raise ValueError(
-                f"headings_around must be current or goal, not {self.headings_around!r}"
-            )
-        if self.heading_at_rest not in ("zero", "goal"):
-            raise ValueError(f"heading_at_rest must be zero or goal, not {self.heading_at_rest!r}")
-
-    @property
-    def steps(self) -> int:
-        """Rollout steps ``T = ceil(horizon / dt)`` (the released rule)."""
-        return int(math.ceil(self.horizon / self.dt))
-
-    @property
-    def span(self) -> float:
-        """Angle the headings cover: ``2π - 2π / n`` (360 degrees minus one step), radians."""
-        return 2.0 * math.pi - 2.0 * math.pi / self.num_headings
 
 
 @struct.dataclass

@@ -8,26 +8,17 @@ aggressive / distracted conditions, ``trial_keys``).
 """
 
 from crowdjax.sim.obstacles import Obstacles, obstacles_from_polygons, stack_obstacles
-from crowdjax.sim.orca import OrcaInfo, OrcaParams, orca_step, orca_velocities
-from crowdjax.sim.scenarios import (
-    CONDITIONS,
-    ScenarioParams,
-    make_scene,
-    trial_keys,
-)
-from crowdjax.sim.world import SimParams, WorldConfig, world_step
+from crowdjax.sim.orca import OrcaInfo, orca_step, orca_velocities
+from crowdjax.sim.scenarios import CONDITIONS, make_scene, trial_keys
+from crowdjax.sim.world import world_step
 from crowdjax.types import Scene, StepOutput, WorldState
 
 __all__ = [
     "CONDITIONS",
     "Obstacles",
     "OrcaInfo",
-    "OrcaParams",
-    "ScenarioParams",
     "Scene",
-    "SimParams",
     "StepOutput",
-    "WorldConfig",
     "WorldState",
     "make_scene",
     "obstacles_from_polygons",

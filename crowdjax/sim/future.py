@@ -23,8 +23,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from crowdjax.config import WorldConfig
 from crowdjax.sim import behaviours
-from crowdjax.sim.world import WorldConfig, humans_present
+from crowdjax.sim.world import humans_present
 from crowdjax.types import Scene, WorldState
 
 KNOWN_KINDS = (behaviours.REPLAY, behaviours.STRAIGHT_WALKER, behaviours.DISTRACTED_WALKER)

@@ -87,23 +87,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from crowdjax.config import OrcaParams
 from crowdjax.sim.obstacles import RVO_EPSILON, Obstacles, obstacle_orca_lines
-
-
-@struct.dataclass
-class OrcaParams:
-    """ORCA parameters of the agents: each a scalar or a per-agent ``(N,)`` array, except
-    ``max_neighbors``, one static int for all agents (it fixes the number of lines)."""
-
-    neighbor_dist: jax.Array | float = 10.0  # () or (N,) metres: neighbour search radius
-    time_horizon: jax.Array | float = 5.0  # () or (N,) seconds: truncation of the obstacles
-    # () or (N,) seconds: truncation of the static obstacles' velocity obstacles (RVO2's name)
-    time_horizon_obst: jax.Array | float = 5.0
-    radius: jax.Array | float = 0.3  # () or (N,) metres
-    max_speed: jax.Array | float = 1.2  # () or (N,) m/s
-    max_neighbors: int = struct.field(pytree_node=False, default=10)  # static: lines per agent
 
 
 class OrcaInfo(NamedTuple):

@@ -35,6 +35,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
+from crowdjax.config import ScenarioParams, WorldConfig
 from crowdjax.geometry import rotate
 from crowdjax.registry import Registry
 from crowdjax.sim import behaviours
@@ -44,7 +45,6 @@ from crowdjax.sim.obstacles import (
     obstacles_from_polygons,
     pad_obstacles,
 )
-from crowdjax.sim.world import WorldConfig
 from crowdjax.types import BehaviourParams, Scene
 
 COOPERATIVE = 0
@@ -197,30 +197,6 @@ class EpisodeData:
     human_speed: jax.Array  # (E, N) m/s, preferred
     human_kind: jax.Array  # (E, N) int32 behaviour ids (GOAL_SEEKER or STRAIGHT_WALKER)
     obstacles: Obstacles | None = None  # the file's static map, every episode's (None: none)
-
-
-@struct.dataclass
-class ScenarioParams:
-    """The distribution of scenes (swept like any parameter; module docstring)."""
-
-    width: jax.Array | float = 3.6  # () metres, workspace x extent
-    height: jax.Array | float = 4.5  # () metres, workspace y extent
-    start_jitter: jax.Array | float = 0.1  # () metres, half-width of the uniform start noise
-    goal_jitter: jax.Array | float = 0.1  # () metres, half-width of the uniform goal noise
-    speed: jax.Array | float = 0.8  # () m/s, mean preferred speed of the humans
-    speed_jitter: jax.Array | float = 0.1  # () m/s, half-width of the uniform speed noise
-    distracted_low: jax.Array | float = 1.75  # () metres, lowest start height of the distracted
-    distracted_high: jax.Array | float = 2.75  # () metres, highest
-    turn_low: jax.Array | float = 0.35  # () fraction of the width where it may turn, lowest
-    turn_high: jax.Array | float = 0.75  # () highest
-    # Replay conditions (:func:`replay`): the recorded windows and the robot's route.
-    replay: ReplayData | None = None
-    route_length: jax.Array | float = 6.0  # () metres from the robot's start to its goal
-    route_jitter: jax.Array | float = 1.0  # () metres, half-width of the route centre's noise
-    route_spread_degrees: jax.Array | float = 90.0  # () the route is against the flow +- this
-    start_clearance: jax.Array | float = 1.0  # () metres from the start to anyone present then
-    # Given episodes (a scene file, :class:`EpisodeData`): the scenes of its condition.
-    episodes: EpisodeData | None = None
 
 
 def _scene(

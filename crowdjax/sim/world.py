@@ -32,71 +32,12 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-from flax import struct
 
+from crowdjax.config import OrcaParams, SimParams, WorldConfig
 from crowdjax.sim import behaviours
 from crowdjax.sim.obstacles import clearance as wall_clearance
-from crowdjax.sim.orca import OrcaInfo, OrcaParams, orca_velocities
+from crowdjax.sim.orca import OrcaInfo, orca_velocities
 from crowdjax.types import Scene, StepOutput, WorldState
-
-
-@dataclasses.dataclass(frozen=True)
-class WorldConfig:
-    """Static shape of a simulated trial."""
-
-    max_humans: int = 3  # N: humans per scene, padded
-    num_steps: int = 300  # scan length = timeout (30 s at dt)
-    dt: float = 0.1  # s, control step
-    replay_length: int = 1  # F: frames of a replayed trajectory (``BehaviourParams.trajectory``)
-    replay_stride: int = 1  # control steps per replayed frame
-    past_frames: int = 0  # frames of the trajectory before step 0 (a recorded past)
-    freeze_when_done: bool = True  # a finished trial stops (False: the world runs on, for plots)
-    end_on_collision: bool = False  # a collision ends the trial (a failure) instead of going on
-    # The robot's velocity as the ORCA humans see it: "command" (this step's command: humans
-    # react to what the robot does now) or "current" (the last applied one: everyone acts on the
-    # pre-step state, as in CrowdNav).
-    robot_seen_velocity: str = "command"
-    # Some scene may hold ORCA goal seekers. False (a batch of non-reactive people only, e.g.
-    # replays): ORCA is not run; its result would decide nobody's velocity.
-    reactive_humans: bool = True
-    # Ids of the registered conditions whose scenes the batch generates
-    # (:func:`crowdjax.sim.scenarios.make_scene`; the built-in conditions always are).
-    generated: tuple[int, ...] = ()
-    # The robot is out of the world: invisible to the ORCA humans, never in contact, its command
-    # ignored (the robot-free counterfactual of the metrics, :func:`humans_without_robot`).
-    robot_absent: bool = False
-
-    def __post_init__(self):
-        if self.robot_seen_velocity not in ("command", "current"):
-            raise ValueError(
-                f"robot_seen_velocity must be 'command' or 'current', got "
-                f"{self.robot_seen_velocity!r}"
-            )
-
-    @property
-    def timeout(self) -> float:
-        """Seconds."""
-        return self.num_steps * self.dt
-
-
-@struct.dataclass
-class SimParams:
-    """Swept parameters of the world (pass as an argument; a new value never recompiles)."""
-
-    orca: OrcaParams = struct.field(default_factory=OrcaParams)  # humans' ORCA, () or (N,)
-    robot_radius: jax.Array | float = 0.3  # () metres
-    human_radius: jax.Array | float = 0.3  # () or (N,) metres: body radius (contact, Safety)
-    # Added to every body radius inside ORCA (``orca.radius`` is replaced by the body radii):
-    # CrowdNav's humans keep 0.01 + a 0.15 m safety space.
-    orca_margin: jax.Array | float = 0.0  # () metres
-    # A goal seeker's preferred speed near its goal is ``distance / arrival_time``.
-    arrival_time: jax.Array | float = 0.1  # () s: 0.1 = dt lands on the goal in one step
-    # The goal seekers' preferred speed fed to ORCA (``behaviours.desired_velocities``); None:
-    # each human's own. CrowdNav's ORCA humans: 1 (a unit vector; ORCA caps them at v_pref).
-    seeker_speed: jax.Array | float | None = None  # () m/s
-    robot_max_speed: jax.Array | float = 0.8  # () m/s: commands are clipped to this speed
-    goal_tolerance: jax.Array | float = 0.3  # () metres: success radius around the goal
-    crowd: Any = None  # the crowd model's parameters (model walkers; ``TrialConfig.crowd``)
 
 
 def initial_state(scene: Scene) -> WorldState:
