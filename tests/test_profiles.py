@@ -15,7 +15,9 @@ def test_readme_table_is_the_generated_one():
     text = README.read_text()
     begin, end = "<!-- profiles:begin -->\n", "<!-- profiles:end -->"
     table = text[text.index(begin) + len(begin) : text.index(end)]
-    assert table == differences_markdown(), "run python -m crowdjax.profiles and paste"
+    # The package's own profiles (a plugin test of the same session may have added its own).
+    own = [get_profile(n) for n in PROFILES.names() if PROFILES.origin(n) == "crowdjax.profiles"]
+    assert table == differences_markdown(own), "run python -m crowdjax.profiles and paste"
 
 
 def test_released_differs_where_the_released_code_does():

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.predict import get_predictor
+from crowdjax.predict import get_predictor, load_params
 from crowdjax.predict.sgan import checkpoint as ckpt
 from crowdjax.predict.sgan.losses import variety_loss
 from crowdjax.predict.sgan.model import (
@@ -267,7 +267,7 @@ def test_loading_errors_are_clear(tmp_path):
 def test_predictor_histories_and_registry(tmp_path):
     directory = saved(tmp_path)
     predictor = get_predictor("sgan-20", checkpoint=str(directory))
-    params = predictor.init(jax.random.PRNGKey(0))
+    params = load_params(predictor, str(directory), None)
     history = walk(jax.random.PRNGKey(1), 9, 4)
     valid = jnp.array([True, True, True, False])
     predict = jax.jit(predictor.predict)
@@ -281,7 +281,8 @@ def test_predictor_histories_and_registry(tmp_path):
     with pytest.raises(ValueError, match="history of 8 or 9"):
         predictor.predict(params, jax.random.PRNGKey(2), history[:5], valid)
     one = get_predictor("sgan-1", checkpoint=str(directory))
-    assert jax.jit(one.predict)(one.init(None), jax.random.PRNGKey(2), history, valid).shape == (
+    weights = load_params(one, str(directory), None)
+    assert jax.jit(one.predict)(weights, jax.random.PRNGKey(2), history, valid).shape == (
         1,
         12,
         4,
@@ -312,7 +313,10 @@ def test_committed_checkpoints_load_and_predict(config_path):
     predictor = get_predictor("sgan-20", checkpoint=str(directory))
     history = walk(jax.random.PRNGKey(1), 9, 4)
     futures = jax.jit(predictor.predict)(
-        predictor.init(None), jax.random.PRNGKey(2), history, jnp.ones(4, bool)
+        load_params(predictor, str(directory), None),
+        jax.random.PRNGKey(2),
+        history,
+        jnp.ones(4, bool),
     )
     assert futures.shape == (20, 12, 4, 2) and bool(jnp.all(jnp.isfinite(futures)))
     # Trained weights: the best of the 20 samples continues each steady walk (1 m/s) like a
