@@ -19,33 +19,21 @@ from typing import Any, Protocol
 import jax
 import jax.numpy as jnp
 import numpy as np
-from flax import struct
 from jax.experimental import multihost_utils
 
-from crowdjax.config import CostParams, MpcWeights
-from crowdjax.metrics import TrialMetrics, snapshot, social_metrics, trajectory, trial_metrics
-from crowdjax.mpc.controller import ControllerInput
+from crowdjax.config import MpcWeights, StudyParams
+from crowdjax.metrics import TrialMetrics, social_metrics, trajectory, trial_metrics
 from crowdjax.predict import Predictor
 from crowdjax.predict.host import host_errors
 from crowdjax.rollout import TrialConfig, run_trial, run_trials
 from crowdjax.sim.scenarios import (
     REPLAY_SCENES,
-    ScenarioParams,
     condition_names,
     get_condition,
     is_replay,
     make_scene,
 )
-from crowdjax.sim.world import SimParams, humans_without_robot
-
-
-@struct.dataclass
-class StudyParams:
-    """Everything of a study that is not a shape (a pytree, passed as an argument)."""
-
-    scenario: ScenarioParams = struct.field(default_factory=ScenarioParams)
-    sim: SimParams = struct.field(default_factory=SimParams)
-    cost: CostParams = struct.field(default_factory=CostParams)
+from crowdjax.sim.world import humans_without_robot
 
 
 def scene_and_key(
@@ -86,9 +74,7 @@ def _metrics(record, scene, study: StudyParams, config: TrialConfig, alone) -> T
         alone,
     )
     kept = trajectory(record, scene) if config.keep_trajectories else None
-    return metrics._replace(
-        snapshot=_snapshot(record, scene, study, config), trajectory=kept, **social
-    )
+    return metrics._replace(trajectory=kept, **social)
 
 
 def trial_record(
@@ -115,28 +101,6 @@ def trial_record(
         config=config,
     )
     return scene, record
-
-
-def _snapshot(record, scene, study: StudyParams, config: TrialConfig):
-    """The recorded prediction ``config.snapshot_record`` and the candidates planned then."""
-    index = min(config.snapshot_record, config.num_records - 1)
-    step = record.ticks.step[index]
-    previous = record.control.velocity[jnp.maximum(step - 1, 0)]
-    positions = record.ticks.positions[index]
-    inputs = ControllerInput(
-        robot_position=positions[0],
-        robot_velocity=jnp.where(step > 0, previous, 0.0),
-        goal=scene.robot_goal,
-        human_position=positions[1:],
-        human_velocity=jnp.zeros_like(positions[1:]),
-        human_valid=scene.human_valid,
-        human_samples=jnp.zeros((1, 1, *positions[1:].shape)),
-        ego_samples=jnp.zeros((1, 1, 2)),
-        robot_radius=jnp.asarray(study.sim.robot_radius, jnp.float32),
-        human_radius=jnp.asarray(study.sim.human_radius, jnp.float32),
-    )
-    rollouts = config.controller.rollouts(inputs)
-    return snapshot(record, scene, rollouts, index, config.history_length)
 
 
 def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
@@ -200,9 +164,9 @@ def _batch(predictor: Predictor, config: TrialConfig) -> Callable:
 
 
 def make_device_batch(predictor: Predictor, config: TrialConfig, devices: tuple) -> Callable:
-    """:func:`_device_batch`, cached by the predictor's shape and ``predict`` function (its
-    ``init``, e.g. which checkpoint, does not matter)."""
-    return _device_batch(predictor._replace(init=None), config, devices)
+    """:func:`_device_batch`, cached by the predictor (static structure and pure functions,
+    hashable: every checkpoint of a shape is one key, its weights are ``params``)."""
+    return _device_batch(predictor, config, devices)
 
 
 @functools.lru_cache(maxsize=32)
@@ -316,7 +280,9 @@ def evaluate(
     chunk_trials: int = 512,
     trajectories: Callable[[int, Any], None] | None = None,
 ) -> TrialMetrics:
-    """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``.
+    """Run ``num_trials`` trials of every condition and weight setting; axes ``(C, W, trials)``,
+    host (numpy) arrays: each chunk comes to the host once, when it is computed (one
+    ``device_get``), and stays there (stored, cut, concatenated).
 
     ``weights`` has a leading ``(W,)`` axis (:func:`stack_weights`); one setting of scalars is
     taken as ``W = 1``. ``progress(done_trials)``
@@ -378,7 +344,7 @@ def evaluate(
                 parts.append(_requested_part(result, begin, keep, trajectories))
                 if progress is not None:
                     progress(keep)
-    return jax.tree.map(lambda *x: jnp.concatenate(x, axis=2), *parts)
+    return jax.tree.map(lambda *x: np.concatenate(x, axis=2), *parts)
 
 
 def _group_devices(devices: tuple, num_chunks: int, group: int) -> tuple:

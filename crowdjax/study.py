@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from crowdjax import tables
-from crowdjax.evaluate import chunk_size, evaluate, stack_weights
+from crowdjax.evaluate import chunk_size, condition_ids, evaluate, stack_weights
 from crowdjax.io import ChunkFolder, check_output_folder, results_folder
 from crowdjax.predict import Predictor
 from crowdjax.profiles import describe
@@ -37,6 +37,7 @@ from crowdjax.request import (
     load_weights_file,
     prepare,
 )
+from crowdjax.show import scene_figure, trial_data
 from crowdjax.trajectories import write_trajectories
 
 
@@ -56,11 +57,11 @@ def evaluate_settings(
     run in a call of their own with that checkpoint's parameters (the same compiled program
     for models of one shape); the results come back in ``batch.conditions``' order."""
     parts = {}
-    for checkpoint, conditions in _condition_groups(batch, name).items():
+    for checkpoint, conditions in _condition_groups(batch, predictor).items():
         group_predictor, group_params = predictor, params
         if checkpoint is not None:
             group_predictor = build_predictor(name, batch.profile, checkpoint)
-            group_params = group_predictor.init(jax.random.key(seed))
+            group_params = batch.params(group_predictor, seed, checkpoint)
         group_label = _group_label(label or name, checkpoint)
         group = dataclasses.replace(batch, conditions=tuple(conditions))
         host = _evaluate_group(
@@ -72,12 +73,12 @@ def evaluate_settings(
     return {key: np.concatenate([parts[c][key] for c in batch.conditions]) for key in keys}
 
 
-def _condition_groups(batch: Batch, name: str) -> dict[str | None, list[str]]:
-    """``batch.conditions`` grouped by the S-GAN checkpoint predictor ``name`` runs them with
+def _condition_groups(batch: Batch, predictor: Predictor) -> dict[str | None, list[str]]:
+    """``batch.conditions`` grouped by the S-GAN checkpoint ``predictor`` runs them with
     (None: its own), one batched call each."""
     groups: dict[str | None, list[str]] = {}
     for condition in batch.conditions:
-        groups.setdefault(batch.checkpoint_for(name, condition), []).append(condition)
+        groups.setdefault(batch.checkpoint_for(predictor, condition), []).append(condition)
     return groups
 
 
@@ -106,7 +107,7 @@ def arms(
     devices = jax.device_count()  # several processes run every device (crowdjax.evaluate)
     devices = devices if jax.process_count() > 1 else min(-(-batch.num_trials // chunk), devices)
     found = []
-    for checkpoint, conditions in _condition_groups(batch, name).items():
+    for checkpoint, conditions in _condition_groups(batch, predictor).items():
         length = config.world.num_steps
         cost = repr((batch.profile.name, name, conditions, length, chunk, devices, settings))
         trials = batch.num_trials * len(conditions) * settings
@@ -190,18 +191,17 @@ def _chunk_progress(
     return on_chunk
 
 
-def _snapshot(host: dict, dt: float) -> dict:
-    """The scene figure's state of trial 0 of the first condition (from the batch's records);
-    ``dt`` (s) is the control step."""
-    first = {key: value[0, 0, 0] for key, value in host.items() if key.startswith("snapshot_")}
-    return dict(
-        history=first["snapshot_history"][first["snapshot_history_valid"]],
-        samples=first["snapshot_samples"],
-        rollouts=first["snapshot_rollouts"],
-        choice=int(first["snapshot_choice"]),
-        valid=first["snapshot_agent_valid"],
-        time=int(first["snapshot_step"]) * dt,
-    )
+def _scene_figure(batch: Batch, name: str, predictor: Predictor, weights, seed: int) -> dict:
+    """The scene figure's state of predictor ``name``: trial 0 of the first condition (key
+    ``fold_in(key(seed), 0)``, as in the batch) run alone in one jitted call
+    (:func:`crowdjax.show.trial_data`; the batch records no figure)."""
+    condition = batch.conditions[0]
+    model, params = batch.condition_model(name, predictor, condition, seed)
+    config = batch.trial_config(name)
+    key = jax.random.fold_in(jax.random.key(seed), 0)
+    ids = condition_ids([condition])
+    data = trial_data(model, config, params, key, ids[0], weights, batch.study_params())
+    return scene_figure(jax.device_get(data), config)
 
 
 def run_study(request: Request) -> dict[str, pd.DataFrame]:
@@ -305,7 +305,7 @@ def _write_trajectories(path: Path, batch: Batch, predictors) -> None:
 def _run_predictor(batch: Batch, name: str, predictor: Predictor, weights, seed: int) -> dict:
     """One predictor's trials with one weight setting as host arrays; a non-finite state in
     any trial is an error."""
-    params = predictor.init(jax.random.key(seed))
+    params = batch.params(predictor, seed)
     host = evaluate_settings(batch, name, predictor, params, [weights], seed)
     if not host["finite"].all():
         raise FloatingPointError(
@@ -349,8 +349,8 @@ def _study_results(
             ignore_index=True,
         ),
         snapshots={
-            name: _snapshot(host, batch.profile.trial_config(name, batch.smoke).world.dt)
-            for name, host in hosts.items()
+            name: _scene_figure(batch, name, predictor, weights[name], seed)
+            for name, predictor in batch.predictors
         },
         comparisons=tables.baseline_comparisons_frame(trials, baseline, seed=seed),
     )

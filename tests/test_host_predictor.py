@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.config import MpcWeights
+from crowdjax.config import MpcWeights, StudyParams, WorldConfig
 from crowdjax.evaluate import evaluate, scene_and_key, stack_weights
 from crowdjax.predict.host import (
     HostPredictorError,
@@ -28,7 +28,6 @@ from crowdjax.predict.host import (
 )
 from crowdjax.rollout import TrialConfig, run_trials
 from crowdjax.sim.scenarios import CONDITIONS
-from crowdjax.sim.world import WorldConfig
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 EXAMPLES = REPOSITORY / "examples" / "torch_predictor"
@@ -253,7 +252,6 @@ def test_the_closed_loop_calls_once_per_tick_for_the_whole_batch():
     config = TrialConfig(world=WorldConfig(num_steps=8))
     function = HostCV()
     predictor = host_predictor("host-cv-ticks", function, 1, 12)
-    from crowdjax.evaluate import StudyParams
 
     study = StudyParams()
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.key(0), i))(jnp.arange(3))
@@ -367,7 +365,7 @@ def test_torch_sgan_gives_the_flax_sgan_trials(torch_examples):
         pytest.skip(f"the authors' checkpoint is not at {AUTHORS_PT} (see its README)")
     from test_sgan_import import PARITY_ATOL
 
-    from crowdjax.predict import get_predictor
+    from crowdjax.predict import get_predictor, load_params
     from crowdjax.profiles import get_profile
 
     options = dict(get_profile("released").wiring("sgan-1").options)
@@ -380,7 +378,7 @@ def test_torch_sgan_gives_the_flax_sgan_trials(torch_examples):
         first_step=options.get("first_step", "zero"),
     )
     for condition in CONDITION_NAMES:
-        ours = released_records(flax, flax.init(jax.random.key(0)), 4, condition)
+        ours = released_records(flax, load_params(flax, str(AUTHORS_PT), None), 4, condition)
         theirs = released_records(host, {}, 4, condition)
         np.testing.assert_array_equal(ours.control.choice, theirs.control.choice, err_msg=condition)
         for a, b in [
@@ -406,7 +404,7 @@ def test_torch_linear_example_runs_beside_cv_and_is_reproducible():
     other = jax.device_get(run(seed=4))
     for a, b in zip(jax.tree.leaves(first), jax.tree.leaves(again)):
         np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(first.snapshot.samples, other.snapshot.samples)
+    assert not np.array_equal(first.ade, other.ade)  # another seed: other samples
     assert np.asarray(first.finite).all()
     # The one-sample model's first step is the committed fit applied by hand, W [Δx] + b.
     fitted = json.loads((EXAMPLES / "linear_weights.json").read_text())

@@ -57,6 +57,39 @@ def test_frames_follow_the_record(shown):
     np.testing.assert_array_equal(frames.human_visible, valid)
 
 
+def test_the_scene_figure_is_the_run_s_trial_0_called_alone(shown):
+    """The study's scene figure comes from show's one-trial call (the batch records none of
+    it): recorded prediction ``snapshot_record``'s samples, the history up to it, the candidates
+    planned at its step and the chosen one, for trial 0 of the run's first condition."""
+    from crowdjax.metrics import TrialMetrics
+    from crowdjax.request import prepare
+    from crowdjax.show import scene_figure
+    from crowdjax.study import _scene_figure
+
+    assert "snapshot" not in TrialMetrics._fields
+    data, config, _, _ = shown
+    figure = scene_figure(data, config)
+    ticks, index = data.record.ticks, config.snapshot_record
+    step = int(ticks.step[index])
+    assert step > 0 and len(figure["history"]) == min(index + 1, config.history_length)
+    np.testing.assert_array_equal(figure["history"][-1], ticks.positions[index])
+    np.testing.assert_array_equal(figure["samples"], ticks.samples[index])
+    np.testing.assert_array_equal(figure["rollouts"], data.rollouts[step])
+    assert figure["choice"] == data.record.control.choice[step]
+    assert figure["time"] == pytest.approx(step * config.world.dt)
+    np.testing.assert_array_equal(figure["valid"][1:], ticks.observed[index, 1:] > 0)
+    assert figure["valid"][0]
+    request = Request(conditions=["cooperative"], predictors=["cv"], smoke=True)
+    batch = prepare(request)
+    ((name, predictor),) = batch.predictors
+    ran = _scene_figure(batch, name, predictor, request.profile.wiring(name).weights, 0)
+    alone, config, _ = trial_host_data(request, 0)
+    assert ran.keys() == figure.keys()
+    for key, value in scene_figure(alone, config).items():
+        np.testing.assert_array_equal(ran[key], value, err_msg=key)
+    assert not np.array_equal(ran["history"], figure["history"])  # trial 0, not trial 1
+
+
 def test_safety_so_far_is_the_running_min(shown):
     data, config, study, frames = shown
     world = data.record.control.world
@@ -113,8 +146,8 @@ def test_chosen_rollout_is_the_recorded_choice(shown):
 def test_step_inputs_are_the_state_the_controller_saw(shown):
     """The released MPC's candidates turn with the robot's velocity: the inputs hold the last
     applied velocity before each step (zero at the start); vmapped equals a loop."""
+    from crowdjax.config import ReleasedMpcConfig
     from crowdjax.mpc.controller import released_mpc
-    from crowdjax.mpc.released import ReleasedMpcConfig
 
     data, _, study, _ = shown
     world = data.record.control.world
@@ -251,6 +284,7 @@ def test_sgan_crowd_setup_is_the_runs():
 def test_replay_setup_is_the_runs(data_dir):
     """replay-<scene>: the scene's windows in the study parameters, the world widened to its
     slots, and S-GAN with the scene's leave-one-out checkpoint unless one is given."""
+    from crowdjax.predict import load_params
     from crowdjax.profiles import get_profile
     from crowdjax.request import build_predictor
 
@@ -262,11 +296,13 @@ def test_replay_setup_is_the_runs(data_dir):
     root = Path(__file__).resolve().parents[1] / "checkpoints"
     _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"]))
     fair = build_predictor("sgan-1", profile, str(root / "sgan_zara1"))
-    assert _leaves_equal(params, fair.init(jax.random.key(0)))
+    assert _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
     given = str(root / "sgan_eth")
     _, params, _, _ = trial_setup(request.replace(predictors=["sgan-1"], checkpoint=given))
-    assert _leaves_equal(params, build_predictor("sgan-1", profile, given).init(jax.random.key(0)))
-    assert not _leaves_equal(params, fair.init(jax.random.key(0)))
+    assert _leaves_equal(
+        params, load_params(build_predictor("sgan-1", profile, given), given, None)
+    )
+    assert not _leaves_equal(params, load_params(fair, str(root / "sgan_zara1"), None))
 
 
 @pytest.mark.parametrize(
