@@ -1,4 +1,5 @@
-"""``crowdjax.sim.orca.only_where``: a rare branch computed only for the rows that need it.
+"""``crowdjax.sim.orca.only_where``: a rare branch computed only for the rows that need it; and
+``batch_max_switch``: the cheapest branch the whole batch allows.
 
 Under any nesting of ``jax.vmap`` the result must be that of computing the branch everywhere
 and selecting, row by row (the compaction may change the work, never a value)."""
@@ -8,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from crowdjax.sim.orca import only_where
+from crowdjax.sim.orca import batch_max_switch, only_where
 
 
 def branch(x, scale):
@@ -54,3 +55,35 @@ def test_unbatched_is_a_cond_and_batched_arguments_may_be_pytrees():
     )
     np.testing.assert_array_equal(np.asarray(got["sum"]), np.where(needed, a + b, 0.0))
     np.testing.assert_array_equal(np.asarray(got["diff"]), np.where(needed, a - b, 0.0))
+
+
+# --- batch_max_switch: the branch of the largest index in the batch, for every row ----------
+
+
+def _padded_sum(width, x, count):
+    """The sum of ``x``'s first ``count`` entries, computed on its first ``width`` only: right
+    for every ``width >= count``; also says which width ran."""
+    kept = jnp.arange(width) < count
+    return jnp.sum(jnp.where(kept, x[:width], 0.0)), jnp.int32(width)
+
+
+def test_batch_max_switch_runs_the_batchs_widest_needed_branch_for_every_row():
+    widths = (2, 4, 8)
+    branches = [lambda x, count, w=w: _padded_sum(w, x, count) for w in widths]
+    x = jnp.arange(3 * 5 * 8, dtype=jnp.float32).reshape(3, 5, 8)
+    counts = jnp.array([[1, 2, 1, 0, 2], [2, 3, 1, 1, 0], [1, 1, 2, 2, 1]])
+
+    def one(x, count):
+        index = jnp.sum(count > jnp.array(widths[:-1]))
+        return batch_max_switch(index, branches, x, count)
+
+    total, width = jax.jit(jax.vmap(jax.vmap(one)))(x, counts)
+    want = np.where(np.arange(8) < np.asarray(counts)[..., None], np.asarray(x), 0.0).sum(-1)
+    np.testing.assert_array_equal(np.asarray(total), want)
+    assert np.all(np.asarray(width) == 4)  # one row needs 3 slots: the whole batch takes 4
+
+    total, width = jax.jit(jax.vmap(jax.vmap(one)))(x, jnp.minimum(counts, 2))
+    assert np.all(np.asarray(width) == 2)  # no row needs more than 2
+    alone = [one(x[0, k], counts[0, k]) for k in range(5)]  # unbatched: each row's own branch
+    assert [int(w) for _, w in alone] == [2, 2, 2, 2, 2]
+    assert int(one(x[1, 1], counts[1, 1])[1]) == 4

@@ -248,6 +248,47 @@ def test_padded_maps_batch_under_vmap():
         np.testing.assert_allclose(np.asarray(batched[k]), np.asarray(alone), atol=1e-6)
 
 
+def test_obstacle_line_slots_follow_the_agent_with_the_most_neighbour_edges():
+    """A batch runs the obstacle lines in the fewest slots (8) that hold every agent's
+    neighbour edges, else in all of them: an agent inside a ring of 12 short walls, heading for
+    the farthest (its 12th line), gets RVO2's velocity (within 1e-4 m/s as in the one-step
+    parity test) batched with three agents in the open; so do those three on their own."""
+    angles = 2 * np.pi * np.arange(12) / 12
+    ring = [  # 12 short walls tangent to a circle of 2.3 m, each facing its centre
+        [(2.3 * c + 0.25 * s, 2.3 * s - 0.25 * c), (2.3 * c - 0.25 * s, 2.3 * s + 0.25 * c)]
+        for c, s in zip(np.cos(angles), np.sin(angles))
+    ]
+    obstacles = obstacles_from_polygons(ring)
+    positions = np.array([[0.2, 0.0], [6.0, 6.0], [-6.0, 3.0], [4.0, -4.0]], np.float32)
+    velocities = np.array([[-0.3, 0.0], [-0.5, 0.0], [0.3, 0.3], [0.0, 0.6]], np.float32)
+    preferred = np.array([[-1.2, 0.0], [-1.0, -1.0], [1.0, -0.3], [-0.5, 1.0]], np.float32)
+    range_value = np.float32(PARAMS.time_horizon_obst) * np.float32(1.2) + np.float32(0.3)
+    counts = [
+        int(obstacles_module.obstacle_neighbors(obstacles, p, range_value**2)[1].sum())
+        for p in positions
+    ]
+    assert counts[0] > 8 and max(counts[1:]) <= 8, counts
+
+    for agents in ([0, 1, 2, 3], [1, 2, 3]):
+        simulator = _simulator(ring)
+        for i in agents:
+            simulator.add_agent(tuple(map(float, positions[i])))
+            simulator.set_agent_velocity(agents.index(i), tuple(map(float, velocities[i])))
+            simulator.set_agent_pref_velocity(agents.index(i), tuple(map(float, preferred[i])))
+        simulator.do_step()
+        reference = [simulator.get_agent_velocity(k).to_tuple() for k in range(len(agents))]
+        ours, _ = jax.jit(orca_velocities)(
+            positions[agents],
+            velocities[agents],
+            preferred[agents],
+            np.ones(len(agents), bool),
+            PARAMS,
+            DT,
+            obstacles=obstacles,
+        )
+        np.testing.assert_allclose(np.asarray(ours), np.array(reference), atol=1e-4)
+
+
 # --- parity with RVO2 ----------------------------------------------------------------------------
 
 

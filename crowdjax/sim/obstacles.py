@@ -427,6 +427,7 @@ def obstacle_neighbors(
     # Visiting order: lexicographic on the digits, compared as base-3 integers of at most 19
     # levels each (3^19 < 2^31); then the stable order by distance.
     visited_before = _lexicographic_before(digits)  # [i, j]
+    distance_sq, inserted = _materialized(distance_sq), _materialized(inserted)
     before = inserted[:, None] & (
         (distance_sq[:, None] < distance_sq[None, :])
         | ((distance_sq[:, None] == distance_sq[None, :]) & visited_before)
@@ -436,6 +437,14 @@ def obstacle_neighbors(
     rank = jnp.where(inserted, jnp.sum(before, axis=0), rest)
     order = jnp.sum(jnp.where(rank[None, :] == index[:, None], index[None, :], 0), axis=1)
     return order.astype(jnp.int32), index < count
+
+
+def _materialized(values: jax.Array) -> jax.Array:
+    """``values (V,)`` unchanged, written to memory before the ``V x V`` comparisons use them:
+    XLA CPU fuses an elementwise producer into each consumer and so computes each edge's
+    distance ``2 V`` times inside the comparison; a scatter is never fused into its consumers
+    (about a third of the neighbour query's time, measured on the 8-segment corridor)."""
+    return jnp.zeros_like(values).at[jnp.arange(values.shape[0])].set(values)
 
 
 _LEVELS_PER_KEY = 19  # 3^19 < 2^31: one int32 key per 19 levels of base-3 digits
@@ -507,6 +516,24 @@ def obstacle_orca_lines(
     """
     range_value = time_horizon_obst * max_speed + radius
     order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    return neighbor_orca_lines(
+        obstacles, order, neighbor, position, velocity, radius, time_horizon_obst
+    )
+
+
+def neighbor_orca_lines(
+    obstacles: Obstacles,
+    order: jax.Array,
+    neighbor: jax.Array,
+    position: jax.Array,
+    velocity: jax.Array,
+    radius: jax.Array,
+    time_horizon_obst: jax.Array,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
+    """:func:`obstacle_orca_lines` of the neighbours :func:`obstacle_neighbors` found: its
+    ``order`` and ``active`` (as ``neighbor``), or their first ``W`` slots when these hold
+    every neighbour (the same lines in ``W`` slots, less work). Returns ``(W, 2)``, ``(W, 2)``,
+    ``(W,)``."""
     edges = _neighbor_edges(obstacles, order)
     position, velocity = vec(position), vec(velocity)
     inv_time_horizon = 1.0 / time_horizon_obst

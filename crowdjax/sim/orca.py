@@ -51,7 +51,9 @@ obstacles the first ``O`` lines are the obstacle lines (``O = V`` slots of the m
 an edge gives none): the 2-D program visits them first, and the 3-D program's projected programs
 take them as they are (never bisected, never relaxed; RVO2's ``numObstLines``), so only agent
 lines are traded against each other. With obstacles the 3-D program, which far more agents need
-among walls, runs batched only for the agents that need it (:func:`only_where`).
+among walls, runs batched only for the agents that need it (:func:`only_where`), and the
+obstacle lines of a batch take the fewest slots (8, 32 or the map's ``V``) that hold every
+agent's neighbour edges (:func:`batch_max_switch`): the same lines, in less padding.
 
 Parity with RVO2 (``pyrvo`` 0.4.3 wraps RVO2 2.0.3, float, built without FMA): every expression
 is evaluated with RVO2's operand order in float32 (``a / s`` for vectors is ``a * (1 / s)`` as in
@@ -84,13 +86,19 @@ leaves the programs' float rounding, up to ~1e-4 relative after the 3-D program,
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from crowdjax.config import OrcaParams
-from crowdjax.sim.obstacles import RVO_EPSILON, Obstacles, obstacle_orca_lines
+from crowdjax.sim.obstacles import (
+    RVO_EPSILON,
+    Obstacles,
+    neighbor_orca_lines,
+    obstacle_neighbors,
+)
 
 
 class OrcaInfo(NamedTuple):
@@ -447,6 +455,34 @@ def _needed_rows(needed, default, args, function, chunk: int):
     return out
 
 
+def batch_max_switch(index, branches, *operands):
+    """``branches[index](*operands)``; under ``jax.vmap`` (any number of nested levels) the
+    branch of the largest ``index`` in the batch runs, for every row.
+
+    For branches that give every row the same answer from any index at least its own (one
+    computation in more or less padding, say): a batch runs its cheapest sufficient branch,
+    where a batched ``lax.switch`` would run and select between all of them.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def switch(index, operands):
+        return jax.lax.switch(index, branches, *operands)
+
+    @switch.def_vmap
+    def _switch_batched(axis_size, in_batched, index, operands):
+        index_batched, operands_batched = in_batched
+        largest = jnp.max(index) if index_batched else index
+        axes = tuple(
+            jax.tree.map(lambda batched: 0 if batched else None, flags)
+            for flags in operands_batched
+        )
+        mapped = [jax.vmap(branch, in_axes=axes) for branch in branches]
+        out = batch_max_switch(largest, mapped, *operands)
+        return out, jax.tree.map(lambda _: True, out)
+
+    return switch(index, operands)
+
+
 # --- one agent, all agents -----------------------------------------------------------------------
 
 
@@ -536,43 +572,71 @@ def agent_velocity(
     else:
         lines = empty
     num_agent_lines = jnp.sum(lines.active).astype(jnp.int32)
-    num_obstacle_lines, num_visited = 0, None
-    if obstacles is not None:
-        lines, num_obstacle_lines = _obstacle_lines_first(
-            lines, obstacles, position, velocity, radius, time_horizon_obst, max_speed
-        )
-        num_visited = num_obstacle_lines + num_agent_lines
-    result, failed, fail_index = linear_program_2(
-        lines, max_speed, preferred_velocity, False, num_visited
-    )
     if obstacles is None:
+        result, failed, fail_index = linear_program_2(lines, max_speed, preferred_velocity, False)
         result = jax.lax.cond(
             failed,
             lambda: linear_program_3(lines, fail_index, max_speed, result),
             lambda: result,
         )
-    else:
-        result = only_where(
-            failed,
-            linear_program_3,
-            result,
-            lines,
-            fail_index,
-            max_speed,
-            result,
-            num_obstacle_lines,
-            num_visited,
-        )
+        return _clip_speed(result, max_speed), num_agent_lines, failed
+
+    range_value = time_horizon_obst * max_speed + radius
+    order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    widths = _obstacle_widths(obstacles.num_vertices)
+    count = jnp.sum(neighbor)
+    branch = jnp.sum(count > jnp.asarray(widths[:-1], jnp.int32)).astype(jnp.int32)
+    result, failed = batch_max_switch(
+        branch,
+        [partial(_among_obstacles, width) for width in widths],
+        (obstacles, order, neighbor, position, velocity, radius, time_horizon_obst),
+        lines,
+        max_speed,
+        preferred_velocity,
+    )
     return _clip_speed(result, max_speed), num_agent_lines, failed
 
 
-def _obstacle_lines_first(lines, obstacles, position, velocity, radius, time_horizon_obst, speed):
+_OBSTACLE_WIDTHS = (8, 32)  # obstacle line slots tried before all V of the map
+
+
+def _obstacle_widths(num_vertices: int) -> tuple[int, ...]:
+    """The obstacle line slots of each branch of :func:`agent_velocity`, fewest first."""
+    return tuple(width for width in _OBSTACLE_WIDTHS if width < num_vertices) + (num_vertices,)
+
+
+def _among_obstacles(width, neighbors, lines, max_speed, preferred_velocity):
+    """``(velocity (2,), infeasible ())`` of one agent among obstacles, its obstacle lines in
+    ``width`` slots (enough for every neighbour edge: the programs loop over the lines there
+    are, and ``width`` slots instead of the map's ``V`` make each visit cheaper).
+
+    ``neighbors``: ``(obstacles, order, neighbor, position, velocity, radius,
+    time_horizon_obst)``, :func:`obstacle_neighbors`' answer and what the lines need."""
+    obstacles, order, neighbor, *agent = neighbors
+    obstacle_lines = Lines(*neighbor_orca_lines(obstacles, order[:width], neighbor[:width], *agent))
+    lines, num_obstacle_lines = _obstacle_lines_first(obstacle_lines, lines)
+    num_visited = jnp.sum(lines.active).astype(jnp.int32)
+    result, failed, fail_index = linear_program_2(
+        lines, max_speed, preferred_velocity, False, num_visited
+    )
+    result = only_where(
+        failed,
+        linear_program_3,
+        result,
+        lines,
+        fail_index,
+        max_speed,
+        result,
+        num_obstacle_lines,
+        num_visited,
+    )
+    return result, failed
+
+
+def _obstacle_lines_first(obstacle_lines: Lines, lines: Lines) -> tuple[Lines, jax.Array]:
     """``(lines, num_obstacle_lines)``: the agent's obstacle lines (RVO2's order) before its
     agent ``lines``, the active lines of both kinds packed to the front in order, so that the
-    programs loop over the lines there are, not over every slot of the map."""
-    obstacle_lines = Lines(
-        *obstacle_orca_lines(obstacles, position, velocity, radius, time_horizon_obst, speed)
-    )
+    programs loop over the lines there are, not over every slot."""
     num_obstacle_lines = jnp.sum(obstacle_lines.active).astype(jnp.int32)
     lines = jax.tree.map(lambda first, then: jnp.concatenate([first, then]), obstacle_lines, lines)
     packed = stable_order(jnp.where(lines.active, 0.0, 1.0))
