@@ -84,18 +84,20 @@ def op_parts(hlo_text: str) -> dict[str, str]:
 CONTAINERS = re.compile(r"^(while|call|conditional)(\.\d+)?$")
 
 
-def traced_ops(trace_dir: str) -> collections.Counter:
-    """Microseconds per operation name over a ``jax.profiler`` trace (leaf operations only)."""
+def traced_ops(trace_dir: str) -> tuple[collections.Counter, collections.Counter]:
+    """Microseconds and runs per operation name over a ``jax.profiler`` trace (leaf operations
+    only)."""
     [path] = list(Path(trace_dir).rglob("*.trace.json.gz"))
     events = json.load(gzip.open(path))
     events = events["traceEvents"] if isinstance(events, dict) else events
-    total = collections.Counter()
+    total, runs = collections.Counter(), collections.Counter()
     for event in events:
         name = event.get("name", "")
         if event.get("ph") != "X" or name.startswith("$") or CONTAINERS.match(name):
             continue
         total[name] += event.get("dur", 0)
-    return total
+        runs[name] += 1
+    return total, runs
 
 
 def breakdown(name: str, args) -> dict:
@@ -130,7 +132,7 @@ def breakdown(name: str, args) -> dict:
         metrics = call()
         seconds = time.perf_counter() - start
         jax.profiler.stop_trace()
-        ops = traced_ops(trace_dir)
+        ops, _ = traced_ops(trace_dir)
     by_part = collections.Counter()
     unmatched = 0
     for op, micros in ops.items():

@@ -15,14 +15,18 @@ walls. Each program is compiled first, then the two are timed alternately ``--re
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import json
 import os
 import platform
+import re
 import subprocess
+import tempfile
 import time
 from pathlib import Path
 
+import breakdown
 import jax
 import jax.numpy as jnp
 
@@ -34,6 +38,13 @@ from crowdjax.sim.obstacles import obstacles_from_polygons
 from crowdjax.sim.scenarios import agents_scene, trial_keys
 
 LENGTH, WIDTH, PIECES = 20.0, 2.5, 4
+# (part, scope), first match wins: the humans' ORCA by stage, then breakdown.py's parts.
+ORCA_SCOPES = (
+    ("orca: neighbours", "obstacle_neighbors"),
+    ("orca: obstacle lines", "neighbor_orca_lines"),
+    ("orca: 3-D fallback", "linear_program_3"),
+    ("orca: 2-D program", "linear_program_2"),
+)
 
 
 def corridor_segments() -> list:
@@ -62,23 +73,47 @@ def scenes(keys, config, walls: bool):
     return jax.vmap(one)(keys)
 
 
-def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--trials", type=int, default=256)
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
-    args = parser.parse_args(argv)
+def part_of(op_name: str) -> str:
+    for part, scope in ORCA_SCOPES:
+        if re.search(rf"(^|[/(]){scope}[/)]", op_name):
+            return part
+    part = breakdown.part_of(op_name)
+    return "orca: the rest" if part == "orca" else part
 
+
+def traced_parts(run, batch) -> dict:
+    """``{part: [milliseconds, operations]}`` of one traced call of ``run(batch)``."""
+    parts_by_op = {}
+    pattern = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?op_name=\"([^\"]*)\"")
+    for line in run.lower(batch).compile().as_text().splitlines():
+        match = pattern.match(line)
+        if match and match.group(1) not in parts_by_op:
+            parts_by_op[match.group(1)] = part_of(match.group(2))
+    with tempfile.TemporaryDirectory() as trace_dir:
+        jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
+        jax.block_until_ready(run(batch))
+        jax.profiler.stop_trace()
+        micros, counts = breakdown.traced_ops(trace_dir)
+    out = collections.defaultdict(lambda: [0.0, 0])
+    for op, value in micros.items():
+        if op in parts_by_op:
+            out[parts_by_op[op]][0] += value / 1e3
+            out[parts_by_op[op]][1] += counts[op]
+    return dict(sorted(out.items()))
+
+
+def programs(trials: int, steps: int):
+    """``(run, {"open": scenes, "walls": scenes})``: the jitted closed loop of ``trials`` trials
+    of ``steps`` control steps and the two batches of scenes it is timed on."""
     profile = get_profile("crowdjax")
     predictor = get_predictor("cv")
     config = profile.trial_config("cv", False)
-    world = dataclasses.replace(config.world, max_humans=4, num_steps=args.steps)
+    world = dataclasses.replace(config.world, max_humans=4, num_steps=steps)
     config = dataclasses.replace(config, world=world)
     study = study_params(profile, None)
     weights = profile.wiring("cv").weights
-    keys = trial_keys(jax.random.key(0), args.trials)
-    batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (args.trials, *jnp.shape(x))), weights)
+    keys = trial_keys(jax.random.key(0), trials)
+    batched = jax.tree.map(lambda x: jnp.broadcast_to(x, (trials, *jnp.shape(x))), weights)
 
     @jax.jit
     def run(scenes):
@@ -95,6 +130,19 @@ def main(argv=None) -> None:
         return record.control.world.active.sum(), record.collided.sum()
 
     batches = {"open": scenes(keys, world, False), "walls": scenes(keys, world, True)}
+    return run, batches
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--trials", type=int, default=256)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--out", default=str(Path(__file__).with_suffix(".json")))
+    parser.add_argument("--breakdown", action="store_true", help="trace each, by part")
+    args = parser.parse_args(argv)
+
+    run, batches = programs(args.trials, args.steps)
     compile_seconds, best, steps = {}, {}, {}
     for name, batch in batches.items():
         begin = time.perf_counter()
@@ -107,6 +155,11 @@ def main(argv=None) -> None:
             seconds = time.perf_counter() - begin
             best[name] = min(best.get(name, float("inf")), seconds)
     rate = {name: args.trials / seconds for name, seconds in best.items()}
+    parts = (
+        {name: traced_parts(run, batch) for name, batch in batches.items()}
+        if args.breakdown
+        else None
+    )
     commit = subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True
     ).stdout.strip()
@@ -119,6 +172,7 @@ def main(argv=None) -> None:
         best_seconds=best,
         trials_per_second=rate,
         ratio=rate["walls"] / rate["open"],
+        breakdown_ms_and_operations=parts,
         machine=platform.processor() or platform.machine(),
         cpus=os.cpu_count(),
         load=os.getloadavg(),

@@ -56,3 +56,22 @@ def test_the_chunk_program_names_every_part():
     )
     names = re.findall(r'loc\("([^"]+)"', lowered.as_text(debug_info=True))
     assert {breakdown.part_of(name) for name in names} == set(breakdown.PARTS)
+
+
+def test_the_walled_program_names_every_stage_of_the_humans_orca():
+    """benchmarks/walls_rate.py --breakdown: the walled closed loop's operations fall in each
+    stage of the humans' ORCA (a scope renamed or dropped in crowdjax.sim would fail here), and
+    the open floor's in none of the obstacle stages."""
+    import re
+
+    import walls_rate
+
+    run, batches = walls_rate.programs(2, 4)
+    found = {}
+    for name, batch in batches.items():
+        text = run.lower(batch).as_text(debug_info=True)
+        found[name] = {walls_rate.part_of(op) for op in re.findall(r'loc\("([^"]+)"', text)}
+    stages = {part for part, _ in walls_rate.ORCA_SCOPES} | {"orca: the rest"}
+    assert stages <= found["walls"]
+    assert found["open"] & {"orca: neighbours", "orca: obstacle lines"} == set()
+    assert {"orca: 2-D program", "orca: 3-D fallback", "mpc", "world"} <= found["open"]

@@ -386,6 +386,7 @@ def clearance(obstacles: Obstacles, position: jax.Array) -> jax.Array:
 # --- neighbours ----------------------------------------------------------------------------------
 
 
+@jax.named_scope("obstacle_neighbors")
 def obstacle_neighbors(
     obstacles: Obstacles, position: jax.Array, range_sq: jax.Array
 ) -> tuple[jax.Array, jax.Array]:
@@ -500,6 +501,13 @@ def _neighbor_edges(obstacles: Obstacles, order: jax.Array) -> _Edges:
     return _Edges(*columns, table[:, 10] > 0.5, table[:, 11] > 0.5)
 
 
+def neighbor_range_sq(time_horizon_obst, max_speed, radius) -> jax.Array:
+    """``range^2 = (tau_o v_max + r)^2`` (m^2): the squared distance within which an agent's
+    obstacle neighbours lie, as RVO2 queries them."""
+    range_value = time_horizon_obst * max_speed + radius
+    return range_value * range_value
+
+
 def obstacle_orca_lines(
     obstacles: Obstacles,
     position: jax.Array,
@@ -514,13 +522,14 @@ def obstacle_orca_lines(
     ``point (V, 2)``, ``direction (V, 2)``, ``active (V,)``: slot ``k`` is the line of the
     ``k``-th neighbour edge, inactive when that edge has none (skipped, covered, or no neighbour).
     """
-    range_value = time_horizon_obst * max_speed + radius
-    order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    range_sq = neighbor_range_sq(time_horizon_obst, max_speed, radius)
+    order, neighbor = obstacle_neighbors(obstacles, position, range_sq)
     return neighbor_orca_lines(
         obstacles, order, neighbor, position, velocity, radius, time_horizon_obst
     )
 
 
+@jax.named_scope("neighbor_orca_lines")
 def neighbor_orca_lines(
     obstacles: Obstacles,
     order: jax.Array,

@@ -97,6 +97,7 @@ from crowdjax.sim.obstacles import (
     RVO_EPSILON,
     Obstacles,
     neighbor_orca_lines,
+    neighbor_range_sq,
     obstacle_neighbors,
 )
 
@@ -266,6 +267,7 @@ def linear_program_1(
     return point + t_opt * direction, ok
 
 
+@jax.named_scope("linear_program_2")
 def linear_program_2(
     lines: Lines,
     radius: jax.Array,
@@ -306,6 +308,7 @@ def linear_program_2(
     return jax.lax.fori_loop(0, upper, visit, carry)
 
 
+@jax.named_scope("linear_program_3")
 def linear_program_3(
     lines: Lines,
     begin_line: jax.Array,
@@ -413,12 +416,9 @@ def only_where(needed: jax.Array, function, default, *args, chunk: int = 16):
             ]
         )
 
-    def batched(out):
-        return out, jax.tree.map(lambda _: True, out)
-
     @one.def_vmap
     def _one_batched(axis_size, in_batched, needed, default, args):
-        return batched(rows(*broadcast(axis_size, in_batched, (needed, default, args))))
+        return _all_batched(rows(*broadcast(axis_size, in_batched, (needed, default, args))))
 
     @rows.def_vmap
     def _rows_batched(axis_size, in_batched, needed, default, args):
@@ -426,9 +426,16 @@ def only_where(needed: jax.Array, function, default, *args, chunk: int = 16):
         size = values[0].shape[1]
         flat = jax.tree.map(lambda x: x.reshape((axis_size * size, *x.shape[2:])), values)
         out = rows(*flat)
-        return batched(jax.tree.map(lambda x: x.reshape((axis_size, size, *x.shape[1:])), out))
+        return _all_batched(
+            jax.tree.map(lambda x: x.reshape((axis_size, size, *x.shape[1:])), out)
+        )
 
     return one(needed, default, args)
+
+
+def _all_batched(out):
+    """A ``custom_vmap`` rule's answer: ``out`` with every leaf marked batched."""
+    return out, jax.tree.map(lambda _: True, out)
 
 
 def _needed_rows(needed, default, args, function, chunk: int):
@@ -477,8 +484,7 @@ def batch_max_switch(index, branches, *operands):
             for flags in operands_batched
         )
         mapped = [jax.vmap(branch, in_axes=axes) for branch in branches]
-        out = batch_max_switch(largest, mapped, *operands)
-        return out, jax.tree.map(lambda _: True, out)
+        return _all_batched(batch_max_switch(largest, mapped, *operands))
 
     return switch(index, operands)
 
@@ -581,8 +587,8 @@ def agent_velocity(
         )
         return _clip_speed(result, max_speed), num_agent_lines, failed
 
-    range_value = time_horizon_obst * max_speed + radius
-    order, neighbor = obstacle_neighbors(obstacles, position, range_value * range_value)
+    range_sq = neighbor_range_sq(time_horizon_obst, max_speed, radius)
+    order, neighbor = obstacle_neighbors(obstacles, position, range_sq)
     widths = _obstacle_widths(obstacles.num_vertices)
     count = jnp.sum(neighbor)
     branch = jnp.sum(count > jnp.asarray(widths[:-1], jnp.int32)).astype(jnp.int32)
