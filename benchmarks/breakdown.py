@@ -69,15 +69,17 @@ def part_of(op_name: str) -> str:
     return "loop"
 
 
-def op_parts(hlo_text: str) -> dict[str, str]:
+def op_parts(hlo_text: str, classify=None) -> dict[str, str]:
     """Instruction name -> part, from the compiled program's text (``op_name`` metadata; a
-    fusion's own metadata names its root's scope)."""
+    fusion's own metadata names its root's scope); ``classify(op_name)`` (default
+    :func:`part_of`) names the part."""
+    classify = part_of if classify is None else classify
     parts = {}
     pattern = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?op_name=\"([^\"]*)\"")
     for line in hlo_text.splitlines():
         match = pattern.match(line)
         if match and match.group(1) not in parts:
-            parts[match.group(1)] = part_of(match.group(2))
+            parts[match.group(1)] = classify(match.group(2))
     return parts
 
 

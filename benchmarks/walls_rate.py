@@ -74,6 +74,7 @@ def scenes(keys, config, walls: bool):
 
 
 def part_of(op_name: str) -> str:
+    """The part of an operation by its source scope: an ORCA stage, else breakdown.py's part."""
     for part, scope in ORCA_SCOPES:
         if re.search(rf"(^|[/(]){scope}[/)]", op_name):
             return part
@@ -83,12 +84,7 @@ def part_of(op_name: str) -> str:
 
 def traced_parts(run, batch) -> dict:
     """``{part: [milliseconds, operations]}`` of one traced call of ``run(batch)``."""
-    parts_by_op = {}
-    pattern = re.compile(r"^\s*(?:ROOT )?%?([\w.\-]+) = .*?op_name=\"([^\"]*)\"")
-    for line in run.lower(batch).compile().as_text().splitlines():
-        match = pattern.match(line)
-        if match and match.group(1) not in parts_by_op:
-            parts_by_op[match.group(1)] = part_of(match.group(2))
+    parts_by_op = breakdown.op_parts(run.lower(batch).compile().as_text(), part_of)
     with tempfile.TemporaryDirectory() as trace_dir:
         jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
         jax.block_until_ready(run(batch))
